@@ -1,0 +1,41 @@
+"""Show a planned path (duration, speeds, joint ranges) or write it as CSV:
+``flexpath path show reference --csv reference.csv``."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from ._common import console
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    show = sub.add_parser("show", help="plan a path and summarise it")
+    show.add_argument("spec", help="reference, circles, calibration, long, or a CSV/TOML path file")
+    show.add_argument("--robot", default="kr6", help="robot spec whose nominal kinematics plan the path")
+    show.add_argument("--cycle-ms", type=float, default=12.0, choices=[4.0, 12.0])
+    show.add_argument("--csv", metavar="FILE", help="write the planned TCP path and joint angles as CSV")
+    show.add_argument("--force", action="store_true", help="overwrite an existing --csv file")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..conventions import RAD_TO_DEG
+    from ..paths import load_path, write_path_csv
+    from ..robot.model import RobotModel
+    from ..robot.params import load_robot
+
+    model = RobotModel.from_params(load_robot(args.robot).nominal())
+    path = load_path(args.spec, model, cycle_s=args.cycle_ms / 1e3)
+    v = np.linalg.norm(np.gradient(path.x, path.cycle_s, axis=0), axis=1)
+    console.print(f"path [bold]{path.name}[/]: {path.n} cycles of {path.cycle_s * 1e3:g} ms "
+                  f"= {path.n * path.cycle_s:.2f} s, length {np.sum(np.linalg.norm(np.diff(path.x, axis=0), axis=1)):.3f} m, "
+                  f"max TCP speed {v.max():.3f} m/s")
+    lo, hi = path.q.min(0) * RAD_TO_DEG, path.q.max(0) * RAD_TO_DEG
+    for j in range(6):
+        console.print(f"  A{j + 1}: {lo[j]:8.2f}° … {hi[j]:8.2f}°")
+    if args.csv:
+        write_path_csv(path, args.csv, overwrite=args.force)
+        console.print(f"wrote {args.csv}")
+    return 0

@@ -1,0 +1,217 @@
+"""Rigid-body model of the arm: kinematics and link dynamics with Pinocchio.
+
+The model is built from standard Denavit-Hartenberg parameters (the built-in
+KR 6/2 kinematics) or from a user's URDF.  Joint angles are the robot's axis
+angles ``A1..A6``; the DH joint variable is ``θ_i = s_i·A_i + offset_i``.
+
+Standard DH, link ``i`` (frame ``i−1`` → frame ``i``)::
+
+    T_i = Rz(θ_i) · Tz(d_i) · Tx(a_i) · Rx(α_i)
+
+so Pinocchio joint ``i`` rotates about the z axis of DH frame ``i−1`` and
+joint ``i+1`` is placed at ``Rz(offset_i) · Tz(d_i) Tx(a_i) Rx(α_i)`` in the
+frame of joint ``i``.  The TCP frame is the flange (DH frame 6) shifted by the
+``tool`` vector.
+
+Inertial parameters (no public data exist for the KR6): each moving link is a
+solid cylinder of the given mass and radius along its DH segment (from the
+origin of DH frame ``i−1`` to that of frame ``i``), its centre of mass at
+``com_fraction`` along the segment plus ``com_offset``; the payload is a solid
+cube at ``payload_com`` in the flange frame.  See ``robot/data/kr6.toml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from ..conventions import DEG_TO_RAD, N_JOINTS
+from .params import RobotParams, RobotSpecError
+
+TCP_FRAME = "tcp"
+FLANGE_FRAME = "flange"
+
+
+def _rz(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rx(alpha: float) -> np.ndarray:
+    c, s = np.cos(alpha), np.sin(alpha)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def dh_constant(d: float, a: float, alpha: float) -> pin.SE3:
+    """``Tz(d) · Tx(a) · Rx(α)`` as an SE3."""
+    return pin.SE3(_rx(alpha), np.array([a, 0.0, 0.0]) + np.array([0.0, 0.0, d]))
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """The 4×4 standard DH transform ``Rz(θ) Tz(d) Tx(a) Rx(α)`` (for tests)."""
+    T = np.eye(4)
+    T[:3, :3] = _rz(theta) @ _rx(alpha)
+    T[:3, 3] = _rz(theta) @ np.array([a, 0.0, d])
+    return T
+
+
+def _cylinder_inertia(mass: float, radius: float, p0: np.ndarray, p1: np.ndarray,
+                      com: np.ndarray) -> pin.Inertia:
+    """Solid cylinder from p0 to p1 (axis) with its centre of mass at ``com``."""
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    if length < 2 * radius:  # short wrist links: a squat cylinder of length 2r
+        length = 2 * radius
+        axis = np.array([0.0, 0.0, 1.0]) if np.linalg.norm(axis) < 1e-9 else axis
+    u = axis / np.linalg.norm(axis)
+    i_ax = 0.5 * mass * radius**2
+    i_tr = mass * (3 * radius**2 + length**2) / 12.0
+    inertia = i_tr * np.eye(3) + (i_ax - i_tr) * np.outer(u, u)
+    return pin.Inertia(mass, com, inertia)
+
+
+def build_dh_model(params: RobotParams) -> pin.Model:
+    """Pinocchio model of a 6R arm from the DH and inertia tables of ``params``."""
+    kin = params.section("kinematics")
+    ine = params.section("inertia")
+    d, a = np.asarray(kin["d"], float), np.asarray(kin["a"], float)
+    alpha = np.asarray(kin["alpha_deg"], float) * DEG_TO_RAD
+    offset = np.asarray(kin["offset_deg"], float) * DEG_TO_RAD
+    sign = np.asarray(kin["sign"], float)
+    lim = params.limits
+    model = pin.Model()
+    model.name = params.name
+    model.gravity.linear = np.asarray(kin["gravity"], float)
+    parent = 0
+    placement = pin.SE3.Identity()
+    for i in range(N_JOINTS):
+        axis = np.array([0.0, 0.0, float(np.sign(sign[i]) or 1.0)])
+        joint = pin.JointModelRevoluteUnaligned(axis)
+        jid = model.addJoint(parent, joint, placement, f"A{i + 1}",
+                             np.array([1e6]), np.array([lim.max_speed[i]]),
+                             np.array([lim.lower[i]]), np.array([lim.upper[i]]))
+        # DH frame i in the frame of joint i:
+        to_dh = pin.SE3(_rz(offset[i]), np.zeros(3)) * dh_constant(d[i], a[i], alpha[i])
+        # segment of link i in DH frame i: from the origin of frame i-1 to 0
+        p_prev = to_dh.inverse().translation
+        com_dh = p_prev + ine["com_fraction"][i] * (np.zeros(3) - p_prev) + np.asarray(ine["com_offset"][i], float)
+        inertia_dh = _cylinder_inertia(ine["mass"][i], ine["radius"][i], p_prev, np.zeros(3), com_dh)
+        model.appendBodyToJoint(jid, to_dh.act(inertia_dh), pin.SE3.Identity())
+        model.addFrame(pin.Frame(f"dh{i + 1}", jid, 0, to_dh, pin.FrameType.OP_FRAME), False)
+        parent, placement = jid, to_dh
+    # payload (solid cube) in the flange frame = DH frame 6
+    flange = placement
+    m, s = float(ine["payload_mass"]), float(ine["payload_size"])
+    if m > 0:
+        payload = pin.Inertia(m, np.asarray(ine["payload_com"], float), np.eye(3) * m * s * s / 6.0)
+        model.appendBodyToJoint(parent, flange.act(payload), pin.SE3.Identity())
+    model.addFrame(pin.Frame(FLANGE_FRAME, parent, 0, flange, pin.FrameType.OP_FRAME), False)
+    tcp = flange * pin.SE3(np.eye(3), np.asarray(kin["tool"], float))
+    model.addFrame(pin.Frame(TCP_FRAME, parent, 0, tcp, pin.FrameType.OP_FRAME), False)
+    return model
+
+
+def build_urdf_model(params: RobotParams) -> pin.Model:
+    """Pinocchio model from the user's URDF (6 revolute joints, a tool frame).
+
+    The TCP is the URDF frame ``tool0`` (or ``flange``, else the last joint)
+    shifted by ``kinematics.tool``.  Limits of the parameter file apply.
+    """
+    path = params.urdf_path
+    try:
+        model = pin.buildModelFromUrdf(path)
+    except Exception as exc:  # pinocchio raises ValueError/RuntimeError
+        raise RobotSpecError(f"{path}: cannot build a model from this URDF ({exc})") from None
+    if model.nq != N_JOINTS or model.nv != N_JOINTS:
+        raise RobotSpecError(f"{path}: expected 6 revolute joints, the URDF has nq = {model.nq}")
+    kin = params.section("kinematics")
+    model.gravity.linear = np.asarray(kin["gravity"], float)
+    base = None
+    for name in ("tool0", FLANGE_FRAME):
+        if model.existFrame(name):
+            base = model.frames[model.getFrameId(name)]
+            break
+    if base is None:
+        parent, place = model.njoints - 1, pin.SE3.Identity()
+    else:
+        parent, place = base.parentJoint, base.placement
+    if not model.existFrame(FLANGE_FRAME):
+        model.addFrame(pin.Frame(FLANGE_FRAME, parent, 0, place, pin.FrameType.OP_FRAME), False)
+    tcp = place * pin.SE3(np.eye(3), np.asarray(kin["tool"], float))
+    model.addFrame(pin.Frame(TCP_FRAME, parent, 0, tcp, pin.FrameType.OP_FRAME), False)
+    lim = params.limits
+    model.lowerPositionLimit = lim.lower.copy()
+    model.upperPositionLimit = lim.upper.copy()
+    model.velocityLimit = lim.max_speed.copy()
+    return model
+
+
+@dataclass
+class RobotModel:
+    """Kinematics and rigid-body dynamics of one arm (Pinocchio).
+
+    Not thread-safe (it owns one ``pinocchio.Data``); make one per thread.
+    """
+
+    params: RobotParams
+    model: pin.Model
+    data: pin.Data
+    tcp_id: int
+
+    @classmethod
+    def from_params(cls, params: RobotParams) -> "RobotModel":
+        model = build_urdf_model(params) if params.urdf_path else build_dh_model(params)
+        return cls(params=params, model=model, data=model.createData(), tcp_id=model.getFrameId(TCP_FRAME))
+
+    @property
+    def limits(self):
+        return self.params.limits
+
+    # --- kinematics -------------------------------------------------------
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position (3,) m and orientation (3, 3) for joint angles ``q`` (6,) rad."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        oMf = self.data.oMf[self.tcp_id]
+        return oMf.translation.copy(), oMf.rotation.copy()
+
+    def fk_many(self, Q: np.ndarray, *, rotations: bool = False):
+        """TCP positions (N, 3) [and rotations (N, 3, 3)] for joint angles (N, 6)."""
+        Q = np.asarray(Q, float)
+        X = np.empty((Q.shape[0], 3))
+        R = np.empty((Q.shape[0], 3, 3)) if rotations else None
+        m, d, fid = self.model, self.data, self.tcp_id
+        for k in range(Q.shape[0]):
+            pin.forwardKinematics(m, d, Q[k])
+            oMf = pin.updateFramePlacement(m, d, fid)
+            X[k] = oMf.translation
+            if rotations:
+                R[k] = oMf.rotation
+        return (X, R) if rotations else X
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """TCP Jacobian (6, 6), rows [v; ω] in the base-aligned TCP frame."""
+        q = np.asarray(q, float)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return pin.getFrameJacobian(self.model, self.data, self.tcp_id, pin.LOCAL_WORLD_ALIGNED).copy()
+
+    def jacobians(self, Q: np.ndarray) -> np.ndarray:
+        """TCP Jacobians (N, 6, 6) for joint angles (N, 6)."""
+        Q = np.asarray(Q, float)
+        out = np.empty((Q.shape[0], 6, N_JOINTS))
+        m, d, fid = self.model, self.data, self.tcp_id
+        for k in range(Q.shape[0]):
+            out[k] = pin.computeFrameJacobian(m, d, Q[k], fid, pin.LOCAL_WORLD_ALIGNED)
+        return out
+
+    # --- dynamics ---------------------------------------------------------
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """Joint torques (6,) N·m that hold the arm still at ``q`` against gravity."""
+        return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, float)).copy()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia matrix (6, 6) at ``q``."""
+        M = pin.crba(self.model, self.data, np.asarray(q, float))
+        return np.triu(M) + np.triu(M, 1).T

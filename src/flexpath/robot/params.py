@@ -1,0 +1,312 @@
+"""Robot parameter files: the built-in ``kr6``, user overrides, URDF, variants.
+
+A robot *spec* is what the CLI's ``--robot`` takes:
+
+* ``kr6`` — the built-in KR6-class twin (``robot/data/kr6.toml``);
+* ``kr6:variant=SEED`` — another robot of the same type: manufacturing
+  scatter drawn from the tolerances of the ``[variant]`` table with
+  ``numpy.random.default_rng(SEED)``; the same seed always gives the same robot;
+* ``path/to/robot.toml`` — a user's file with ``base = "kr6"`` that overrides
+  any subset of keys (and may set ``urdf = "file.urdf"`` for its own
+  kinematics and inertias); ``path/to/robot.toml:variant=SEED`` works too.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from ..conventions import DEG_TO_RAD, N_JOINTS
+from .limits import JointLimits
+
+BUILTIN_ROBOTS = ("kr6",)
+
+
+class RobotSpecError(ValueError):
+    """A robot spec or parameter file is invalid; the message says what to fix."""
+
+
+#: key -> (section, length or None for scalars/strings, kind)
+_SCHEMA: dict[str, dict[str, tuple[int | None, str]]] = {
+    "kinematics": {
+        "d": (6, "float"), "a": (6, "float"), "alpha_deg": (6, "float"),
+        "offset_deg": (6, "float"), "sign": (6, "float"), "tool": (3, "float"),
+        "gravity": (3, "float"),
+    },
+    "limits": {"lower_deg": (6, "float"), "upper_deg": (6, "float"), "max_speed_deg_s": (6, "float")},
+    "inertia": {
+        "mass": (6, "float"), "radius": (6, "float"), "com_fraction": (6, "float"),
+        "com_offset": (6, "vec3"), "payload_mass": (None, "float"),
+        "payload_com": (3, "float"), "payload_size": (None, "float"),
+    },
+    "joints": {
+        "gear_ratio": (6, "float"), "motor_inertia": (6, "float"),
+        "gear_stiffness": (6, "float"), "gear_damping": (6, "float"),
+        "coulomb_friction": (6, "float"), "viscous_friction": (6, "float"),
+        "torque_limit": (6, "float"), "encoder_counts_per_rev": (6, "float"),
+    },
+    "controller": {
+        "servo_rate_hz": (None, "float"), "position_gain": (6, "float"),
+        "velocity_bandwidth": (6, "float"), "velocity_integral": (6, "float"),
+        "interpolation": (None, "str"), "substeps": (None, "int"),
+    },
+    "noise": {
+        "disturbance_torque": (6, "float"), "disturbance_corner_hz": (None, "float"),
+        "encoder_noise_counts": (None, "float"),
+    },
+    "variant": {
+        "gear_stiffness_rel": (None, "float"), "gear_damping_rel": (None, "float"),
+        "friction_rel": (None, "float"), "motor_inertia_rel": (None, "float"),
+        "link_length_abs": (None, "float"), "encoder_offset_abs_deg": (None, "float"),
+    },
+}
+_TOP_KEYS = {"name", "description", "base", "urdf", "variant_seed", "encoder_offset_deg"}
+
+_POSITIVE = {
+    ("joints", "gear_ratio"), ("joints", "motor_inertia"), ("joints", "gear_stiffness"),
+    ("joints", "torque_limit"), ("joints", "encoder_counts_per_rev"),
+    ("controller", "servo_rate_hz"), ("controller", "position_gain"),
+    ("controller", "velocity_bandwidth"), ("limits", "max_speed_deg_s"),
+}
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """All parameters of one (simulated) robot, validated.
+
+    Attributes
+    ----------
+    name : str
+        Display name; ``kr6``, ``kr6:variant=7``, a file name …
+    data : dict
+        The merged TOML content (SI units, see ``robot/data/kr6.toml``).
+    source : str
+        Where it came from (for error messages and records).
+    """
+
+    name: str
+    data: dict[str, Any]
+    source: str = "builtin"
+    urdf_path: str | None = None
+
+    # --- typed accessors ------------------------------------------------
+    def section(self, name: str) -> dict[str, Any]:
+        return self.data[name]
+
+    def arr(self, section: str, key: str) -> np.ndarray:
+        """A parameter as a float array."""
+        return np.asarray(self.data[section][key], dtype=float)
+
+    @property
+    def limits(self) -> JointLimits:
+        lim = self.data["limits"]
+        return JointLimits.from_degrees(lim["lower_deg"], lim["upper_deg"], lim["max_speed_deg_s"])
+
+    @property
+    def encoder_offset(self) -> np.ndarray:
+        """Encoder zero offsets (rad): measured = true + offset (variants only)."""
+        return np.asarray(self.data.get("encoder_offset_deg", [0.0] * N_JOINTS), float) * DEG_TO_RAD
+
+    @property
+    def encoder_resolution(self) -> np.ndarray:
+        """Encoder quantum at the joint, rad."""
+        j = self.data["joints"]
+        return 2 * np.pi / (np.asarray(j["encoder_counts_per_rev"], float) * np.asarray(j["gear_ratio"], float))
+
+    def nominal(self) -> "RobotParams":
+        """The nominal robot of the same type (variant scatter removed)."""
+        if "variant_seed" not in self.data:
+            return self
+        return self._nominal_ref  # type: ignore[attr-defined]
+
+    def to_toml(self) -> str:
+        """The full parameter set as TOML text (what ``flexpath robot show`` prints)."""
+        import tomli_w
+
+        out = {k: v for k, v in self.data.items() if k != "base"}
+        if self.urdf_path:
+            out["urdf"] = self.urdf_path
+        return tomli_w.dumps(_plain(out))
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _builtin_data(name: str) -> dict[str, Any]:
+    text = resources.files("flexpath.robot").joinpath("data", f"{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def _merge(base: dict, over: dict, where: str) -> dict:
+    out = copy.deepcopy(base)
+    for key, val in over.items():
+        if key in _SCHEMA:
+            if not isinstance(val, dict):
+                raise RobotSpecError(f"{where}: [{key}] must be a table")
+            for k2, v2 in val.items():
+                if k2 not in _SCHEMA[key]:
+                    known = ", ".join(sorted(_SCHEMA[key]))
+                    raise RobotSpecError(f"{where}: unknown key '{key}.{k2}'; known keys of [{key}]: {known}")
+                out.setdefault(key, {})[k2] = v2
+        elif key in _TOP_KEYS:
+            out[key] = val
+        else:
+            raise RobotSpecError(
+                f"{where}: unknown top-level key or table '{key}'; expected one of "
+                f"{', '.join(sorted(_TOP_KEYS | set(_SCHEMA)))}"
+            )
+    return out
+
+
+def _validate(data: dict, where: str) -> None:
+    for sec, keys in _SCHEMA.items():
+        if sec not in data:
+            raise RobotSpecError(f"{where}: table [{sec}] missing")
+        for key, (length, kind) in keys.items():
+            if key not in data[sec]:
+                raise RobotSpecError(f"{where}: key '{sec}.{key}' missing")
+            val = data[sec][key]
+            name = f"{sec}.{key}"
+            if kind == "str":
+                if not isinstance(val, str):
+                    raise RobotSpecError(f"{where}: '{name}' must be a string")
+                continue
+            if kind == "int":
+                if not isinstance(val, int) or val < 1:
+                    raise RobotSpecError(f"{where}: '{name}' must be a positive integer, got {val!r}")
+                continue
+            try:
+                arr = np.asarray(val, dtype=float)
+            except (TypeError, ValueError):
+                raise RobotSpecError(f"{where}: '{name}' must be numeric, got {val!r}") from None
+            want = () if length is None else ((length, 3) if kind == "vec3" else (length,))
+            if arr.shape != want:
+                shape = "a number" if not want else f"{want[0]} values" + (" of [x, y, z]" if kind == "vec3" else "")
+                raise RobotSpecError(f"{where}: '{name}' must be {shape} (A1..A6), got {val!r}")
+            if not np.all(np.isfinite(arr)):
+                raise RobotSpecError(f"{where}: '{name}' has a non-finite value")
+            if (sec, key) in _POSITIVE and np.any(arr <= 0):
+                raise RobotSpecError(f"{where}: '{name}' must be > 0, got {val!r}")
+    if data["controller"]["interpolation"] not in ("linear", "cubic"):
+        raise RobotSpecError(f"{where}: 'controller.interpolation' must be \"linear\" or \"cubic\"")
+    lo, hi = np.asarray(data["limits"]["lower_deg"]), np.asarray(data["limits"]["upper_deg"])
+    if np.any(lo >= hi):
+        raise RobotSpecError(f"{where}: 'limits.lower_deg' must be below 'limits.upper_deg' on every axis")
+
+
+def _load_file(path: FsPath) -> tuple[dict, str | None]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise RobotSpecError(f"{path}: cannot read robot file ({exc.strerror})") from None
+    try:
+        user = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotSpecError(f"{path}: not valid TOML ({exc})") from None
+    base = user.get("base", "kr6")
+    if base not in BUILTIN_ROBOTS:
+        raise RobotSpecError(f"{path}: base = {base!r} is unknown; use one of {', '.join(BUILTIN_ROBOTS)}")
+    data = _merge(_builtin_data(base), user, str(path))
+    data["name"] = user.get("name", path.stem)
+    urdf = user.get("urdf")
+    if urdf is not None:
+        urdf_path = (path.parent / urdf).resolve()
+        if not urdf_path.is_file():
+            raise RobotSpecError(f"{path}: urdf = {urdf!r} not found (looked for {urdf_path})")
+        urdf = str(urdf_path)
+    return data, urdf
+
+
+def draw_variant(params: RobotParams, seed: int) -> RobotParams:
+    """Another robot of the same type: manufacturing scatter from ``[variant]``.
+
+    Uniform scatter within the tolerances: gear stiffness, damping, friction and
+    motor inertia relative (±), DH link lengths ``a``, ``d`` (non-zero ones) and
+    the tool absolute (±, m), encoder zero offsets absolute (±, deg).  The same
+    seed always gives the same robot.
+    """
+    rng = np.random.default_rng(seed)
+    data = copy.deepcopy(params.data)
+    tol = data["variant"]
+    j = data["joints"]
+
+    def rel(key: str, r: float) -> None:
+        v = np.asarray(j[key], float)
+        j[key] = (v * (1.0 + rng.uniform(-r, r, v.shape))).tolist()
+
+    rel("gear_stiffness", tol["gear_stiffness_rel"])
+    rel("gear_damping", tol["gear_damping_rel"])
+    rel("coulomb_friction", tol["friction_rel"])
+    rel("viscous_friction", tol["friction_rel"])
+    rel("motor_inertia", tol["motor_inertia_rel"])
+    kin = data["kinematics"]
+    for key in ("d", "a"):
+        v = np.asarray(kin[key], float)
+        dv = rng.uniform(-tol["link_length_abs"], tol["link_length_abs"], v.shape) * (v != 0)
+        kin[key] = (v + dv).tolist()
+    data["encoder_offset_deg"] = rng.uniform(
+        -tol["encoder_offset_abs_deg"], tol["encoder_offset_abs_deg"], N_JOINTS
+    ).tolist()
+    data["variant_seed"] = int(seed)
+    name = f"{params.name}:variant={seed}"
+    data["name"] = name
+    out = RobotParams(name=name, data=data, source=params.source, urdf_path=params.urdf_path)
+    object.__setattr__(out, "_nominal_ref", params)
+    return out
+
+
+def load_robot(spec: str | RobotParams) -> RobotParams:
+    """Resolve a robot spec (see the module docstring) to validated parameters.
+
+    Raises
+    ------
+    RobotSpecError
+        Unknown robot, unreadable/invalid file (naming file and key), bad variant seed.
+    """
+    if isinstance(spec, RobotParams):
+        return spec
+    base_spec, _, opt = spec.partition(":")
+    seed = None
+    if opt:
+        key, _, val = opt.partition("=")
+        if key != "variant" or not val.strip().lstrip("-").isdigit():
+            raise RobotSpecError(
+                f"robot spec {spec!r}: expected NAME or NAME:variant=SEED with an integer SEED"
+            )
+        seed = int(val)
+        if seed < 0:
+            raise RobotSpecError(f"robot spec {spec!r}: the variant seed must be ≥ 0")
+    if base_spec in BUILTIN_ROBOTS:
+        data, urdf, source = _builtin_data(base_spec), None, "builtin"
+        where = f"built-in robot {base_spec!r}"
+    else:
+        path = FsPath(base_spec)
+        if not path.suffix == ".toml":
+            raise RobotSpecError(
+                f"robot spec {spec!r}: unknown robot; use one of {', '.join(BUILTIN_ROBOTS)}, "
+                "NAME:variant=SEED, or a TOML file with base = \"kr6\""
+            )
+        if not path.is_file():
+            raise RobotSpecError(f"{path}: robot file not found")
+        data, urdf = _load_file(path)
+        source, where = str(path), str(path)
+    _validate(data, where)
+    params = RobotParams(name=data.get("name", base_spec), data=data, source=source, urdf_path=urdf)
+    if seed is not None:
+        params = draw_variant(params, seed)
+    return params

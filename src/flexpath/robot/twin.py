@@ -1,0 +1,185 @@
+"""The digital twin as a plant: simulate a command trajectory, return a Record.
+
+:class:`TwinPlant` implements :class:`flexpath.plant.Plant`.  It owns the
+*true* robot (possibly a variant: other gears, link lengths, encoder
+offsets) and the *nominal* kinematics that the robot controller believes in —
+the encoder TCP ``x_motor = f_nominal(q_motor)`` is computed with the nominal
+model, exactly as a real controller reports it.  With ``external=True`` the
+simulated tracker measures the true TCP in its own frame and clock; the
+record then carries the raw samples and their estimate in the robot frame
+after calibration and clock synchronisation.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import __version__
+from ..conventions import CYCLE_S, check_cycle
+from ..paths.path import Path
+from ..records import Record
+from .model import RobotModel
+from .params import RobotParams, load_robot
+from .simulate import SimResult, simulate
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunCounter:
+    """How many runs a plant executed, by kind (what a real cell would cost)."""
+
+    encoder: int = 0
+    external: int = 0
+    calibration: int = 0
+
+    def to_dict(self) -> dict:
+        return {"encoder_runs": self.encoder, "tracker_runs": self.external,
+                "calibration_runs": self.calibration}
+
+
+class TwinPlant:
+    """The simulated robot cell: elastic KR6-class robot, controller, tracker.
+
+    Parameters
+    ----------
+    robot : str or RobotParams
+        Robot spec (``"kr6"``, ``"kr6:variant=7"``, ``"my.toml"``).
+    cycle_s : float
+        Command cycle, s (12 ms or 4 ms).
+    seed : int
+        Seed of the run-to-run scatter and of the tracker; every run draws
+        from one generator, so a sequence of runs is reproducible.
+    tracker : TrackerParams, optional
+        The external device; defaults to the built-in laser-tracker model.
+    """
+
+    def __init__(self, robot: str | RobotParams = "kr6", *, cycle_s: float = CYCLE_S,
+                 seed: int = 0, tracker=None, progress=None):
+        self.params = load_robot(robot)
+        self.cycle_s = check_cycle(cycle_s)
+        self.model = RobotModel.from_params(self.params)
+        nominal = self.params.nominal()
+        self.nominal_model = self.model if nominal is self.params else RobotModel.from_params(nominal)
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self._tracker_params = tracker
+        self._calibration = None
+        self.progress = progress
+        self.counter = RunCounter()
+        self.sim_seconds = 0.0
+
+    # ------------------------------------------------------------------
+    def simulate(self, q_command: np.ndarray, *, fine_rate_hz: float | None = None) -> SimResult:
+        """Raw simulation of ``q_command`` (N, 6) on the true robot."""
+        t0 = time.perf_counter()
+        res = simulate(self.params, self.model, q_command, self.cycle_s, rng=self.rng,
+                       fine_rate_hz=fine_rate_hz, progress=self.progress)
+        self.sim_seconds += time.perf_counter() - t0
+        return res
+
+    def run(self, path: Path, q_command: np.ndarray | None = None, *, external: bool = False) -> Record:
+        """Execute ``q_command`` (default: the desired joint path) and record it.
+
+        See :meth:`flexpath.plant.Plant.run`.
+        """
+        if abs(path.cycle_s - self.cycle_s) > 1e-12:
+            raise ValueError(
+                f"path {path.name!r} is sampled at {path.cycle_s * 1e3:g} ms but the plant runs at "
+                f"{self.cycle_s * 1e3:g} ms; plan the path at the plant's cycle"
+            )
+        q_command = path.q if q_command is None else np.asarray(q_command, float)
+        if q_command.shape != path.q.shape:
+            raise ValueError(f"q_command has shape {q_command.shape}; the path needs {path.q.shape}")
+        sim = self.simulate(q_command, fine_rate_hz=self._fine_rate() if external else None)
+        x_motor = self.nominal_model.fk_many(sim.q_motor)
+        x_arm = self.model.fk_many(sim.q_arm)
+        meta = {
+            "cycle_s": self.cycle_s,
+            "robot": self.params.name,
+            "path": path.name,
+            "source": "twin",
+            "seed": self.seed,
+            "run_index": self.counter.encoder + self.counter.external,
+            "flexpath_version": __version__,
+            "torque_saturated_ticks": sim.saturated.tolist(),
+        }
+        tracker = x_external = None
+        if external:
+            tracker, x_external = self._measure(sim)
+            self.counter.external += 1
+            meta["external"] = True
+        else:
+            self.counter.encoder += 1
+        t = np.arange(path.n) * self.cycle_s
+        return Record(t=t, q_desired=path.q, q_command=q_command, q_motor=sim.q_motor,
+                      x_desired=path.x, x_motor=x_motor, q_arm=sim.q_arm, x_arm=x_arm,
+                      x_external=x_external, tracker=tracker, meta=meta)
+
+    # --- external device ------------------------------------------------
+    def _fine_rate(self) -> float:
+        return float(self.tracker_params.rate_hz) if hasattr(self.tracker_params, "rate_hz") else 250.0
+
+    @property
+    def tracker_params(self):
+        if self._tracker_params is None:
+            from ..measure.tracker import TrackerParams
+
+            self._tracker_params = TrackerParams()
+        return self._tracker_params
+
+    def _measure(self, sim: SimResult):
+        from ..measure import tracker as trk
+
+        # true TCP at a fine rate (the tracker samples faster than the cycle)
+        x_fine = self.model.fk_many(sim.q_arm_fine)
+        data = trk.simulate_tracker(sim.t_fine, x_fine, self.tracker_params, rng=self.rng)
+        calib = self.calibration()
+        x_ext = self._to_robot(data, calib, sim)
+        return data, x_ext
+
+    def _to_robot(self, data, calib, sim: SimResult):
+        from ..measure import calibrate as cal
+
+        t = np.arange(sim.q_motor.shape[0]) * self.cycle_s
+        x_motor = self.nominal_model.fk_many(sim.q_motor)
+        offset, drift = cal.estimate_clock(t, x_motor, data, calib.R, calib.p)
+        synced = calib.with_clock(offset, drift)
+        return cal.to_robot(data, synced, t)
+
+    def calibration(self):
+        """The tracker calibration (computed once from the ``calibration`` path)."""
+        if self._calibration is None:
+            from ..measure import calibrate as cal
+            from ..paths import load_path
+
+            path = load_path("calibration", self.nominal_model, cycle_s=self.cycle_s)
+            self._calibration = cal.calibrate_from_run(self, path)
+            self.counter.calibration += 1
+        return self._calibration
+
+
+def simulate_path(robot: str | RobotParams = "kr6", path: str | Path = "reference", *,
+                  cycle_s: float = CYCLE_S, seed: int = 0, q_command: np.ndarray | None = None,
+                  external: bool = False, progress=None) -> Record:
+    """Plan ``path`` (for the nominal robot) and run it on the twin.
+
+    With ``q_command=None`` the standard controller runs: commands = desired.
+
+    Examples
+    --------
+    >>> from flexpath.robot.twin import simulate_path
+    >>> from flexpath.evaluate import path_metrics
+    >>> rec = simulate_path("kr6", "reference", seed=0)        # doctest: +SKIP
+    >>> path_metrics(rec).desired_arm.rms_mm                     # doctest: +SKIP
+    """
+    plant = TwinPlant(robot, cycle_s=cycle_s, seed=seed, progress=progress)
+    if not isinstance(path, Path):
+        from ..paths import load_path
+
+        path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
+    return plant.run(path, q_command, external=external)
