@@ -445,7 +445,8 @@ def _set_cell(line, column, value):
 @pytest.mark.parametrize(
     "row, fn, pattern",
     [
-        (17, lambda s: _set_cell(s, 15, "abc"), r"row 17, column 'q_motor_3': 'abc' is not a number"),
+        (17, lambda s: _set_cell(s, 15, "abc"),
+         r"row 17, column 'q_motor_3': 'abc' is not a number"),
         (40, lambda s: s + ",1.0", r"row 40 has 26 values; expected 25"),
         (2, lambda s: s.replace("x_motor_y", "x_motor_w"), r"row 2: unknown column 'x_motor_w'"),
         (2, lambda s: s.replace(",x_motor_y", ""), r"row 3 has 25 values; expected 24"),
@@ -480,7 +481,8 @@ def test_bad_tracker_file_is_refused(tmp_path, rec):
     path = write_csv(rec, tmp_path / "run.csv")
     tracker = tracker_csv_path(path)
     _rewrite(tracker, 5, lambda s: s.rsplit(",", 1)[0] + ",2")
-    with pytest.raises(RecordError, match=r"run.tracker.csv: row 5, column 'valid': 2.0 is not 0 or 1"):
+    pattern = r"run.tracker.csv: row 5, column 'valid': 2.0 is not 0 or 1"
+    with pytest.raises(RecordError, match=pattern):
         read_csv(path)
     tracker.unlink()
     with pytest.raises(RecordError, match=r"tracker=yes but .*run.tracker.csv is missing"):

@@ -166,7 +166,7 @@ class Record:
 
         Examples
         --------
-        >>> rec2 = rec.replace(x_external=x_ext, meta={**rec.meta, "calibrated": True})  # doctest: +SKIP
+        >>> rec.replace(x_external=x_ext, meta={**rec.meta, "synced": True})  # doctest: +SKIP
         """
         return dataclasses.replace(self, **changes)
 
@@ -341,8 +341,9 @@ def _check_values(a: np.ndarray, name: str, where: str, *, unit: str, nan_allowe
         index = tuple(int(i) for i in np.argwhere(bad)[0])
         at = f"index {index[0]}" + (f", column {index[1]}" if len(index) > 1 else "")
         expected = "finite values or NaN for missing samples" if nan_allowed else "finite values"
+        value = float(a[index])
         raise RecordError(
-            f"{where}field '{name}' holds {float(a[index])!r} at {at}; expected {expected} in {unit}"
+            f"{where}field '{name}' holds {value!r} at {at}; expected {expected} in {unit}"
         )
 
 
@@ -548,7 +549,9 @@ def _read_h5(f: h5py.File, path: Path) -> Record:
     if "tracker" in f:
         group = f["tracker"]
         if not isinstance(group, h5py.Group):
-            raise RecordError(f"{path}: 'tracker' is a dataset; expected a group with t, xyz, valid")
+            raise RecordError(
+                f"{path}: 'tracker' is a dataset; expected a group with t, xyz, valid"
+            )
         tracker = TrackerData(
             t=_read_dataset(group, "t", path, unit="s", expected="(M,) s", required=True),
             xyz=_read_dataset(group, "xyz", path, unit="m", expected="(M, 3) m", required=True),
@@ -773,7 +776,9 @@ def _read_lines(path: Path) -> list[str]:
 
 def _parse_first_line(line: str, path: Path) -> tuple[str, bool, dict[str, Any]]:
     """Parse ``# flexpath-record v1 joints=rad tracker=no meta={...}``."""
-    expected = f"expected '{_CSV_MAGIC} v{FORMAT_VERSION} joints=rad|deg tracker=yes|no meta={{...}}'"
+    expected = (
+        f"expected '{_CSV_MAGIC} v{FORMAT_VERSION} joints=rad|deg tracker=yes|no meta={{...}}'"
+    )
     head, sep, meta_text = line.partition(" meta=")
     words = head.split()
     if not line.startswith(_CSV_MAGIC) or not sep or len(words) < 3:
@@ -793,7 +798,9 @@ def _parse_first_line(line: str, path: Path) -> tuple[str, bool, dict[str, Any]]
     except json.JSONDecodeError as exc:
         raise RecordError(f"{path}: row 1: meta is not valid JSON ({exc})") from None
     if not isinstance(meta, dict):
-        raise RecordError(f"{path}: row 1: meta is a JSON {type(meta).__name__}; expected an object")
+        raise RecordError(
+            f"{path}: row 1: meta is a JSON {type(meta).__name__}; expected an object"
+        )
     return joints, tracker == "yes", meta
 
 

@@ -136,7 +136,7 @@ def _catmull_rom_root(
         dd = c1 + lam * (2.0 * c2 + 3.0 * lam * c3)
         with np.errstate(divide="ignore", invalid="ignore"):
             newton = lam - d / dd
-        ok = np.isfinite(newton) & (newton > lo) & (newton < hi)
+        ok = np.isfinite(newton) & (newton >= lo) & (newton <= hi)
         lam = np.where(done, lam, np.where(ok, newton, 0.5 * (lo + hi)))
     return lam
 

@@ -133,9 +133,9 @@ def motion_direction(
     -----
     The velocity is estimated by central differences
     ``v(k) = (x(k+1) − x(k−1)) / (2 T)`` (one-sided at both ends).  For a
-    circle or helix sampled at constant speed this chord direction is exactly
-    the tangent; for planner output it is smooth enough (its error is
-    second order in the sample spacing).  Cost O(N).
+    circle sampled at constant speed this chord direction is exactly the
+    tangent; in general (planner output, a helix) its direction error is
+    second order in the sample spacing, smooth enough for ``T_p``.  Cost O(N).
     """
     x = _as_positions(x_desired, "x_desired")
     if x.shape[0] < 2:
@@ -173,16 +173,41 @@ def _carry_over(t_k: np.ndarray, n1_prev: np.ndarray, b_k: np.ndarray, s_k: floa
     raise AssertionError("unreachable: e_y and e_x cannot both be parallel to t")
 
 
-def _zone_step(
-    t_k: np.ndarray, b_k: np.ndarray, w_k: float, s_k: float, n1_prev: np.ndarray
-) -> np.ndarray:
-    """First normal at a near-vertical sample: carried over, blended into ``±b_k``."""
-    a = _carry_over(t_k, n1_prev, b_k, s_k)
-    if w_k <= 0.0:
-        return a
-    sign = 1.0 if float(b_k @ a) >= 0.0 else -1.0
-    v = w_k * sign * b_k + (1.0 - w_k) * a  # |v| >= 1/sqrt(2): the two agree in sign
-    return v / np.linalg.norm(v)
+def _rotate_towards(a: np.ndarray, c: np.ndarray, t_k: np.ndarray, w_k: float) -> np.ndarray:
+    """Rotate unit ``a`` about ``t_k`` by the fraction ``w_k`` of the angle to ``c``.
+
+    ``a`` and ``c`` are unit vectors normal to ``t_k`` (a slerp inside the plane).
+    """
+    # θ = atan2(t · (a × c), a · c);   n1 = cos(wθ) a + sin(wθ) (t × a)
+    theta = np.arctan2(float(t_k @ np.cross(a, c)), float(a @ c))
+    phi = w_k * theta
+    return np.cos(phi) * a + np.sin(phi) * np.cross(t_k, a)
+
+
+def _walk_cone(
+    ks: range, t: np.ndarray, b: np.ndarray, w: np.ndarray, s: np.ndarray,
+    a: np.ndarray, sigma: float, pending: bool, n1: np.ndarray,
+) -> tuple[np.ndarray, float, bool]:
+    """First normals at consecutive samples ``ks`` inside the cone around the vertical.
+
+    ``a`` is carried over (projected) from sample to sample and never blended,
+    so the blend ``n1 = slerp(a, σ b, w)`` is continuous along the path.
+    ``pending`` is True once the walk went deep into the cone (w = 0): the
+    sign ``σ`` of the horizontal normal is then chosen afresh, once, at the
+    next sample that blends, to agree with ``a``.  Returns the final
+    ``(a, σ, pending)``.
+    """
+    for k in ks:
+        a = _carry_over(t[k], a, b[k], s[k])
+        if w[k] <= 0.0:
+            n1[k] = a
+            pending = True
+            continue
+        if pending:
+            sigma = 1.0 if float(b[k] @ a) >= 0.0 else -1.0
+            pending = False
+        n1[k] = _rotate_towards(a, sigma * b[k], t[k], float(w[k]))
+    return a, sigma, pending
 
 
 def motion_frame(
@@ -232,15 +257,18 @@ def motion_frame(
       reverses keeps ``n2`` up and flips ``n1``.
     * **Near vertical** (within ``VERTICAL_HOLD_DEG`` = 10° of the vertical)
       ``e_z × t`` is ill-conditioned; the fallback reference axis is the
-      previous sample's ``n1``, projected onto the new normal plane and
-      normalised (a discrete parallel transport).  Between 10° and 20° this
-      carried-over normal is blended into ``σ · b`` (``b`` the horizontal
-      normal, ``σ`` the sign that agrees with the carried-over one) with a
-      smoothstep weight of ``|e_z × t|``, so the frame returns continuously to
-      the convention.  If the path starts near the vertical, the frame is
-      carried backwards from the first sample outside the cone; if it never
-      leaves the cone it starts from the projection of e_y (the horizontal
-      normal of a motion heading along +x).
+      ``n1`` carried over from the sample before, projected onto the new
+      normal plane and normalised (a discrete parallel transport ``a``).
+      Between 10° and 20° from the vertical the frame is the rotation, inside
+      the normal plane, from ``a`` towards ``σ · b`` (``b`` the horizontal
+      normal) by the fraction ``w`` of their angle, ``w`` a smoothstep of
+      ``|e_z × t|``; ``a`` itself is never blended, so the frame returns
+      continuously to the convention.  After the path went within 10° of the
+      vertical, ``σ`` is chosen once, at the next blended sample, to agree
+      with ``a``.  If the path starts near the vertical, the frame is carried
+      backwards from the first sample outside the cone; if it never leaves
+      the cone it starts from the projection of e_y (the horizontal normal of
+      a motion heading along +x).
     * **At rest** the direction of motion is held (:func:`motion_direction`),
       hence so is the frame.
 
@@ -269,31 +297,34 @@ def motion_frame(
 
     n1 = np.empty_like(t)
     if not outside.any():
-        n1[0] = _carry_over(t[0], _E_Y, b[0], s[0])
-        for k in range(1, n):
-            n1[k] = _zone_step(t[k], b[k], w[k], s[k], n1[k - 1])
+        _walk_cone(range(n), t, b, w, s, _E_Y, 1.0, True, n1)
     else:
         k0 = int(np.argmax(outside))
         inside_idx = np.flatnonzero(~outside)
+        outside_idx = np.flatnonzero(outside)
         # forward from the first sample outside the cone, sigma = +1 there
         k = k0
-        sigma = 1.0
+        sigma, pending = 1.0, False
+        a = None
         while k < n:
             if outside[k]:
-                if k > k0:
-                    # entering a run outside the cone: sigma agrees with the carried-over n1
-                    a = _carry_over(t[k], n1[k - 1], b[k], s[k])
+                if pending:
+                    # straight out of the deep cone: sigma agrees with the carried-over n1
+                    a = _carry_over(t[k], a, b[k], s[k])
                     sigma = 1.0 if float(b[k] @ a) >= 0.0 else -1.0
+                    pending = False
                 pos = int(np.searchsorted(inside_idx, k))
                 end = int(inside_idx[pos]) if pos < inside_idx.size else n
                 n1[k:end] = sigma * b[k:end]
-                k = end
             else:
-                n1[k] = _zone_step(t[k], b[k], w[k], s[k], n1[k - 1])
-                k += 1
+                pos = int(np.searchsorted(outside_idx, k))
+                end = int(outside_idx[pos]) if pos < outside_idx.size else n
+                a, sigma, pending = _walk_cone(
+                    range(k, end), t, b, w, s, n1[k - 1], sigma, False, n1
+                )
+            k = end
         # backwards before it (all those samples are inside the cone)
-        for k in range(k0 - 1, -1, -1):
-            n1[k] = _zone_step(t[k], b[k], w[k], s[k], n1[k + 1])
+        _walk_cone(range(k0 - 1, -1, -1), t, b, w, s, n1[k0], 1.0, False, n1)
 
     # n2 = t × n1
     n2 = np.cross(t, n1)

@@ -11,10 +11,10 @@ The signal, per joint and independent between joints:
 1. white Gaussian noise through a Butterworth band-pass (``order`` poles per
    edge, default 2, i.e. −40 dB/decade outside ``band_hz``), run from
    rest with a burn-in so the output is stationary;
-2. scaled to exactly ``rms_rad`` per joint over the whole signal;
+2. scaled to exactly ``rms_rad`` per joint over the full-amplitude part
+   (between the ramps), so the rms of the whole signal is slightly lower;
 3. faded in and out with raised-cosine ramps of ``fade_s`` so that the run
-   starts and ends at the path (no step at either end), then re-scaled so
-   the full-amplitude part keeps ``rms_rad``;
+   starts and ends at the path (no step at either end);
 4. amplitude kept strictly inside ``correction_limit_rad`` by a soft clip
    that is the identity up to 80 % of the limit and compresses smoothly
    above it (slope ≤ 1, so it never adds speed);
@@ -38,9 +38,15 @@ Defaults and why
 * ``correction_limit_rad`` = 0.5° per joint: a tenth of the feedforward
   controller's default correction limit (5°), leaving the rest for the
   learned corrections.  Pass the remaining budget if it is smaller.
-* ``max_speed_rad_s`` = 5 °/s per joint (≈3 % of the main axes' 156 °/s):
-  the excitation's own speed (≈0.03 °/s... peaks well below) never eats the
-  speed reserve of a full-speed path.
+* ``max_speed_rad_s`` = 10 °/s per joint (≈6 % of the main axes' 156 °/s):
+  at the default rms the excitation's own speed is ≈0.6 °/s rms with peaks
+  of ≈2.3 °/s, so the budget only acts for rms above ≈0.08°; it guarantees
+  that the excitation never eats more than this of a full-speed path's
+  speed reserve.
+
+Spectrum at the defaults (12 ms, 0.5–6 Hz, order 2): ≈78 % of the power
+inside the pass band, ≈2 % below 0.5 Hz, ≈20 % above 6 Hz (the skirts of
+2nd-order edges; raise ``order`` for a sharper band).
 """
 
 from __future__ import annotations
@@ -55,7 +61,7 @@ from ..conventions import DEG_TO_RAD, N_JOINTS
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["excitation", "DEFAULT_RMS_RAD", "DEFAULT_BAND_HZ"]
+__all__ = ["excitation", "fade_window"]
 
 #: Default rms of the excitation per joint, rad (0.02°).
 DEFAULT_RMS_RAD: float = 0.02 * DEG_TO_RAD
@@ -66,8 +72,8 @@ DEFAULT_BAND_HZ: tuple[float, float] = (0.5, 6.0)
 #: Default amplitude limit of the excitation per joint, rad (0.5°).
 DEFAULT_CORRECTION_LIMIT_RAD: float = 0.5 * DEG_TO_RAD
 
-#: Default speed budget of the excitation per joint, rad/s (5 °/s).
-DEFAULT_MAX_SPEED_RAD_S: float = 5.0 * DEG_TO_RAD
+#: Default speed budget of the excitation per joint, rad/s (10 °/s).
+DEFAULT_MAX_SPEED_RAD_S: float = 10.0 * DEG_TO_RAD
 
 #: Default length of the fade-in and fade-out ramps, s.
 DEFAULT_FADE_S: float = 0.5
@@ -179,13 +185,10 @@ def excitation(
     burn = int(np.ceil(5.0 / (f_lo * cycle_s)))
     white = rng.standard_normal((burn + n, N_JOINTS))
     e = signal.sosfilt(sos, white, axis=0)[burn:]
-    # 2. exact rms per joint
-    e *= rms / np.sqrt(np.mean(e**2, axis=0))
-    # 3. fade in/out; the full-amplitude part keeps its rms
+    # 2.–3. exact rms per joint over the full-amplitude part, then fade in/out
     w = fade_window(n, cycle_s, fade_s)
-    inner = w >= 1.0
-    if np.any(inner):
-        e *= rms / np.maximum(np.sqrt(np.mean(e[inner] ** 2, axis=0)), np.finfo(float).tiny)
+    inner = w >= 1.0 if np.any(w >= 1.0) else np.ones(n, dtype=bool)
+    e *= rms / np.maximum(np.sqrt(np.mean(e[inner] ** 2, axis=0)), np.finfo(float).tiny)
     e *= w[:, None]
     # 4. amplitude strictly inside the correction limit (slope ≤ 1: no extra speed)
     clipped = np.abs(e) > _KNEE * limit

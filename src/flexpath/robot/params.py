@@ -37,7 +37,7 @@ _SCHEMA: dict[str, dict[str, tuple[int | None, str]]] = {
     "kinematics": {
         "d": (6, "float"), "a": (6, "float"), "alpha_deg": (6, "float"),
         "offset_deg": (6, "float"), "sign": (6, "float"), "tool": (3, "float"),
-        "gravity": (3, "float"),
+        "gravity": (3, "float"), "mastering_deg": (6, "float"),
     },
     "limits": {"lower_deg": (6, "float"), "upper_deg": (6, "float"), "max_speed_deg_s": (6, "float")},
     "inertia": {
@@ -50,6 +50,7 @@ _SCHEMA: dict[str, dict[str, tuple[int | None, str]]] = {
         "gear_stiffness": (6, "float"), "gear_damping": (6, "float"),
         "coulomb_friction": (6, "float"), "viscous_friction": (6, "float"),
         "torque_limit": (6, "float"), "encoder_counts_per_rev": (6, "float"),
+        "balancer_a2": (None, "float"),
     },
     "controller": {
         "servo_rate_hz": (None, "float"), "position_gain": (6, "float"),

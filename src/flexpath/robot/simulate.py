@@ -3,9 +3,14 @@
 Plant (reduced flexible-joint model, Spong), all joint quantities on the arm
 side of the gears, motor angle ``θ``, link angle ``q``::
 
-    M(q) q̈ + C(q, q̇) q̇ + g(q) = τ_s                                   (link, Pinocchio ``aba``)
+    M(q) q̈ + C(q, q̇) q̇ + g(q) = τ_s + τ_b                             (link, Pinocchio ``aba``)
     B θ̈ = τ_m − τ_s − F_c tanh(θ̇ / ε) − F_v θ̇ + τ_d                    (motor)
     τ_s = K (θ − q) + D (θ̇ − q̇)                                          (gear spring/damper)
+    τ_b = β g_2(q) e_2                                                    (A2 weight balancer)
+
+The encoders are mastered at a reference pose ``q_M`` under load: the
+encoder zero absorbs the static deflection there, ``δ_M = −K⁻¹ g_net(q_M)``
+with ``g_net = g − τ_b``; a variant adds its own zero errors.
 
 Controller (KRC-like cascade, Figure 2 of the paper), at the servo rate
 ``f_s`` (1 kHz default) on the *measured* motor angle
@@ -37,7 +42,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.signal import lfilter
 
-from ..conventions import N_JOINTS
+from ..conventions import DEG_TO_RAD, N_JOINTS
 from .model import RobotModel
 from .params import RobotParams
 
@@ -99,13 +104,26 @@ def _interpolate(q_command: np.ndarray, ticks: int, kind: str) -> np.ndarray:
     return ref.reshape(-1, N_JOINTS)
 
 
+def net_gravity(model: RobotModel, params: RobotParams, q: np.ndarray) -> np.ndarray:
+    """Gravity torque the gears carry at ``q``: g(q) minus the A2 balancer, N·m."""
+    g = model.gravity_torque(q)
+    g[1] *= 1.0 - float(params.section("joints")["balancer_a2"])
+    return g
+
+
 def static_equilibrium(model: RobotModel, params: RobotParams, theta: np.ndarray) -> np.ndarray:
-    """Link angles ``q`` at rest for motor angles ``θ``: K (θ − q) = g(q)."""
+    """Link angles ``q`` at rest for motor angles ``θ``: K (θ − q) = g_net(q)."""
     K = params.arr("joints", "gear_stiffness")
     q = theta.copy()
-    for _ in range(6):
-        q = theta - model.gravity_torque(q) / K
+    for _ in range(8):
+        q = theta - net_gravity(model, params, q) / K
     return q
+
+
+def mastering_offset(model: RobotModel, params: RobotParams) -> np.ndarray:
+    """Encoder zero offset from mastering under load: ``δ_M = −K⁻¹ g_net(q_M)``, rad."""
+    q_m = params.arr("kinematics", "mastering_deg") * DEG_TO_RAD
+    return -net_gravity(model, params, q_m) / params.arr("joints", "gear_stiffness")
 
 
 def simulate(
@@ -172,7 +190,8 @@ def simulate(
     wv = params.arr("controller", "velocity_bandwidth")
     wi = params.arr("controller", "velocity_integral")
     res = params.encoder_resolution
-    offset = params.encoder_offset
+    offset = params.encoder_offset + mastering_offset(model, params)
+    beta = float(j["balancer_a2"])
     Bwv = B * wv
     inv_B = 1.0 / B
 
@@ -264,6 +283,8 @@ def simulate(
                 integ -= np.where(sat, tmp, 0.0)  # anti-windup: undo the step
                 np.clip(tau, -tau_max, tau_max, out=tau)
             np.add(tau, tau_d[tick], out=tau_m)
+            # A2 balancer, held over the tick: τ_b = β g_2(q)
+            tau_b = beta * pin.computeGeneralizedGravity(pm, pd, q)[1]
             # --- coupled motor/link dynamics, semi-implicit Euler ---
             for _ in range(nsub):
                 # τ_s = K (θ − q) + D (θ̇ − q̇)
@@ -272,8 +293,10 @@ def simulate(
                 np.subtract(dtheta, dq, out=tmp)
                 tmp *= D
                 tau_s += tmp
-                # q̈ = aba(q, q̇, τ_s)
+                # q̈ = aba(q, q̇, τ_s + τ_b)
+                tau_s[1] += tau_b
                 ddq = aba(pm, pd, q, dq, tau_s)
+                tau_s[1] -= tau_b
                 # B θ̈ = τ_m − τ_s − F_c tanh(θ̇/ε) − F_v θ̇
                 np.multiply(dtheta, inv_eps, out=acc)
                 np.tanh(acc, out=acc)

@@ -1,0 +1,627 @@
+"""Level 3: the feedforward controller (Lange & Hirzinger 1999, §2.3, Eq. 4).
+
+The controller cannot see future control errors, only the future desired
+path.  Per joint ``j`` it adds a linear combination of the next ``n_d``
+changes of the desired angles::
+
+    q_c(k, j) = q_d(k, j) + Σ_{i=1}^{n_d} r(i, j) · (q_d(k+i, j) − q_d(k, j))      (Eq. 4)
+
+``n_d = 15`` (180 ms of preview at 12 ms).  Beyond the end of the path
+``q_d`` holds its last sample, so the commands settle on the final pose.
+``r = 0`` is the standard controller ``q_c = q_d``.
+
+Fitting (:func:`fit_feedforward`)
+---------------------------------
+The ``r(i, j)`` are fitted to the optimal commands ``q_c*`` of Level 2 with
+the recursive Kalman filter of :mod:`flexpath.learn.rls`, per joint::
+
+    y_k = q_c*(k) − q_d(k),   φ_k = [q_d(k+i) − q_d(k)]_{i=1..n_d},   θ = r(·, j)
+
+**Regularisation.**  On a smooth path the ``n_d`` regressors are nearly
+collinear (all ≈ ``i·T·q̇_d``), and a joint that barely moves has almost no
+regressor energy; plain least squares then blows up ``r``.  The filter's
+prior ``θ ~ N(r0, σ_r² I)`` (``r0`` = the previous controller, or 0 = the
+standard controller) is a ridge: the estimate minimises::
+
+    Σ_k (y_k − φ_kᵀθ)² / σ_v²  +  ‖θ − r0‖² / σ_r²
+
+i.e. ridge regression with ``λ = (σ_v / σ_r)²`` towards ``r0``: directions in
+which the training path's regressor energy is well below ``λ`` stay at the
+prior.  ``σ_v`` is ``measurement_noise`` (what Eq. 4 cannot reproduce of
+``q_c*``), ``σ_r`` is ``prior_std``; lower ``prior_std`` for a stronger
+ridge.
+
+Safety (:meth:`FeedforwardController.apply`)
+--------------------------------------------
+A command trajectory is refused with :class:`ControllerError` if it leaves
+the joint position limits, exceeds a joint's maximum speed (the robot is
+assumed to stand at ``q_d[0]`` before the first command), or if the
+correction ``|q_c − q_d|`` exceeds the correction limit.  The default
+correction limit, 5° per joint, is what a lead of ≈30 ms (the lag of a
+KRC-class position loop, a little over two cycles) needs at the main axes'
+156 °/s, and far more than a sane controller needs at the wrist; a blown-up
+``r`` shows up as corrections of tens of degrees and is stopped by it.
+
+File format (:meth:`FeedforwardController.save` / :meth:`~FeedforwardController.load`)
+---------------------------------------------------------------------------------------
+A small JSON file::
+
+    {"format": "flexpath-controller", "version": 1, "cycle_s": 0.012,
+     "n_d": 15, "joints": 6, "r": [[r(1,1) … r(1,6)], …, [r(n_d,1) … r(n_d,6)]],
+     "trained_on": {"robot": …, "path": …, "mode": …, "created": …},
+     "model_quality": {…}}
+
+``r`` is stored row ``i`` = preview step ``i``, column = joint, as the
+``(n_d, 6)`` array.  Written atomically (:func:`flexpath.io.atomic_write_text`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..conventions import CYCLE_S, DEG_TO_RAD, N_JOINTS, RAD_TO_DEG, check_cycle
+from ..io import atomic_write_text
+from ..robot.limits import JointLimits
+from .rls import RecursiveLeastSquares
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "ControllerError",
+    "FeedforwardController",
+    "fit_feedforward",
+    "preview_regressors",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+]
+
+#: ``"format"`` field of a controller file.
+FORMAT_NAME: str = "flexpath-controller"
+
+#: ``"version"`` field of the controller files this code writes and reads.
+FORMAT_VERSION: int = 1
+
+#: Default preview length (paper: n_d = 15 at 12 ms).
+DEFAULT_N_D: int = 15
+
+#: Default bound on ``|q_c − q_d|`` per joint, rad (5°).
+DEFAULT_CORRECTION_LIMIT_RAD: float = 5.0 * DEG_TO_RAD
+
+#: Default standard deviation of what Eq. 4 cannot reproduce of ``q_c*``, rad.
+DEFAULT_MEASUREMENT_NOISE: float = 1e-4
+
+#: Default prior standard deviation of each ``r(i, j)`` (ridge, see module docs).
+DEFAULT_PRIOR_STD: float = 0.5
+
+_JOINT_NAMES = tuple(f"A{j + 1}" for j in range(N_JOINTS))
+
+
+class ControllerError(ValueError):
+    """A controller (in memory or on disk) is invalid, or its commands are unsafe.
+
+    The message names the file or the sample, time and joint, the field or
+    limit, and what to do.
+    """
+
+
+def preview_regressors(q_desired: ArrayLike, n_d: int) -> np.ndarray:
+    """Regressors of Eq. 4: ``q_d(k+i) − q_d(k)``, ``i = 1..n_d``, held past the end.
+
+    Parameters
+    ----------
+    q_desired : (N, 6) array_like
+        Desired joint angles, rad.
+    n_d : int
+        Preview length.
+
+    Returns
+    -------
+    (N, 6, n_d) ndarray
+        ``out[k, j, i−1] = q_d(min(k+i, N−1), j) − q_d(k, j)``, rad.
+    """
+    qd = np.asarray(q_desired, dtype=float)
+    n = qd.shape[0]
+    # q_d beyond the end holds its last sample
+    pad = np.concatenate([qd, np.repeat(qd[-1:], n_d, axis=0)], axis=0)
+    phi = np.empty((n, qd.shape[1], n_d))
+    for i in range(1, n_d + 1):
+        phi[:, :, i - 1] = pad[i : i + n] - qd
+    return phi
+
+
+def _check_joint_signal(a: ArrayLike, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != N_JOINTS or arr.shape[0] < 1:
+        raise ControllerError(f"{name}: shape {arr.shape}, expected (N, {N_JOINTS}) rad, time first")
+    bad = ~np.isfinite(arr)
+    if np.any(bad):
+        k, j = (int(v) for v in np.argwhere(bad)[0])
+        raise ControllerError(f"{name}: non-finite value at sample {k}, joint {_JOINT_NAMES[j]}")
+    return arr
+
+
+def _finite_or_none(obj: Any) -> Any:
+    """Copy of a JSON-like object with NaN/inf floats replaced by None."""
+    if isinstance(obj, Mapping):
+        return {str(k): _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite_or_none(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+@dataclass(frozen=True, eq=False)
+class FeedforwardController:
+    """The feedforward controller of Eq. 4.
+
+    Attributes
+    ----------
+    cycle_s : float
+        Command cycle the controller was trained at, s.
+    n_d : int
+        Preview length, cycles.
+    r : (n_d, 6) ndarray
+        ``r(i, j)`` in row ``i−1``, column ``j`` (dimensionless).
+    trained_on : dict
+        ``robot``, ``path``, ``mode`` (e.g. ``"internal"`` or ``"external"``
+        measurements), ``created`` (UTC, ISO 8601) …; JSON-serialisable.
+    model_quality : dict
+        Figures of the models and fit it came from (e.g.
+        :meth:`ModelQuality.to_dict` plus ``fit_rms_rad``).
+    format_version : int
+        Version of the file format this object corresponds to.
+    """
+
+    cycle_s: float
+    n_d: int
+    r: np.ndarray
+    trained_on: dict[str, Any] = field(default_factory=dict)
+    model_quality: dict[str, Any] = field(default_factory=dict)
+    format_version: int = FORMAT_VERSION
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
+                and self.cycle_s > 0):
+            raise ControllerError(f"FeedforwardController: cycle_s must be > 0 s, got {self.cycle_s!r}")
+        n_d = int(self.n_d)
+        if n_d < 1 or n_d != self.n_d:
+            raise ControllerError(f"FeedforwardController: n_d must be an integer >= 1, got {self.n_d!r}")
+        r = np.array(self.r, dtype=float)
+        if r.shape != (n_d, N_JOINTS):
+            raise ControllerError(
+                f"FeedforwardController: r has shape {r.shape}, expected (n_d, 6) = ({n_d}, {N_JOINTS})"
+            )
+        if not np.all(np.isfinite(r)):
+            raise ControllerError("FeedforwardController: r contains non-finite values")
+        r.flags.writeable = False
+        object.__setattr__(self, "r", r)
+        object.__setattr__(self, "n_d", n_d)
+        object.__setattr__(self, "cycle_s", float(self.cycle_s))
+        object.__setattr__(self, "trained_on", dict(self.trained_on))
+        object.__setattr__(self, "model_quality", dict(self.model_quality))
+
+    # --------------------------------------------------------------- create
+    @classmethod
+    def standard(cls, *, cycle_s: float = CYCLE_S, n_d: int = DEFAULT_N_D) -> "FeedforwardController":
+        """The standard controller: ``r = 0``, so ``q_c = q_d``."""
+        return cls(
+            cycle_s=cycle_s,
+            n_d=n_d,
+            r=np.zeros((n_d, N_JOINTS)),
+            trained_on={"mode": "standard"},
+        )
+
+    @property
+    def is_standard(self) -> bool:
+        """True if all ``r`` are zero."""
+        return not np.any(self.r)
+
+    # ---------------------------------------------------------------- apply
+    def _eq4(self, qd: np.ndarray) -> np.ndarray:
+        # q_c(k) = q_d(k) + Σ_i r(i) (q_d(k+i) − q_d(k)),  O(N·n_d)
+        n = qd.shape[0]
+        pad = np.concatenate([qd, np.repeat(qd[-1:], self.n_d, axis=0)], axis=0)
+        qc = qd.copy()
+        for i in range(1, self.n_d + 1):
+            qc += self.r[i - 1] * (pad[i : i + n] - qd)
+        return qc
+
+    def apply(
+        self,
+        q_desired: ArrayLike,
+        *,
+        limits: JointLimits,
+        correction_limit_rad: ArrayLike = DEFAULT_CORRECTION_LIMIT_RAD,
+    ) -> np.ndarray:
+        """Commands for a desired path (Eq. 4), refused if they are unsafe.
+
+        Parameters
+        ----------
+        q_desired : (N, 6) array_like
+            Desired joint angles at this controller's cycle, rad.
+        limits : JointLimits
+            Position and speed limits of the robot that will run the commands.
+        correction_limit_rad : float or (6,) array_like
+            Bound on ``|q_c − q_d|`` per joint, rad (default 5°).
+
+        Returns
+        -------
+        (N, 6) ndarray
+            Commands ``q_c``, rad.
+
+        Raises
+        ------
+        ControllerError
+            If a command leaves ``[limits.lower, limits.upper]``, moves faster
+            than ``limits.max_speed`` (the robot stands at ``q_desired[0]``
+            before ``k = 0``), or corrects by more than the correction limit.
+            The message names the first such sample, its time, the joint and
+            the limit.
+
+        Notes
+        -----
+        ``O(N·n_d)``, vectorised over samples and joints.
+        """
+        qd = _check_joint_signal(q_desired, "q_desired")
+        lower, upper, vmax = (
+            np.broadcast_to(np.asarray(a, dtype=float), (N_JOINTS,))
+            for a in (limits.lower, limits.upper, limits.max_speed)
+        )
+        climit = np.broadcast_to(np.asarray(correction_limit_rad, dtype=float), (N_JOINTS,))
+        if not np.all(np.isfinite(climit)) or np.any(climit < 0):
+            raise ControllerError(f"correction_limit_rad must be finite and >= 0, got {climit}")
+        qc = self._eq4(qd)
+        # speed from the rest pose q_d[0] into the first command, then cycle to cycle
+        speed = np.abs(np.diff(np.vstack([qd[:1], qc]), axis=0)) / self.cycle_s
+        corr = np.abs(qc - qd)
+        checks = (
+            ("below", qc < lower),
+            ("above", qc > upper),
+            ("speed", speed > vmax),
+            ("correction", corr > climit),
+        )
+        bad_any = np.zeros_like(qc, dtype=bool)
+        for _, b in checks:
+            bad_any |= b
+        if not np.any(bad_any):
+            return qc
+        k = int(np.flatnonzero(bad_any.any(axis=1))[0])
+        n_bad = int(bad_any.any(axis=1).sum())
+        for kind, b in checks:
+            if np.any(b[k]):
+                j = int(np.flatnonzero(b[k])[0])
+                break
+        where = f"sample {k} (t = {k * self.cycle_s:.3f} s), joint {_JOINT_NAMES[j]}"
+        if kind == "below":
+            what = (
+                f"command {qc[k, j]:.5f} rad ({qc[k, j] * RAD_TO_DEG:.3f}°) is below the lower "
+                f"joint limit {lower[j]:.5f} rad ({lower[j] * RAD_TO_DEG:.2f}°)"
+            )
+            fix = "move the path away from the joint limit"
+        elif kind == "above":
+            what = (
+                f"command {qc[k, j]:.5f} rad ({qc[k, j] * RAD_TO_DEG:.3f}°) is above the upper "
+                f"joint limit {upper[j]:.5f} rad ({upper[j] * RAD_TO_DEG:.2f}°)"
+            )
+            fix = "move the path away from the joint limit"
+        elif kind == "speed":
+            what = (
+                f"command speed {speed[k, j]:.4f} rad/s ({speed[k, j] * RAD_TO_DEG:.2f}°/s) exceeds "
+                f"the maximum joint speed {vmax[j]:.4f} rad/s ({vmax[j] * RAD_TO_DEG:.2f}°/s)"
+            )
+            fix = "plan the path with a speed reserve for the corrections (e.g. 95 % of max speed)"
+        else:
+            what = (
+                f"correction |q_c − q_d| = {corr[k, j]:.5f} rad ({corr[k, j] * RAD_TO_DEG:.3f}°) "
+                f"exceeds the correction limit {climit[j]:.5f} rad ({climit[j] * RAD_TO_DEG:.2f}°)"
+            )
+            fix = (
+                "check the controller (r may be ill-conditioned: refit with a smaller prior_std) "
+                "or raise correction_limit_rad for this joint"
+            )
+        raise ControllerError(
+            f"commands refused at {where}: {what}; {n_bad} of {qc.shape[0]} samples violate a "
+            f"limit; {fix}"
+        )
+
+    # ----------------------------------------------------------------- files
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON document of the file format (see the module docstring)."""
+        return {
+            "format": FORMAT_NAME,
+            "version": self.format_version,
+            "cycle_s": self.cycle_s,
+            "n_d": self.n_d,
+            "joints": N_JOINTS,
+            "r": self.r.tolist(),
+            "trained_on": _finite_or_none(self.trained_on),
+            "model_quality": _finite_or_none(self.model_quality),
+        }
+
+    @classmethod
+    def from_dict(
+        cls,
+        d: Mapping[str, Any],
+        *,
+        source: str = "controller",
+        expect_cycle_s: float | None = None,
+    ) -> "FeedforwardController":
+        """Validate a JSON document and build the controller.
+
+        Parameters
+        ----------
+        d : mapping
+            The document (see the module docstring).
+        source : str
+            Name used in error messages (the file name).
+        expect_cycle_s : float, optional
+            Refuse a controller trained at another cycle, s.
+
+        Raises
+        ------
+        ControllerError
+            Naming ``source``, the field and the fix.
+        """
+        if not isinstance(d, Mapping):
+            raise ControllerError(f"{source}: top level must be a JSON object, got {type(d).__name__}")
+        fmt = d.get("format")
+        if fmt != FORMAT_NAME:
+            raise ControllerError(
+                f"{source}: field 'format' is {fmt!r}, expected {FORMAT_NAME!r}; "
+                "this is not a flexpath controller file"
+            )
+        version = d.get("version")
+        if version != FORMAT_VERSION:
+            hint = (
+                "it was written by a newer flexpath; upgrade flexpath"
+                if isinstance(version, int) and version > FORMAT_VERSION
+                else "retrain the controller or convert the file"
+            )
+            raise ControllerError(
+                f"{source}: field 'version' is {version!r}, this flexpath reads version "
+                f"{FORMAT_VERSION}; {hint}"
+            )
+        for key in ("cycle_s", "n_d", "joints", "r"):
+            if key not in d:
+                raise ControllerError(f"{source}: field {key!r} missing; expected cycle_s, n_d, joints, r")
+        cycle_s = d["cycle_s"]
+        if isinstance(cycle_s, bool) or not isinstance(cycle_s, (int, float)) or not (
+            math.isfinite(cycle_s) and cycle_s > 0
+        ):
+            raise ControllerError(f"{source}: field 'cycle_s' is {cycle_s!r}, expected a cycle > 0 in s")
+        if expect_cycle_s is not None and abs(cycle_s - expect_cycle_s) > 1e-9:
+            raise ControllerError(
+                f"{source}: field 'cycle_s' is {cycle_s * 1e3:g} ms but the robot runs at "
+                f"{expect_cycle_s * 1e3:g} ms; use a controller trained at {expect_cycle_s * 1e3:g} ms "
+                "(a controller's r depend on the cycle)"
+            )
+        n_d = d["n_d"]
+        if isinstance(n_d, bool) or not isinstance(n_d, int) or n_d < 1:
+            raise ControllerError(f"{source}: field 'n_d' is {n_d!r}, expected an integer >= 1")
+        if d["joints"] != N_JOINTS:
+            raise ControllerError(
+                f"{source}: field 'joints' is {d['joints']!r}, expected {N_JOINTS}; flexpath "
+                f"controls {N_JOINTS}-axis robots"
+            )
+        try:
+            r = np.array(d["r"], dtype=float)
+        except (TypeError, ValueError):
+            raise ControllerError(
+                f"{source}: field 'r' is not a numeric array; expected {n_d} rows of {N_JOINTS} numbers"
+            ) from None
+        if r.shape != (n_d, N_JOINTS):
+            raise ControllerError(
+                f"{source}: field 'r' has shape {r.shape}, expected (n_d, joints) = ({n_d}, {N_JOINTS}); "
+                "the file is truncated or edited — retrain or restore it"
+            )
+        if not np.all(np.isfinite(r)):
+            i, j = (int(v) for v in np.argwhere(~np.isfinite(r))[0])
+            raise ControllerError(
+                f"{source}: field 'r' has a non-finite value at row {i} (preview step {i + 1}), "
+                f"joint {_JOINT_NAMES[j]}; retrain the controller"
+            )
+        extras = {}
+        for key in ("trained_on", "model_quality"):
+            val = d.get(key, {})
+            if not isinstance(val, Mapping):
+                raise ControllerError(f"{source}: field {key!r} must be a JSON object, got {type(val).__name__}")
+            extras[key] = dict(val)
+        return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, format_version=version, **extras)
+
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+        """Write the controller as JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            File name (``.json`` by convention); its directory must exist.
+        overwrite : bool
+            Replace an existing file; without it an existing file is refused
+            and left untouched.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+
+        Raises
+        ------
+        FileExistsError
+            ``path`` exists and ``overwrite`` is False.
+        """
+        text = json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+        out = atomic_write_text(path, text, overwrite=overwrite)
+        logger.info("saved controller to %s", out)
+        return out
+
+    @classmethod
+    def load(
+        cls, path: str | os.PathLike[str], *, expect_cycle_s: float | None = None
+    ) -> "FeedforwardController":
+        """Read a controller file written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            The JSON file.
+        expect_cycle_s : float, optional
+            Cycle of the robot it will run on, s; a controller trained at
+            another cycle is refused.
+
+        Raises
+        ------
+        ControllerError
+            Not JSON, wrong format or version, other cycle, wrong array sizes,
+            non-finite values (the message names the file and the field).
+        FileNotFoundError
+            The file does not exist.
+        """
+        p = Path(path)
+        text = p.read_text(encoding="utf-8")
+
+        def _no_constants(name: str) -> float:
+            raise ControllerError(f"{p}: non-finite number {name} in the file; retrain the controller")
+
+        try:
+            doc = json.loads(text, parse_constant=_no_constants)
+        except json.JSONDecodeError as exc:
+            raise ControllerError(
+                f"{p}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno}); "
+                "the file is damaged — restore it or retrain"
+            ) from None
+        return cls.from_dict(doc, source=str(p), expect_cycle_s=expect_cycle_s)
+
+
+def fit_feedforward(
+    q_desired: ArrayLike,
+    q_command_opt: ArrayLike,
+    *,
+    cycle_s: float,
+    n_d: int = DEFAULT_N_D,
+    mask: ArrayLike | None = None,
+    measurement_noise: ArrayLike = DEFAULT_MEASUREMENT_NOISE,
+    process_noise: float = 0.0,
+    prior_std: float = DEFAULT_PRIOR_STD,
+    prior: FeedforwardController | None = None,
+    trained_on: Mapping[str, Any] | None = None,
+    model_quality: Mapping[str, Any] | None = None,
+) -> FeedforwardController:
+    """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
+
+    Parameters
+    ----------
+    q_desired : (N, 6) array_like
+        Desired joint angles of the training path, rad.
+    q_command_opt : (N, 6) array_like
+        Optimal commands ``q_c*`` from Level 2, rad.
+    cycle_s : float
+        Command cycle, s.
+    n_d : int
+        Preview length (15 at 12 ms).
+    mask : (N,) or (N, 6) bool array_like, optional
+        True where a sample may be used (e.g. False where ``q_c*`` is unreliable).
+    measurement_noise : float or (6,) array_like
+        ``σ_v``: standard deviation of what Eq. 4 cannot reproduce of
+        ``q_c*``, rad.
+    process_noise : float
+        Random-walk standard deviation of each ``r(i, j)`` per sample; 0
+        (default) for constant parameters, solved in one batch (the same
+        result as the recursion).
+    prior_std : float
+        ``σ_r``: prior standard deviation of each ``r(i, j)`` around the prior
+        mean; the ridge ``λ = (σ_v/σ_r)²`` (see the module docstring).
+    prior : FeedforwardController, optional
+        Previous controller: its ``r`` is the prior mean (default 0, the
+        standard controller).  Must have the same ``n_d`` and cycle.
+    trained_on : mapping, optional
+        ``robot``, ``path``, ``mode`` …; ``created`` (UTC now) is added if absent.
+    model_quality : mapping, optional
+        Figures to keep with the controller; ``fit_rms_rad`` (per joint rms of
+        ``q_c* −`` Eq. 4 on the training path) and ``fit_n_samples`` are added.
+
+    Returns
+    -------
+    FeedforwardController
+
+    Notes
+    -----
+    ``O(N·n_d²)`` for all six joints.
+    """
+    cycle_s = check_cycle(cycle_s)
+    qd = _check_joint_signal(q_desired, "q_desired")
+    qc_opt = _check_joint_signal(q_command_opt, "q_command_opt")
+    if qd.shape != qc_opt.shape:
+        raise ControllerError(f"q_desired {qd.shape} and q_command_opt {qc_opt.shape} differ in shape")
+    n_d = int(n_d)
+    if n_d < 1:
+        raise ControllerError(f"n_d must be >= 1, got {n_d}")
+    n = qd.shape[0]
+    if n < 2 * n_d:
+        raise ControllerError(f"training path too short: {n} samples for n_d = {n_d}; need >= {2 * n_d}")
+    sigma_v = np.broadcast_to(np.asarray(measurement_noise, dtype=float), (N_JOINTS,))
+    if not np.all(np.isfinite(sigma_v)) or np.any(sigma_v <= 0):
+        raise ControllerError(f"measurement_noise must be finite and > 0 rad, got {sigma_v}")
+    if not (prior_std > 0 and math.isfinite(prior_std)) or process_noise < 0:
+        raise ControllerError("prior_std must be > 0 and process_noise >= 0")
+    if prior is not None:
+        if prior.n_d != n_d or abs(prior.cycle_s - cycle_s) > 1e-9:
+            raise ControllerError(
+                f"prior controller has n_d={prior.n_d} at {prior.cycle_s * 1e3:g} ms; the fit asks "
+                f"for n_d={n_d} at {cycle_s * 1e3:g} ms; pass a matching prior or prior=None"
+            )
+        theta0 = prior.r.T
+    else:
+        theta0 = np.zeros((N_JOINTS, n_d))
+
+    if mask is None:
+        use = np.ones((n, N_JOINTS), dtype=bool)
+    else:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape == (n,):
+            m = m[:, None]
+        if m.shape not in ((n, 1), (n, N_JOINTS)):
+            raise ControllerError(f"mask: shape {m.shape}, expected ({n},) or ({n}, {N_JOINTS})")
+        use = np.broadcast_to(m, (n, N_JOINTS))
+
+    # y_k = q_c*(k) − q_d(k),  φ_k = [q_d(k+i) − q_d(k)]_{i=1..n_d}
+    phi = preview_regressors(qd, n_d)
+    y = np.where(use, qc_opt - qd, np.nan)
+    rls = RecursiveLeastSquares(
+        N_JOINTS, n_d, theta0=theta0, P0=prior_std**2, r=sigma_v**2, Q=process_noise**2
+    )
+    rls.fit(phi, y)
+    r = rls.theta.T  # (n_d, 6)
+
+    resid = y - np.einsum("kjn,jn->kj", phi, rls.theta)
+    cnt = np.isfinite(resid).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fit_rms = np.sqrt(np.nansum(resid**2, axis=0) / cnt)
+    quality = dict(model_quality or {})
+    quality["fit_rms_rad"] = [float(v) for v in fit_rms]
+    quality["fit_n_samples"] = [int(c) for c in cnt]
+    info = dict(trained_on or {})
+    info.setdefault("created", datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    logger.info(
+        "fitted feedforward controller n_d=%d on %d samples; fit rms %s rad",
+        n_d, n, np.array2string(fit_rms, precision=2),
+    )
+    return FeedforwardController(
+        cycle_s=cycle_s, n_d=n_d, r=r, trained_on=info, model_quality=_finite_or_none(quality)
+    )

@@ -1,0 +1,374 @@
+"""The training driver: identify → optimise → fit → run, in two modes.
+
+The driver only talks to a :class:`flexpath.plant.Plant` (``run(path,
+q_command, external=…) -> Record``) and to the *nominal* kinematics of the
+robot type; it does not know whether the plant is the twin, a real robot over
+RSI or recorded logs.
+
+One iteration ``i`` (the paper's Levels 1–3, repeated)::
+
+    q_c,i   = FF_i(q_d) + ε_i                 commands of the current controller + excitation
+    run     → q_i (encoders) [x_a,i (tracker)]
+    Level 1 : g ← identify(q_c,i, q_i; prior = g)             (recursive Kalman filter)
+    error   : e_i(k) = Φ(k) (x_d(k) − x̂_i(k))                  (Eq. 2 / Eq. 6)
+              internal: x̂ = f(q_i)             Φ = I₃ (position) or the motion frame
+              external: x̂ = f(q_i) + Δx        Φ = T_p(k) (2 DOF normal to the motion),
+                        Δx = x_a − f(q) recorded once (Eq. 7) and reused
+    Level 2 : Δq_c = argmin ‖e_i + A ε_i − A G Δq_c‖² + reg.   (A_k = Φ(k) J(q_i(k)), O(N))
+              q_c* = FF_i(q_d) + Δq_c
+    Level 3 : FF_{i+1} ← fit of Eq. 4 to (q_d, q_c*)
+
+The excitation's predicted effect ``A G ε`` is added back to the error so the
+optimum refers to the commands without excitation.  Training stops when the
+error improves by less than ``tol`` (relative); when it rises twice in a row
+the best controller so far is restored ("rollback").  In ``external`` mode a
+final measured run with the trained controller checks whether ``f(q) + Δx``
+still represents the tracker; if not, training goes on with the new ``Δx``
+(the paper's "two measured trajectories after calibration" when it does).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from ..conventions import DEG_TO_RAD, M_TO_MM
+from ..evaluate.metrics import motion_frame, motion_mask
+from ..paths.path import Path
+from ..plant import Plant
+from ..records import Record
+from .excitation import excitation
+from .feedforward import FeedforwardController, fit_feedforward
+from .identify import JointModel, identify
+from .optimize import predict_error_change, solve_commands
+
+log = logging.getLogger(__name__)
+
+MODES = ("internal", "external")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Hyper-parameters of the training driver (the "algorithm" object).
+
+    Attributes
+    ----------
+    mode : {"internal", "external"}
+        ``internal``: encoders only (the paper's universal controller);
+        ``external``: tracker measurements, motion-frame error, Δx of Eq. 7.
+    frame : {"position", "motion"}
+        Error selection Φ in internal mode: 3-DOF position or the 2-DOF
+        motion frame.  External mode always uses the motion frame for the
+        measured part.
+    along_track : bool
+        External mode: also use the along-track error from the encoders (the
+        tracker only contributes what is normal to the motion).  Off = the
+        paper's pure 2-DOF error.
+    n_s, n_d : int
+        Model length (Eq. 1) and preview of the feedforward controller (Eq. 4).
+    max_iterations : int
+        Runs with the robot at most (after the first).
+    tol : float
+        Stop when the error improves by less than this fraction.
+    excitation_rms_deg : float
+        RMS of the stochastic excitation per joint, deg.
+    lam0, lam1 : float
+        Level-2 regularisation (σ_e²/σ_Δq²; smoothness), m²/rad².
+    correction_limit_deg : float
+        Bound on |q_c − q_d| per joint, deg.
+    delta_x_tol_mm : float
+        External mode: the final check passes when the rms change of Δx
+        normal to the motion is below this, mm.
+    max_measured_runs : int
+        External mode: tracker runs allowed (after calibration).
+    """
+
+    mode: str = "external"
+    frame: str = "position"
+    along_track: bool = True
+    n_s: int = 10
+    n_d: int = 15
+    max_iterations: int = 8
+    tol: float = 0.02
+    excitation_rms_deg: float = 0.02
+    lam0: float = 1e-7
+    lam1: float = 1e-5
+    correction_limit_deg: float = 5.0
+    delta_x_tol_mm: float = 0.05
+    max_measured_runs: int = 3
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode {self.mode!r} is unknown; use 'internal' or 'external'")
+        if self.frame not in ("position", "motion"):
+            raise ValueError(f"frame {self.frame!r} is unknown; use 'position' or 'motion'")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class IterationInfo:
+    """What one training iteration saw (errors in mm, rms over the motion)."""
+
+    iteration: int
+    error_rms_mm: float
+    error_max_mm: float
+    tracker_runs: int
+    encoder_runs: int
+    model_rms: float
+    seconds: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """The trained controller and how training went."""
+
+    controller: FeedforwardController
+    model: JointModel
+    history: tuple[IterationInfo, ...]
+    tracker_runs: int
+    encoder_runs: int
+    converged: bool
+    rolled_back: bool
+    delta_x_checks: tuple[float, ...]
+    settings: TrainSettings
+    seconds: dict[str, float]
+    messages: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "tracker_runs": self.tracker_runs,
+            "encoder_runs": self.encoder_runs,
+            "converged": self.converged,
+            "rolled_back": self.rolled_back,
+            "delta_x_checks_mm": list(self.delta_x_checks),
+            "history": [h.to_dict() for h in self.history],
+            "settings": self.settings.to_dict(),
+            "seconds": self.seconds,
+            "messages": list(self.messages),
+            "model_quality": self.controller.model_quality,
+        }
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {"simulate": 0.0, "identify": 0.0, "optimise": 0.0, "fit": 0.0}
+
+    def add(self, key: str, t0: float) -> float:
+        dt = time.perf_counter() - t0
+        self.totals[key] = self.totals.get(key, 0.0) + dt
+        return dt
+
+
+def _tcp_jacobians(kinematics, q: np.ndarray) -> np.ndarray:
+    return kinematics.jacobians(q)[:, :3, :]
+
+
+def cartesian_error(record: Record, kinematics, *, mode: str, frame: str = "position",
+                    along_track: bool = True, delta_x: np.ndarray | None = None,
+                    T_p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Error ``e`` (N, p) and ``A = Φ J`` (N, p, 6) of Eq. 2 / Eq. 6 for one run.
+
+    Parameters
+    ----------
+    record : Record
+        The run (uses ``x_desired``, ``x_motor``, ``q_motor``).
+    kinematics : RobotModel
+        Nominal kinematics of the robot type (TCP Jacobians).
+    mode : {"internal", "external"}
+    frame : {"position", "motion"}
+        Internal mode's selection Φ.
+    along_track : bool
+        External mode: add the encoder along-track error as a third row.
+    delta_x : (N, 3) ndarray, optional
+        External mode: the deformation offset Δx = x_a − f(q) (Eq. 7); NaN = missing.
+    T_p : (N, 2, 3) ndarray, optional
+        The motion frame of the desired path (computed if not given).
+
+    Returns
+    -------
+    e : (N, p) ndarray, m — NaN where the external data is missing.
+    A : (N, p, 6) ndarray, m/rad.
+    """
+    if T_p is None:
+        T_p = motion_frame(record.x_desired, record.cycle_s)
+    Jp = _tcp_jacobians(kinematics, record.q_motor)
+    diff = record.x_desired - record.x_motor
+    if mode == "internal":
+        if frame == "position":
+            return diff, Jp
+        return np.einsum("kpi,ki->kp", T_p, diff), np.einsum("kpi,kij->kpj", T_p, Jp)
+    if delta_x is None:
+        raise ValueError("external mode needs the deformation offset delta_x (Eq. 7)")
+    e_n = np.einsum("kpi,ki->kp", T_p, diff - delta_x)
+    A_n = np.einsum("kpi,kij->kpj", T_p, Jp)
+    if not along_track:
+        return e_n, A_n
+    t_dir = np.cross(T_p[:, 0, :], T_p[:, 1, :])  # (n1, n2, t) right-handed: t = n1 × n2
+    e_t = np.einsum("ki,ki->k", t_dir, diff)[:, None]
+    A_t = np.einsum("ki,kij->kj", t_dir, Jp)[:, None, :]
+    return np.concatenate([e_n, e_t], axis=1), np.concatenate([A_n, A_t], axis=1)
+
+
+def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | None = None,
+          rng: np.random.Generator, robot_name: str | None = None,
+          on_iteration: Callable[[IterationInfo], None] | None = None) -> TrainResult:
+    """Learn a feedforward controller for ``path`` on ``plant``.
+
+    Parameters
+    ----------
+    plant : Plant
+        Executes commands (twin, RSI robot, log replay).
+    path : Path
+        The training path (desired TCP and joint angles at the plant's cycle).
+    kinematics : RobotModel
+        Nominal kinematics of the robot type (Jacobians for Eq. 2).
+    settings : TrainSettings
+        Mode and hyper-parameters.
+    rng : numpy.random.Generator
+        Source of the excitation.
+    on_iteration : callable, optional
+        Called with each :class:`IterationInfo` (the CLI prints a line).
+
+    Returns
+    -------
+    TrainResult
+    """
+    s = settings or TrainSettings()
+    timer = _Timer()
+    cycle = path.cycle_s
+    limits = kinematics.limits
+    corr = s.correction_limit_deg * DEG_TO_RAD
+    mask = motion_mask(path.x, cycle)
+    T_p = motion_frame(path.x, cycle)
+    external = s.mode == "external"
+    trained_on = {"robot": robot_name or getattr(plant, "name", "robot"), "path": path.name, "mode": s.mode}
+    ctrl = FeedforwardController.standard(cycle_s=cycle, n_d=s.n_d)
+    model: JointModel | None = None
+    delta_x: np.ndarray | None = None
+    history: list[IterationInfo] = []
+    controllers: list[FeedforwardController] = []
+    messages: list[str] = []
+    tracker_runs = encoder_runs = 0
+    rises = 0
+    converged = rolled_back = False
+    dx_checks: list[float] = []
+    it = 0
+    need_measure = external
+
+    def weights_of(e: np.ndarray) -> np.ndarray:
+        w = mask.astype(float)
+        w[~np.all(np.isfinite(e), axis=1)] = 0.0
+        return w
+
+    while True:
+        # ---- run the robot with the current controller (+ excitation) ----
+        t0 = time.perf_counter()
+        q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
+        eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD,
+                         correction_limit_rad=corr, max_speed_rad_s=0.05 * limits.max_speed)
+        q_c = q_ff + eps
+        rec = plant.run(path, q_c, external=need_measure)
+        timer.add("simulate", t0)
+        if need_measure:
+            tracker_runs += 1
+            delta_x = rec.x_external - rec.x_motor
+            need_measure = False
+        else:
+            encoder_runs += 1
+        # ---- Level 1: identification (continues from the previous model) ----
+        t0 = time.perf_counter()
+        model = identify(q_c, rec.q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
+        timer.add("identify", t0)
+        h = model.fir_taps()
+        # ---- error of this run (Eq. 2 / Eq. 6) ----
+        e, A = cartesian_error(rec, kinematics, mode=s.mode, frame=s.frame,
+                               along_track=s.along_track, delta_x=delta_x, T_p=T_p)
+        e0 = e + predict_error_change(A, h, eps)  # without the excitation's effect
+        w = weights_of(e0)
+        e_norm = e0[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e0)
+        ok = w > 0
+        err = np.linalg.norm(e_norm[ok], axis=1)
+        info_rms = float(np.sqrt(np.mean(err**2))) * M_TO_MM
+        info_max = float(err.max()) * M_TO_MM
+        quality = model.quality(q_c, rec.q_motor)
+        # ---- Level 2: optimal commands for this path ----
+        t0 = time.perf_counter()
+        e_w = np.where(np.isfinite(e0), e0, 0.0)
+        dq = solve_commands(A, h, e_w, lam0=s.lam0, lam1=s.lam1, weights=w)
+        q_star = q_ff + dq
+        t_opt = timer.add("optimise", t0)
+        # ---- Level 3: feedforward controller ----
+        t0 = time.perf_counter()
+        new_ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask,
+                                   trained_on=trained_on)
+        timer.add("fit", t0)
+        info = IterationInfo(iteration=it, error_rms_mm=info_rms, error_max_mm=info_max,
+                             tracker_runs=tracker_runs, encoder_runs=encoder_runs,
+                             model_rms=float(np.mean(quality.free_run_rms)),
+                             seconds={"optimise": t_opt})
+        history.append(info)
+        controllers.append(ctrl)
+        if on_iteration:
+            on_iteration(info)
+        log.info("iteration %d: error rms %.3f mm, max %.3f mm", it, info_rms, info_max)
+        # ---- convergence / divergence ----
+        if len(history) >= 2:
+            prev = history[-2].error_rms_mm
+            if info_rms > prev:
+                rises += 1
+            else:
+                rises = 0
+            if rises >= 2:
+                best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+                ctrl = controllers[best]
+                rolled_back = True
+                messages.append(f"error rose twice in a row; rolled back to the controller of iteration {best}")
+                log.warning(messages[-1])
+                break
+            if info_rms <= prev and (prev - info_rms) < s.tol * prev:
+                converged = True
+                best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+                ctrl = controllers[best]
+                if external and tracker_runs < s.max_measured_runs:
+                    # final measured check of Δx with the trained controller
+                    q_fin = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
+                    t0 = time.perf_counter()
+                    chk = plant.run(path, q_fin, external=True)
+                    timer.add("simulate", t0)
+                    tracker_runs += 1
+                    dx_new = chk.x_external - chk.x_motor
+                    change = np.einsum("kpi,ki->kp", T_p, dx_new - delta_x)
+                    good = mask & np.all(np.isfinite(change), axis=1)
+                    rms_change = float(np.sqrt(np.mean(np.sum(change[good] ** 2, axis=1)))) * M_TO_MM
+                    dx_checks.append(rms_change)
+                    if rms_change > s.delta_x_tol_mm and tracker_runs < s.max_measured_runs:
+                        messages.append(f"Δx changed by {rms_change:.3f} mm rms: continuing with the new Δx")
+                        delta_x = dx_new
+                        converged = False
+                        rises = 0
+                        ctrl = new_ctrl
+                        it += 1
+                        continue
+                break
+        if it + 1 >= s.max_iterations:
+            best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+            ctrl = controllers[best]
+            messages.append(f"stopped after {s.max_iterations} iterations")
+            break
+        ctrl = new_ctrl
+        it += 1
+    ctrl = replace(ctrl, trained_on={**trained_on, "iterations": len(history)},
+                   model_quality=model.quality(q_c, rec.q_motor).to_dict())
+    return TrainResult(controller=ctrl, model=model, history=tuple(history), tracker_runs=tracker_runs,
+                       encoder_runs=encoder_runs, converged=converged, rolled_back=rolled_back,
+                       delta_x_checks=tuple(dx_checks), settings=s, seconds=dict(timer.totals),
+                       messages=tuple(messages))
