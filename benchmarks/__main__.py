@@ -80,6 +80,8 @@ def _write_json_atomic(path: Path, data: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if _ENV_KEY in REGISTRY:
+        raise RuntimeError(f"benchmark name {_ENV_KEY!r} is reserved for the environment record")
     parser = build_parser()
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in REGISTRY]

@@ -72,9 +72,9 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument(
         "--optimizer-dense-max-n",
         type=int,
-        default=2000,
+        default=None,
         metavar="N",
-        help="largest N for the dense reference (default 2000; memory (6N)^2 doubles)",
+        help="largest N for the dense reference (default 2000, --quick: 1000; memory (6N)^2 doubles)",
     )
     group.add_argument("--optimizer-no-sparse", action="store_true", help="skip the scipy.sparse baseline")
 
@@ -169,7 +169,7 @@ def _rel_diff(x: np.ndarray, ref: np.ndarray) -> float:
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
     sizes = getattr(args, "optimizer_sizes", None) or (QUICK_SIZES if args.quick else SIZES)
-    dense_max_n = getattr(args, "optimizer_dense_max_n", 2000)
+    dense_max_n = getattr(args, "optimizer_dense_max_n", None) or (1000 if args.quick else 2000)
     do_sparse = not getattr(args, "optimizer_no_sparse", False)
     repeats = args.repeats
     rng = np.random.default_rng(args.seed)

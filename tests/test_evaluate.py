@@ -143,6 +143,29 @@ def test_frame_continuous_through_vertical_segment(turn):
     assert np.abs(T_p[-1, 0, 2]) < 1e-9  # back to a horizontal n1
 
 
+def test_frame_on_vertical_circle_keeps_n1_normal_to_its_plane():
+    r, v = 0.15, 0.4
+    n = int(2.5 * 2 * np.pi * r / v / T)  # 2.5 revolutions, 4-5 passes through the vertical
+    ph = v / r * np.arange(n) * T
+    x = np.stack([0.8 + r * np.sin(ph), np.full(n, 0.1), 0.7 - r * np.cos(ph)], axis=1)
+    T_p = motion_frame(x, T)
+    check_orthonormal(T_p, motion_direction(x, T))
+    # the pure convention e_z × t flips between ±e_y at every vertical point
+    assert np.allclose(T_p[:, 0], [0.0, 1.0, 0.0], atol=1e-12)
+    # n2 = t × e_y is the inward radial direction all round
+    inward = np.stack([-np.sin(ph), np.zeros(n), np.cos(ph)], axis=1)
+    assert np.abs(T_p[1:-1, 1] - inward[1:-1]).max() < 1e-12
+
+
+def test_frame_on_reversal_keeps_n2_up():
+    n_move = 60
+    out = np.arange(n_move)[:, None] * T * np.array([0.4, 0.0, 0.0])
+    x = np.concatenate([out, np.repeat(out[-1:], 20, 0), out[::-1]])
+    T_p = motion_frame(x, T)
+    assert np.allclose(T_p[:, 1], [0.0, 0.0, 1.0])
+    assert np.allclose(T_p[:n_move, 0], [0, 1, 0]) and np.allclose(T_p[-n_move + 1:, 0], [0, -1, 0])
+
+
 def test_frame_vertical_only_path_and_start_in_cone():
     x = np.zeros((100, 3))
     x[:, 2] = np.arange(100) * T * 0.5
@@ -231,7 +254,8 @@ def test_known_normal_offsets_on_a_circle():
     x = x_d + dr * radial + dz * np.array([0, 0, 1.0])
     e = path_error(x_d, x, motion_frame(x_d, T))
     # n1 = inward normal, n2 = e_z: e = T_p (x_d − x) = (+dr, −dz)
-    assert np.allclose(e, [dr, -dz], atol=1e-15)
+    assert np.allclose(e[1:-1], [dr, -dz], atol=1e-15)
+    assert np.allclose(e[[0, -1]], [dr, -dz], atol=1e-8)  # one-sided differences
 
 
 def test_constant_normal_offset_of_1mm():
@@ -349,12 +373,17 @@ def _normal_scatter(x_c, T_p, sigma, n, rng):
     return x_c[None] + np.einsum("kij,nki->nkj", T_p, a)
 
 
+def radial_offset_circle(n, r, v, dr):
+    """circle(n, r, v) pushed outwards by dr, m."""
+    ph = v / r * np.arange(n) * T
+    radial = np.stack([np.cos(ph), np.sin(ph), np.zeros(n)], axis=1)
+    return circle(n, r=r, v=v) + dr * radial
+
+
 def test_iso_constant_offset_gives_at_p_and_zero_rt_p():
-    n_pts = 300
-    x_c = circle(n_pts)
-    ph = 0.5 / 0.05 * np.arange(n_pts) * T
-    radial = np.stack([np.cos(ph), np.sin(ph), np.zeros(n_pts)], axis=1)
-    runs = np.repeat((x_c + 0.3e-3 * radial)[None], 5, axis=0)
+    n_pts, r, v = 200, 0.2, 0.5  # 6 rad: less than one revolution
+    x_c = circle(n_pts, r=r, v=v)
+    runs = np.repeat(radial_offset_circle(n_pts, r, v, 0.3e-3)[None], 5, axis=0)
     inner = np.arange(2, n_pts - 2)
     for method in ("plane", "time"):
         res = iso9283_path(x_c, runs, method=method, points=inner)
@@ -371,11 +400,11 @@ def test_iso_constant_offset_gives_at_p_and_zero_rt_p():
 
 def test_iso_rt_p_matches_direct_computation():
     rng = np.random.default_rng(2024)
-    x_c = circle(400, r=0.08, v=0.6)
+    x_c = circle(250, r=0.3, v=0.6)  # 6 rad
     T_p = motion_frame(x_c, T)
     sigma = 0.05e-3
     runs = _normal_scatter(x_c, T_p, sigma, 10, rng)
-    inner = np.arange(1, 399)
+    inner = np.arange(1, 249)
     res_t = iso9283_path(x_c, runs, method="time", points=inner)
     # direct: barycentre, radial distances, mean + 3 std (n − 1)
     Y = runs[:, inner]
@@ -422,10 +451,10 @@ def test_iso_plane_ignores_a_time_shift_the_time_variant_counts():
 
 def test_iso_plane_on_a_circle_time_shift_linear_vs_cubic():
     r, v = 0.05, 0.5
-    n = 400
+    n = 50  # 6 rad
     x_c = circle(n, r=r, v=v)
     late = circle(n, r=r, v=v, lag_s=0.5 * T)  # half a cycle: samples midway between
-    inner = np.arange(5, n - 5)
+    inner = np.arange(3, n - 3)
     lin = iso9283_path(x_c, [late], method="plane", points=inner)
     cub = iso9283_path(x_c, [late], method="plane", interpolation="cubic", points=inner)
     tim = iso9283_path(x_c, [late], method="time", points=inner)
@@ -437,18 +466,41 @@ def test_iso_plane_on_a_circle_time_shift_linear_vs_cubic():
     assert np.isnan(lin.rt_p_mm)  # one run: no repeatability
 
 
-def test_plane_crossings_nearest_and_gaps():
+def test_iso_repeated_circle_needs_a_time_window(caplog):
+    n, r, v = 300, 0.05, 0.5  # 5.7 revolutions: every plane is crossed by 5-6 passes
+    x_c = circle(n, r=r, v=v)
+    runs = [radial_offset_circle(n, r, v, 0.3e-3)] * 3
+    inner = np.arange(3, n - 3)
+    with caplog.at_level("WARNING", logger="flexpath.evaluate.iso9283"):
+        loose = iso9283_path(x_c, runs, points=inner)
+    assert "window_s" in caplog.text
+    # another pass's chord lies inside the circle: the nearest-crossing rule is biased low
+    assert loose.at_p_mm < 0.25
+    period = 2 * np.pi * r / v
+    res = iso9283_path(x_c, runs, points=inner, window_s=0.3 * period)
+    assert res.at_p_mm == pytest.approx(0.3, abs=1e-9)
+
+
+def test_plane_crossings_nearest_passes_and_gaps():
     # a path that crosses the plane x = 0 twice: at y = 1 mm and at y = 5 mm
     X = np.array([[-1, 0.001, 0], [1, 0.001, 0], [1, 0.005, 0], [-1, 0.005, 0]]) * [1e-3, 1, 1]
-    y = plane_crossings(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), X)
-    assert np.allclose(y, [[0, 0.001, 0]])
-    y = plane_crossings(np.array([[0, 0.006, 0]]), np.array([[1.0, 0, 0]]), X)
+    tx = np.array([[1.0, 0, 0]])
+    y, passes = plane_crossings(np.zeros((1, 3)), tx, X)
+    assert np.allclose(y, [[0, 0.001, 0]]) and passes[0] == 1  # never left the ball
+    y, _ = plane_crossings(np.array([[0, 0.006, 0]]), tx, X)
     assert np.allclose(y, [[0, 0.005, 0]])
     # a NaN sample breaks the segment: the first crossing disappears
     X2 = X.copy()
     X2[1] = np.nan
-    y = plane_crossings(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), X2)
+    y, _ = plane_crossings(np.zeros((1, 3)), tx, X2)
     assert np.allclose(y, [[0, 0.005, 0]])
     # nothing within max_distance_m
-    y = plane_crossings(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), X2, max_distance_m=1e-3)
-    assert np.isnan(y).all()
+    y, passes = plane_crossings(np.zeros((1, 3)), tx, X2, max_distance_m=1e-3)
+    assert np.isnan(y).all() and passes[0] == 0
+    # two passes with a long excursion in between (the path leaves the search ball)
+    X3 = np.array([[-1e-3, 0, 0], [1e-3, 0, 0], [0.2, 0.1, 0], [1e-3, 0.002, 0], [-1e-3, 0.002, 0]])
+    y, passes = plane_crossings(np.zeros((1, 3)), tx, X3, max_distance_m=0.01)
+    assert passes[0] == 2 and np.allclose(y, [[0, 0, 0]])
+    y, passes = plane_crossings(np.zeros((1, 3)), tx, X3, max_distance_m=0.01,
+                                sample_index=np.array([3]), window=1)
+    assert passes[0] == 1 and np.allclose(y, [[0, 0.002, 0]])

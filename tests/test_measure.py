@@ -8,6 +8,7 @@ import os
 
 import numpy as np
 import pytest
+import tomli_w
 from scipy.spatial.transform import Rotation
 
 from flexpath.conventions import CYCLE_S
@@ -25,7 +26,6 @@ from flexpath.measure import (
     to_robot,
     trilaterate,
 )
-from flexpath.records import TrackerData
 
 # --- test motions (analytic, no robot module) ------------------------------
 
@@ -335,6 +335,21 @@ def test_clock_all_components_and_fixed_drift():
     assert est.offset_std_s < 20e-6
 
 
+def test_clock_on_periodic_motion_is_flagged_ambiguous(caplog):
+    rng = np.random.default_rng(15)
+    params = dataclasses.replace(TrackerParams(), clock_offset_s=0.037)
+    t = np.arange(0.0, 6.0, CYCLE_S)
+    w = 1.0 / 0.05  # 5 cm circle at 1 m/s: period 0.314 s < search window
+    x = _CENTRE + 0.05 * np.c_[np.cos(w * t), np.sin(w * t), 0 * t]
+    data = simulate_tracker(t, x, params, rng=rng)
+    with caplog.at_level(logging.WARNING, logger="flexpath.measure.calibrate"):
+        est = estimate_clock(t, x, data, params.R, params.p, offset_guess_s=0.3)
+    assert est.ambiguous and "ambiguous" in caplog.text
+    # the non-periodic motion is not flagged
+    data = simulate_tracker(t, lissajous(t), params, rng=rng)
+    assert not estimate_clock(t, lissajous(t), data, params.R, params.p).ambiguous
+
+
 # --- calibration file -------------------------------------------------------
 
 
@@ -372,8 +387,6 @@ def test_damaged_toml_is_refused_naming_the_field(tmp_path):
 
     doc = cal.to_dict()
     doc["frame"]["R"][0][0] += 0.1
-    import tomli_w
-
     path.write_text(tomli_w.dumps(doc))
     with pytest.raises(CalibrationError, match=r"'frame\.R' is not a proper rotation"):
         Calibration.from_toml(path)

@@ -148,7 +148,9 @@ def plane_crossings(
     *,
     max_distance_m: float = MAX_DISTANCE_M,
     interpolation: str = "linear",
-) -> np.ndarray:
+    sample_index: np.ndarray | None = None,
+    window: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Nearest crossing of a sampled path with the planes through given points.
 
     Parameters
@@ -164,12 +166,24 @@ def plane_crossings(
         Crossings farther than this from their point are ignored, m.
     interpolation : {"linear", "cubic"}, keyword-only
         Between samples, the polyline or a uniform Catmull-Rom cubic.
+    sample_index : (m,) ndarray of int, optional, keyword-only
+        Sample of the run expected near each point (same clock); with
+        ``window`` only segments ``x_k → x_k+1`` with
+        ``|k − sample_index_j| <= window`` are considered.
+    window : int, optional, keyword-only
+        Half width of that search window, samples.
 
     Returns
     -------
     y : (m, 3) ndarray
         For each plane, the crossing of the attained path nearest to its
         point, m; NaN where there is none within ``max_distance_m``.
+    passes : (m,) ndarray of int
+        Separate visits of the attained path near each point that cross its
+        plane within ``max_distance_m`` (a visit ends when the path leaves
+        the search ball; jitter at a standstill is one visit).  More than 1
+        means the path comes back (a repeated circle): the nearest crossing
+        may then belong to another pass, use ``window``.
 
     Notes
     -----
@@ -186,18 +200,21 @@ def plane_crossings(
     """
     if interpolation not in ("linear", "cubic"):
         raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
+    if (sample_index is None) != (window is None):
+        raise ValueError("sample_index and window go together; pass both or neither")
     p_all = np.asarray(x_points, dtype=float)
     t_all = np.asarray(normals, dtype=float)
     X = np.asarray(x_run, dtype=float)
     m = p_all.shape[0]
     y = np.full((m, 3), np.nan)
+    passes = np.zeros(m, dtype=np.int64)
     M = X.shape[0]
     if M < 2 or m == 0:
-        return y
+        return y, passes
     finite = np.isfinite(X).all(axis=1)
     seg_ok = finite[:-1] & finite[1:]
     if not seg_ok.any():
-        return y
+        return y, passes
     idx_f = np.flatnonzero(finite)
     seg_len = np.linalg.norm(X[1:] - X[:-1], axis=1)
     radius = max_distance_m + 0.5 * float(seg_len[seg_ok].max())
@@ -205,17 +222,24 @@ def plane_crossings(
     near = tree.query_ball_point(p_all, r=radius, return_sorted=False)
     counts = np.fromiter((len(v) for v in near), dtype=np.int64, count=m)
     if counts.sum() == 0:
-        return y
+        return y, passes
     vert = idx_f[np.fromiter(itertools.chain.from_iterable(near), dtype=np.int64)]
     pid = np.repeat(np.arange(m), counts)
+    # visits: maximal runs of consecutive samples inside the ball around each point
+    vkey = np.unique(pid * M + vert)
+    vp, vv = vkey // M, vkey % M
+    visit = np.cumsum(np.concatenate([[True], (np.diff(vp) != 0) | (np.diff(vv) > 1)])) - 1
     # segments (v−1, v) and (v, v+1) of every nearby sample v
     seg = np.concatenate([vert - 1, vert])
     pid = np.concatenate([pid, pid])
     keep = (seg >= 0) & (seg < M - 1)
     seg, pid = seg[keep], pid[keep]
     keep = seg_ok[seg]
+    if window is not None:
+        k_exp = np.asarray(sample_index, dtype=np.int64)[pid]
+        keep &= np.abs(seg - k_exp) <= int(window)
     seg, pid = seg[keep], pid[keep]
-    key = np.unique(pid * (M - 1) + seg)
+    key = np.unique(pid * (M - 1) + seg)  # sorted by (point, segment)
     pid, seg = key // (M - 1), key % (M - 1)
 
     p, t = p_all[pid], t_all[pid]
@@ -231,10 +255,16 @@ def plane_crossings(
     dist = np.linalg.norm(Y - p, axis=1)
     close = dist <= max_distance_m
     if not close.any():
-        return y
+        return y, passes
     pid, seg, p, t, A, B, lam, Y, dist = (
         a[close] for a in (pid, seg, p, t, A, B, lam, Y, dist)
     )
+    # passes: crossings during different visits of the ball (the path left it in between)
+    pos = np.searchsorted(vkey, pid * M + seg)
+    found = (pos < vkey.size) & (vkey[np.minimum(pos, vkey.size - 1)] == pid * M + seg)
+    pos = np.where(found, pos, np.searchsorted(vkey, pid * M + seg + 1))
+    pass_key = np.unique(pid * (visit[-1] + 1) + visit[pos])
+    passes = np.bincount(pass_key // (visit[-1] + 1), minlength=m)
     # nearest crossing per point: sort by (point, distance), take the first of each point
     order = np.lexsort((dist, pid))
     first = order[np.concatenate([[True], np.diff(pid[order]) != 0])]
@@ -257,7 +287,7 @@ def plane_crossings(
             + (-P0 + 3 * A - 3 * B + P3) * l3
         )
     y[pid] = Y
-    return y
+    return y, passes
 
 
 def _as_runs(runs: np.ndarray | Sequence[np.ndarray]) -> list[np.ndarray]:
@@ -286,6 +316,7 @@ def iso9283_path(
     cycle_s: float = CYCLE_S,
     v_min: float = V_MIN_M_S,
     max_distance_m: float = MAX_DISTANCE_M,
+    window_s: float | None = None,
 ) -> Iso9283Result:
     """ISO 9283 path accuracy ``AT_p`` and repeatability ``RT_p`` of repeated runs.
 
@@ -311,6 +342,14 @@ def iso9283_path(
     max_distance_m : float, keyword-only
         Plane crossings farther than this from the commanded point are
         ignored, m (keeps the far side of a small circle out).
+    window_s : float, optional, keyword-only
+        For ``method="plane"``: only search the attained samples within
+        ``window_s`` of the commanded point's time (runs on the commanded
+        clock, starting together).  Needed when the path passes the same
+        place more than once (repeated circles); otherwise the nearest
+        crossing may come from another pass and bias ``AT_p`` low.  Default
+        None: the whole run (a warning is logged when several passes are
+        found).
 
     Returns
     -------
@@ -326,7 +365,8 @@ def iso9283_path(
 
     Notes
     -----
-    Equations in the module docstring.  ``S_l`` uses ``n − 1``; with a single
+    Equations in the module docstring.  Among several crossings the one
+    nearest to the commanded point is taken.  ``S_l`` uses ``n − 1``; with a single
     run ``RT_p`` is NaN.  Points where some run has no intersection (path
     ends, gaps in the data) are left out of the maxima and counted.  Cost
     O(n (N + M) log M) for the plane method.
@@ -353,7 +393,11 @@ def iso9283_path(
     tn = tangent[pts]
     m = pts.size
 
+    if window_s is not None and not window_s > 0:
+        raise ValueError(f"window_s must be > 0 s or None, got {window_s!r}")
+    window = None if window_s is None else int(np.ceil(window_s / cycle_s))
     Y = np.full((n, m, 3), np.nan)
+    max_passes = 0
     for i, X in enumerate(run_list):
         if method == "time":
             if X.shape[0] != n_cmd:
@@ -363,9 +407,18 @@ def iso9283_path(
                 )
             Y[i] = X[pts]
         else:
-            Y[i] = plane_crossings(
-                p, tn, X, max_distance_m=max_distance_m, interpolation=interpolation
+            Y[i], passes = plane_crossings(
+                p, tn, X, max_distance_m=max_distance_m, interpolation=interpolation,
+                sample_index=None if window is None else pts, window=window,
             )
+            max_passes = max(max_passes, int(passes.max()))
+    if max_passes > 1:
+        logger.warning(
+            "an attained path passes up to %d times through the normal plane of a commanded "
+            "point within max_distance_m=%g m; the nearest crossing may be from another pass: "
+            "set window_s (e.g. a fraction of the time to come back) or lower max_distance_m",
+            max_passes, max_distance_m,
+        )
 
     valid = np.isfinite(Y).all(axis=2)  # (n, m)
     count = valid.sum(axis=0)

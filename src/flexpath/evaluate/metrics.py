@@ -132,9 +132,9 @@ def motion_direction(
     Notes
     -----
     The velocity is estimated by central differences
-    ``v(k) = (x(k+1) − x(k−1)) / (2 T)`` (one-sided at both ends).  For a
-    circle sampled at constant speed this chord direction is exactly the
-    tangent; in general (planner output, a helix) its direction error is
+    ``v(k) = (x(k+1) − x(k−1)) / (2 T)`` (one-sided, second order, at both
+    ends).  For a circle sampled at constant speed this chord direction is
+    exactly the tangent; in general (planner output, a helix) its direction error is
     second order in the sample spacing, smooth enough for ``T_p``.  Cost O(N).
     """
     x = _as_positions(x_desired, "x_desired")
@@ -146,7 +146,7 @@ def motion_direction(
         )
     if not cycle_s > 0:
         raise ValueError(f"cycle_s must be > 0 s, got {cycle_s!r}")
-    velocity = np.gradient(x, cycle_s, axis=0)
+    velocity = np.gradient(x, cycle_s, axis=0, edge_order=2 if x.shape[0] > 2 else 1)
     return _unit_tangents(velocity, v_min, "x_desired")
 
 

@@ -388,7 +388,7 @@ class FeedforwardController:
                 "this is not a flexpath controller file"
             )
         version = d.get("version")
-        if version != FORMAT_VERSION:
+        if isinstance(version, bool) or version != FORMAT_VERSION:
             hint = (
                 "it was written by a newer flexpath; upgrade flexpath"
                 if isinstance(version, int) and version > FORMAT_VERSION
@@ -441,7 +441,9 @@ class FeedforwardController:
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
             if not isinstance(val, Mapping):
-                raise ControllerError(f"{source}: field {key!r} must be a JSON object, got {type(val).__name__}")
+                raise ControllerError(
+                    f"{source}: field {key!r} must be a JSON object, got {type(val).__name__}"
+                )
             extras[key] = dict(val)
         return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, format_version=version, **extras)
 

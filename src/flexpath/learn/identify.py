@@ -26,13 +26,15 @@ Why this form:
 * **DC gain 1 is built in.**  The robot's position loop tracks constant
   commands without steady-state error (integral action in the velocity
   loop), so a resting robot stands where it is commanded up to a small
-  offset, the bias ``b``.  A free DC gain would be confounded with the bias
-  on smooth paths (``q_c(k−i) ≈ q_c(k)``) and would turn every radian
-  travelled into a drift of the free-run prediction.
-* **Well-scaled regressors.**  The differences ``q_c(k−i) − q_c(k)`` are of
-  the size of the motion within ``n_s`` cycles (mrad), not of the absolute
-  angle (rad), so the least-squares problem is far better conditioned than
-  ``q(k+1) = Σ h_i q_c(k−i) + b`` on absolute angles.
+  offset, the bias ``b``.  A free DC gain can only be told from the bias
+  when the joint travels far during the run; on a joint that barely moves
+  the two are confounded, and the resulting DC-gain error turns every radian
+  travelled on a later path into free-run error.
+* **Small regressors.**  The differences ``q_c(k−i) − q_c(k)`` are of the
+  size of the motion within ``n_s`` cycles (mrad) and carry exactly the
+  information that is there; on absolute angles the ``n_s`` regressors are
+  all ≈ the same 1 rad (condition number of the regressor matrix 4e5 for
+  the deviation form against 1e6 for the free FIR in the comparison below).
 * **It is an FIR**: there is no measured-output term, so the one-step and
   the free-run predictions *coincide* (no :meth:`JointModel.one_step`;
   :class:`ModelQuality` reports both figures, which are equal), and the
@@ -40,12 +42,21 @@ Why this form:
 * The sum of the taps is pinned, so ``n_s − 1`` coefficients and a bias
   are estimated per joint (``n_s`` parameters).
 
-Alternatives tried on a synthetic FIR plant with bias and noise, smooth
-path plus excitation (see the test module): a free FIR with bias on
-absolute angles needs the excitation to separate DC gain from bias and
-its free-run prediction drifts with any DC-gain error; an increment form
-``Δq(k+1) = Σ h_i Δq_c(k+1−i)`` loses the bias and integrates its errors in
-free run.  The deviation form was as good or better in every case.
+Alternatives compared on synthetic data (FIR plant with unit DC gain, bias
+and 1e-5 rad noise; smooth ±1 rad joint motion plus the default excitation;
+2500 samples; free-run rms on a held-out run): deviation form 1.05e-5 rad,
+free FIR with bias on absolute angles 1.05e-5 rad, increment form
+``Δq(k+1) = Σ h_i Δq_c(k+1−i)`` 1.3e-5–2.3e-5 rad (it has no bias and
+integrates its errors in free run).  The price of the constraint: with a
+plant DC gain of 1.002 the deviation form is off by 2e-3 rad while the free
+FIR still fits.  It is accepted because a robot whose position loop closes
+on the very encoders we read has DC gain 1 by construction; a violation
+would show at once in the held-out :meth:`JointModel.quality`.
+
+Accuracy to expect: the band-limited default excitation (0.5–6 Hz) pins the
+frequency response in that band (error ≈1e-3 in ``|H(f)|`` terms), not the
+individual taps (≈1e-2–1e-1); broadband excitation recovers the taps to
+<1e-3.  Level 2 should keep its corrections where the model is known.
 
 Estimation
 ----------
@@ -91,8 +102,10 @@ DEFAULT_N_S: int = 10
 DEFAULT_MEASUREMENT_NOISE: float = 1e-4
 
 #: Default random-walk standard deviation of each ``g_i`` per sample
-#: (dimensionless): about 3e-4 of drift over a 1000-cycle run.
-DEFAULT_PROCESS_NOISE: float = 1e-5
+#: (dimensionless): about 3e-5 of drift over a 1000-cycle run; 1e-5 already
+#: costs 10–50 % in held-out prediction on a smooth path (jitter of the
+#: end-of-run estimate along the path-speed direction).
+DEFAULT_PROCESS_NOISE: float = 1e-6
 
 #: Default random-walk standard deviation of the bias per sample (rad).
 DEFAULT_BIAS_NOISE: float = 1e-7
@@ -148,7 +161,7 @@ def _deviation_regressors(q_command: np.ndarray, n_s: int) -> np.ndarray:
     return phi
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ModelQuality:
     """Prediction error of a joint model on a (held-out) run.
 

@@ -66,7 +66,7 @@ Unknowns are ordered time-major (``Δq_c(0)`` joints 0..5, then ``Δq_c(1)`` …
 ``u = 6 (n_s − 1) + 5`` (at least 11 when ``Λ1 ≠ 0``: ``D ᵀD`` couples
 neighbouring samples).  :func:`solve_commands` assembles ``M`` directly in
 LAPACK lower band storage (``(u+1) × 6N``) and factors it with a banded
-Cholesky: assembly ``O(N · 36 · n_s²/2)``, factorisation ``O(6N · u²)``,
+Cholesky: assembly ``O(36 N n_s²)``, factorisation ``O(6N · u²)``,
 i.e. ``O(N (6 n_s)²)`` time and ``O(N · 36 n_s)`` memory — proportional to the
 trajectory length ``N`` as the paper asks.  :func:`dense_solve` (the explicit
 Eq. 3 with dense LAPACK, ``O(N³)``) and :func:`sparse_solve` (scipy.sparse +
@@ -487,7 +487,7 @@ def solve_commands(
     ``S_k = w_k A_kᵀA_k`` (``M_{m,m+d} = Σ_t S_{m+t} ∘ h_t h_{t−d}ᵀ``), in
     chunks of 256 samples, then :func:`scipy.linalg.solveh_banded`
     (LAPACK ``pbsv``).  Half-bandwidth ``u = 6 n_s − 1`` (11 if ``n_s = 1`` and
-    ``λ1 ≠ 0``).  Cost: assembly ``O(18 N n_s²)``, Cholesky ``O(6N u²)``;
+    ``λ1 ≠ 0``).  Cost: assembly ``O(36 N n_s²)``, Cholesky ``O(6N u²)``;
     memory ``6N (u+1)`` doubles (144 MB for ``N = 50 000``, ``n_s = 10``).
 
     ``λ0_j = 0`` with ``λ1_j > 0`` gives a non-singular but possibly
@@ -605,9 +605,10 @@ def sparse_solve(
     w_rows = np.repeat(w, p)
     WL = scipy.sparse.diags_array(w_rows) @ L
     diag, off = _regulariser_diagonals(n, l0, l1)
-    R = scipy.sparse.diags_array([diag, off, off], offsets=[0, N_JOINTS, -N_JOINTS]) if n > 1 else (
-        scipy.sparse.diags_array(diag)
-    )
+    if n > 1:
+        R = scipy.sparse.diags_array([diag, off, off], offsets=[0, N_JOINTS, -N_JOINTS])
+    else:
+        R = scipy.sparse.diags_array(diag)
     M = (L.T @ WL + R).tocsc()
     b = WL.T @ e.ravel()
     x = scipy.sparse.linalg.spsolve(M, b)

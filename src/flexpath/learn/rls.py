@@ -258,7 +258,14 @@ class RecursiveLeastSquares:
             P⁻¹_N = P⁻¹ + Σ_k φ_k φ_kᵀ / r
             θ_N   = P_N (P⁻¹ θ + Σ_k φ_k y_k / r)
 
-        computed in ``O(N·m·n²)``.  With ``Q ≠ 0`` the recursion is run.
+        They are solved without forming them: the prior (``P = L Lᵀ``) and
+        the samples are stacked as whitened rows ``[L⁻¹; φ_kᵀ/√r]`` and
+        factorised together with the whitened residuals (only the ``R`` factor is
+        formed), so ``P⁻¹_N = RᵀR``.  Forming ``Σ φ φᵀ`` would
+        square the condition number (≈1e11 for joint models on a smooth path
+        with band-limited excitation) and lose ~1e-7 against the recursion;
+        the QR solve agrees with it to ~1e-10.  ``O(N·m·n²)``.  With ``Q ≠ 0``,
+        or a ``P`` that is not positive definite, the recursion is run.
         """
         Phi = np.asarray(Phi, dtype=float)
         Y = np.asarray(Y, dtype=float)
@@ -272,18 +279,29 @@ class RecursiveLeastSquares:
                 self.update(Phi[k], Y[k])
             return self
         ok = np.isfinite(Y) & np.all(np.isfinite(Phi), axis=2)  # (N, m)
+        # P = L Lᵀ; a P that is not positive definite (a parameter pinned with
+        # zero variance) has no whitened form: use the recursion instead.
+        try:
+            L = np.linalg.cholesky(self._P)
+        except np.linalg.LinAlgError:
+            for k in range(Phi.shape[0]):
+                self.update(Phi[k], Y[k])
+            return self
+        sr = np.sqrt(self._r)[:, None, None]
+        # Whitened rows, with δ = θ_N − θ:
+        #   prior   L⁻¹ δ ≈ 0
+        #   data    φ_kᵀ δ / √r ≈ (y_k − φ_kᵀ θ) / √r   (rows of missing samples are 0)
         Phi0 = np.where(ok[:, :, None], Phi, 0.0)
-        Y0 = np.where(ok, Y, 0.0)
-        # Information form of the prior: Λ = P⁻¹, η = P⁻¹ θ
-        Lam = np.linalg.inv(self._P)
-        Lam = 0.5 * (Lam + np.swapaxes(Lam, 1, 2))
-        eta = np.einsum("mij,mj->mi", Lam, self._theta)
-        # Λ_N = Λ + Σ φ φᵀ / r ,  η_N = η + Σ φ y / r
-        Lam_N = Lam + np.einsum("kmi,kmj->mij", Phi0, Phi0) / self._r[:, None, None]
-        eta_N = eta + np.einsum("kmi,km->mi", Phi0, Y0) / self._r[:, None]
-        # θ_N = Λ_N⁻¹ η_N ,  P_N = Λ_N⁻¹
-        P_N = np.linalg.inv(Lam_N)
-        self._P = 0.5 * (P_N + np.swapaxes(P_N, 1, 2))
-        self._theta = np.linalg.solve(Lam_N, eta_N[:, :, None])[:, :, 0]
+        E0 = np.where(ok, Y - np.einsum("kmi,mi->km", Phi0, self._theta), 0.0)
+        M = np.concatenate([np.linalg.inv(L), np.swapaxes(Phi0, 0, 1) / sr], axis=1)
+        t = np.concatenate([np.zeros((m, n)), E0.T / sr[:, :, 0]], axis=1)
+        # [M | t] = Q [[R, z], [0, ρ]]  ⇒  Λ_N = P⁻¹ + Σ φ φᵀ / r = Rᵀ R,   δ = R⁻¹ z
+        R_aug = np.linalg.qr(np.concatenate([M, t[:, :, None]], axis=2), mode="r")
+        R, z = R_aug[:, :n, :n], R_aug[:, :n, n]
+        Rinv = np.linalg.inv(R)
+        delta = np.einsum("mij,mj->mi", Rinv, z)
+        # θ_N = θ + δ ,  P_N = Λ_N⁻¹ = R⁻¹ R⁻ᵀ
+        self._theta = self._theta + delta
+        self._P = Rinv @ np.swapaxes(Rinv, 1, 2)
         self._n_updates += ok.sum(axis=0)
         return self

@@ -74,8 +74,8 @@ class TrainSettings:
         Runs with the robot at most (after the first).
     tol : float
         Stop when the error improves by less than this fraction.
-    excitation_rms_deg : float
-        RMS of the stochastic excitation per joint, deg.
+    excitation_rms_deg, excitation_limit_deg : float
+        RMS and bound of the stochastic excitation per joint, deg.
     lam0, lam1 : float
         Level-2 regularisation (σ_e²/σ_Δq²; smoothness), m²/rad².
     correction_limit_deg : float
@@ -95,9 +95,10 @@ class TrainSettings:
     max_iterations: int = 8
     tol: float = 0.02
     excitation_rms_deg: float = 0.02
+    excitation_limit_deg: float = 0.1
     lam0: float = 1e-7
     lam1: float = 1e-5
-    correction_limit_deg: float = 5.0
+    correction_limit_deg: float = 10.0
     delta_x_tol_mm: float = 0.05
     max_measured_runs: int = 3
 
@@ -274,8 +275,9 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         t0 = time.perf_counter()
         q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
         eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD,
-                         correction_limit_rad=corr, max_speed_rad_s=0.05 * limits.max_speed)
-        q_c = q_ff + eps
+                         correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
+                         max_speed_rad_s=0.02 * limits.max_speed)
+        q_c = np.clip(q_ff + eps, limits.lower, limits.upper)
         rec = plant.run(path, q_c, external=need_measure)
         timer.add("simulate", t0)
         if need_measure:
@@ -284,6 +286,9 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             need_measure = False
         else:
             encoder_runs += 1
+        # held-out model quality: the previous model predicts this new run
+        if model is not None:
+            quality = model.quality(q_c, rec.q_motor)
         # ---- Level 1: identification (continues from the previous model) ----
         t0 = time.perf_counter()
         model = identify(q_c, rec.q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
@@ -299,7 +304,8 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         err = np.linalg.norm(e_norm[ok], axis=1)
         info_rms = float(np.sqrt(np.mean(err**2))) * M_TO_MM
         info_max = float(err.max()) * M_TO_MM
-        quality = model.quality(q_c, rec.q_motor)
+        if len(history) == 0:
+            quality = model.quality(q_c, rec.q_motor)  # first run: in-sample
         # ---- Level 2: optimal commands for this path ----
         t0 = time.perf_counter()
         e_w = np.where(np.isfinite(e0), e0, 0.0)
@@ -367,7 +373,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         ctrl = new_ctrl
         it += 1
     ctrl = replace(ctrl, trained_on={**trained_on, "iterations": len(history)},
-                   model_quality=model.quality(q_c, rec.q_motor).to_dict())
+                   model_quality={"held_out": quality.to_dict(), "n_s": s.n_s})
     return TrainResult(controller=ctrl, model=model, history=tuple(history), tracker_runs=tracker_runs,
                        encoder_runs=encoder_runs, converged=converged, rolled_back=rolled_back,
                        delta_x_checks=tuple(dx_checks), settings=s, seconds=dict(timer.totals),

@@ -796,6 +796,10 @@ class ClockEstimate:
         ``"along"`` or ``"all"`` (see :func:`estimate_clock`).
     bias_m : (3,) tuple of float
         Constant position bias fitted with the clock (device − robot), m.
+    ambiguous : bool
+        Another shift within the search window fits almost as well (misfit
+        variance < 4× the best): the motion repeats itself (e.g. circles),
+        and the offset may be off by a period.  A warning is logged.
     """
 
     offset_s: float
@@ -807,6 +811,7 @@ class ClockEstimate:
     n_samples: int
     components: str
     bias_m: tuple[float, float, float]
+    ambiguous: bool
 
     def __iter__(self) -> Iterator[float]:
         yield self.offset_s
@@ -955,6 +960,23 @@ def estimate_clock(
             "clock offset at the edge of the search window (%.3f ± %.3f s); widen search_s",
             offset_guess_s, search_s,
         )
+    # a competing local minimum almost as good as the best one means the
+    # motion (nearly) repeats itself within the search window
+    fin = np.where(np.isfinite(costs), costs, np.inf)
+    is_min = np.r_[False, (fin[1:-1] <= fin[:-2]) & (fin[1:-1] <= fin[2:]), False]
+    far = np.abs(np.arange(grid.size) - i_best) * grid_step_s > 0.02
+    rivals = np.flatnonzero(is_min & far & (fin < 4.0 * fin[i_best]))
+    ambiguous = rivals.size > 0
+    if ambiguous:
+        i_rival = int(rivals[np.argmin(fin[rivals])])
+        _log.warning(
+            "clock offset is ambiguous: the misfit at a shift of %+.3f s is almost as "
+            "small (%.3g vs %.3g mm rms); the motion repeats itself — use a non-periodic "
+            "motion or narrow search_s around a better offset_guess_s",
+            (grid[i_best] - grid[i_rival]) * (1.0 + drift),
+            np.sqrt(fin[i_rival]) * 1e3,
+            np.sqrt(fin[i_best]) * 1e3,
+        )
 
     # --- 2. Gauss–Newton refinement ---------------------------------------
     spline = CubicSpline(t_robot, x_robot, axis=0)
@@ -1030,6 +1052,7 @@ def estimate_clock(
         n_samples=n_used,
         components=components,
         bias_m=(float(b[0]), float(b[1]), float(b[2])),
+        ambiguous=bool(ambiguous),
     )
     _log.info(
         "clock: offset %.6f s ± %.1f µs, drift %.2e, rms misfit %.3f mm (%d samples)",

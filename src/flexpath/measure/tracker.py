@@ -252,11 +252,11 @@ class TrackerParams:
 
     def to_dict(self) -> dict:
         """JSON/TOML-serialisable dict of all fields (lists for arrays)."""
-        return {
-            f.name: (v.tolist() if isinstance(v, np.ndarray) else v)
-            for f in dataclasses.fields(self)
-            for v in [getattr(self, f.name)]
-        }
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
 
 
 def _check_stations(stations: np.ndarray) -> None:

@@ -126,6 +126,15 @@ class RobotParams:
             return self
         return self._nominal_ref  # type: ignore[attr-defined]
 
+    def updated(self, changes: dict[str, dict[str, Any]], *, name: str | None = None) -> "RobotParams":
+        """A copy with some keys replaced, e.g. ``{"noise": {"encoder_noise_counts": 0}}``; validated."""
+        data = _merge(self.data, changes, f"changes to {self.name}")
+        _validate(data, f"changes to {self.name}")
+        out = RobotParams(name=name or self.name, data=data, source=self.source, urdf_path=self.urdf_path)
+        if hasattr(self, "_nominal_ref"):
+            object.__setattr__(out, "_nominal_ref", self._nominal_ref)
+        return out
+
     def to_toml(self) -> str:
         """The full parameter set as TOML text (what ``flexpath robot show`` prints)."""
         import tomli_w

@@ -17,8 +17,9 @@ Controller (KRC-like cascade, Figure 2 of the paper), at the servo rate
 ``θ_m = quant(θ + δ_enc + n)`` (encoder zero offset ``δ_enc``, noise ``n``,
 quantisation to the encoder resolution)::
 
-    q_ref(t)  fine interpolation of the cycle commands q_c(k)
-              (linear: from q_c(k−1) at t_k to q_c(k) at t_{k+1})
+    q_ref(t)  fine interpolation of the cycle commands q_c(k), causal:
+              linear from q_c(k−1) at t_k to q_c(k) at t_{k+1}, or a cubic
+              Hermite segment with backward-difference tangents
     v_ref = K_p (q_ref − θ_m)                                   position P loop
     e_v   = v_ref − θ̇_m,  θ̇_m = (θ_m − θ_m,prev) f_s
     τ_m   = clip(B ω_v (e_v + ω_i ∫ e_v dt), ±τ_max)            velocity PI loop, torque limit
@@ -40,7 +41,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.signal import lfilter
 
 from ..conventions import DEG_TO_RAD, N_JOINTS
 from .model import RobotModel
@@ -84,26 +84,6 @@ class SimResult:
     q_arm_fine: np.ndarray | None = None
 
 
-def _interpolate(q_command: np.ndarray, ticks: int, kind: str) -> np.ndarray:
-    """Servo references (N·ticks, 6): tick j of cycle k moves towards q_c(k)."""
-    prev = np.vstack([q_command[:1], q_command[:-1]])
-    s = (np.arange(1, ticks + 1) / ticks)[None, :, None]
-    if kind == "linear":
-        ref = prev[:, None, :] + s * (q_command - prev)[:, None, :]
-    else:  # cubic Hermite through the commands (Catmull-Rom tangents)
-        nxt = np.vstack([q_command[1:], q_command[-1:]])
-        prev2 = np.vstack([q_command[:1], prev[:-1]])
-        m0 = 0.5 * (q_command - prev2)
-        m1 = 0.5 * (nxt - prev)
-        h00 = 2 * s**3 - 3 * s**2 + 1
-        h10 = s**3 - 2 * s**2 + s
-        h01 = -2 * s**3 + 3 * s**2
-        h11 = s**3 - s**2
-        ref = (h00 * prev[:, None, :] + h10 * m0[:, None, :]
-               + h01 * q_command[:, None, :] + h11 * m1[:, None, :])
-    return ref.reshape(-1, N_JOINTS)
-
-
 def net_gravity(model: RobotModel, params: RobotParams, q: np.ndarray) -> np.ndarray:
     """Gravity torque the gears carry at ``q``: g(q) minus the A2 balancer, N·m."""
     g = model.gravity_torque(q)
@@ -124,6 +104,219 @@ def mastering_offset(model: RobotModel, params: RobotParams) -> np.ndarray:
     """Encoder zero offset from mastering under load: ``δ_M = −K⁻¹ g_net(q_M)``, rad."""
     q_m = params.arr("kinematics", "mastering_deg") * DEG_TO_RAD
     return -net_gravity(model, params, q_m) / params.arr("joints", "gear_stiffness")
+
+
+class ElasticTwin:
+    """The twin's servo loop and elastic dynamics, stepped one command cycle at a time.
+
+    Each cycle ``k``: :meth:`read` returns the encoder reading at ``t_k`` (what
+    the robot reports), then :meth:`step` takes the command ``q_c(k)`` and runs
+    the servo ticks of ``[t_k, t_{k+1})``.  Batch simulation
+    (:func:`simulate`) and the RSI robot endpoint both drive this class, so
+    they produce identical runs for identical commands and seeds.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The (possibly variant) robot.
+    model : RobotModel
+        Its rigid-body model (true kinematics/inertias of this robot).
+    cycle_s : float
+        Command cycle, s; a whole number of servo ticks.
+    rng : numpy.random.Generator
+        Source of the run-to-run scatter.
+    substeps, servo_rate_hz : optional
+        Override the controller table (step-convergence test).
+    fine_rate_hz : float, optional
+        Also keep the arm angles at this rate (for the external device).
+    """
+
+    def __init__(self, params: RobotParams, model: RobotModel, cycle_s: float, *,
+                 rng: np.random.Generator, substeps: int | None = None,
+                 servo_rate_hz: float | None = None, fine_rate_hz: float | None = None):
+        ctl = params.section("controller")
+        self.params, self.model, self.rng = params, model, rng
+        self.f_s = float(servo_rate_hz or ctl["servo_rate_hz"])
+        self.ticks = int(round(cycle_s * self.f_s))
+        if self.ticks < 1 or abs(self.ticks / self.f_s - cycle_s) > 1e-9:
+            raise SimulationError(
+                f"cycle {cycle_s * 1e3:g} ms is not a whole number of servo ticks at {self.f_s:g} Hz")
+        self.cycle_s = cycle_s
+        self.nsub = int(substeps or ctl["substeps"])
+        self.dt = 1.0 / self.f_s
+        self.h = self.dt / self.nsub
+        self.cubic = ctl["interpolation"] == "cubic"
+        self.K = params.arr("joints", "gear_stiffness")
+        self.D = params.arr("joints", "gear_damping")
+        B = params.arr("joints", "motor_inertia")
+        self.Fc = params.arr("joints", "coulomb_friction")
+        self.Fv = params.arr("joints", "viscous_friction")
+        self.tau_max = params.arr("joints", "torque_limit")
+        self.Kp = params.arr("controller", "position_gain")
+        wi = params.arr("controller", "velocity_integral")
+        self.wi = wi
+        self.Bwv = B * params.arr("controller", "velocity_bandwidth")
+        self.h_inv_B = self.h / B
+        self.res = params.encoder_resolution
+        self.inv_res = 1.0 / self.res
+        self.offset = params.encoder_offset + mastering_offset(model, params)
+        self.beta = float(params.section("joints")["balancer_a2"])
+        noise = params.section("noise")
+        a = float(np.exp(-2 * np.pi * float(noise["disturbance_corner_hz"]) * self.dt))
+        # first-order low-pass over one cycle in matrix form:
+        # d_j = a^(j+1) d_(-1) + Σ_{i≤j} a^(j−i) sqrt(1 − a²) w_i
+        jj = np.arange(self.ticks)
+        self._dist_pow = (a ** (jj + 1))[:, None]
+        self._dist_L = np.tril(a ** (jj[:, None] - jj[None, :]).astype(float)) * np.sqrt(1 - a * a)
+        self._dist_sigma = params.arr("noise", "disturbance_torque")
+        self.enc_counts = float(noise["encoder_noise_counts"])
+        self.fine_every = int(round(self.f_s / fine_rate_hz)) if fine_rate_hz else 0
+        self.fine: list[np.ndarray] = []
+        self.saturated = np.zeros(N_JOINTS, dtype=int)
+        # work arrays of the allocation-light loop
+        self._meas = np.empty(N_JOINTS)
+        self._vel = np.empty(N_JOINTS)
+        self._e_v = np.empty(N_JOINTS)
+        self._tau_m = np.empty(N_JOINTS)
+        self._tau_s = np.empty(N_JOINTS)
+        self._tmp = np.empty(N_JOINTS)
+        self._acc = np.empty(N_JOINTS)
+        self._frac = (np.arange(1, self.ticks + 1) / self.ticks)[:, None]
+        self.tick = 0
+
+    def reset(self, q_start: np.ndarray) -> None:
+        """Rest at ``q_start`` (measured), link deflected by gravity, integrators loaded."""
+        q_start = np.asarray(q_start, dtype=float)
+        self.theta = q_start - self.offset
+        self.q = static_equilibrium(self.model, self.params, self.theta)
+        self.dtheta = np.zeros(N_JOINTS)
+        self.dq = np.zeros(N_JOINTS)
+        tau_s0 = self.K * (self.theta - self.q)
+        self.tau = tau_s0.copy()
+        self.integ = tau_s0 / (self.Bwv * self.wi)
+        self.meas_prev = np.round((self.theta + self.offset) * self.inv_res) * self.res
+        self.cmd_prev = q_start.copy()
+        self.cmd_prev2 = q_start.copy()
+        self.dist = np.zeros(N_JOINTS)
+        self.tick = 0
+        self.fine = []
+        self.saturated[:] = 0
+        self._draw()
+
+    def _draw(self) -> None:
+        # scatter of the next cycle: white noise for the disturbance filter, encoder noise (counts)
+        w = self.rng.standard_normal((2, self.ticks, N_JOINTS))
+        self._dist_cycle = (self._dist_pow * self.dist + self._dist_L @ w[0]) * self._dist_sigma
+        self.dist = self._dist_cycle[-1] / np.where(self._dist_sigma > 0, self._dist_sigma, 1.0)
+        self._w_enc = w[1] * self.enc_counts
+        self._encode(0)
+
+    def _encode(self, j: int) -> None:
+        # θ_m = quant(θ + δ_enc + n)
+        meas = self._meas
+        np.add(self.theta, self.offset, out=meas)
+        meas *= self.inv_res
+        meas += self._w_enc[j]
+        np.rint(meas, out=meas)
+        meas *= self.res
+
+    def read(self) -> np.ndarray:
+        """Encoder reading at the start of the current cycle, rad (a copy)."""
+        return self._meas.copy()
+
+    def _references(self, q_c: np.ndarray) -> np.ndarray:
+        p, s = self.cmd_prev, self._frac
+        if not self.cubic:
+            return p + s * (q_c - p)
+        # cubic Hermite from q_c(k-1) to q_c(k), backward-difference tangents
+        m0, m1 = p - self.cmd_prev2, q_c - p
+        return ((2 * s**3 - 3 * s**2 + 1) * p + (s**3 - 2 * s**2 + s) * m0
+                + (-2 * s**3 + 3 * s**2) * q_c + (s**3 - s**2) * m1)
+
+    def step(self, q_c: np.ndarray) -> None:
+        """Run the servo ticks of one cycle towards the command ``q_c`` (6,), rad."""
+        ref = self._references(q_c)
+        theta, q, dtheta, dq = self.theta, self.q, self.dtheta, self.dq
+        meas, vel, e_v, tau, tau_m, tau_s, tmp, acc = (
+            self._meas, self._vel, self._e_v, self.tau, self._tau_m, self._tau_s, self._tmp, self._acc)
+        K, D, Fc, Fv, Kp, wi, Bwv, tau_max = (
+            self.K, self.D, self.Fc, self.Fv, self.Kp, self.wi, self.Bwv, self.tau_max)
+        h, dt, f_s, h_inv_B, beta = self.h, self.dt, self.f_s, self.h_inv_B, self.beta
+        pm, pd = self.model.model, self.model.data
+        aba, gravity = pin.aba, pin.computeGeneralizedGravity
+        inv_eps = 1.0 / FRICTION_EPS
+        offset, inv_res, res, w_enc = self.offset, self.inv_res, self.res, self._w_enc
+        integ, meas_prev, dist, fine_every = self.integ, self.meas_prev, self._dist_cycle, self.fine_every
+        for j in range(self.ticks):
+            if j > 0:
+                # θ_m = quant(θ + δ_enc + n)
+                np.add(theta, offset, out=meas)
+                meas *= inv_res
+                meas += w_enc[j]
+                np.rint(meas, out=meas)
+                meas *= res
+            if fine_every and (self.tick + j) % fine_every == 0:
+                self.fine.append(q.copy())
+            # --- position P loop, velocity PI loop, torque limit ---
+            # θ̇_m = (θ_m − θ_m,prev) f_s
+            np.subtract(meas, meas_prev, out=vel)
+            vel *= f_s
+            meas_prev[:] = meas
+            # e_v = K_p (q_ref − θ_m) − θ̇_m
+            np.subtract(ref[j], meas, out=e_v)
+            e_v *= Kp
+            e_v -= vel
+            # τ_m = clip(B ω_v (e_v + ω_i ∫e_v dt), ±τ_max)
+            np.multiply(e_v, dt, out=tmp)
+            integ += tmp
+            np.multiply(wi, integ, out=tau)
+            tau += e_v
+            tau *= Bwv
+            if (np.abs(tau) > tau_max).any():
+                sat = np.abs(tau) > tau_max
+                self.saturated += sat
+                integ -= np.where(sat, tmp, 0.0)  # anti-windup: undo the step
+                np.clip(tau, -tau_max, tau_max, out=tau)
+            # plus the band-limited disturbance torque of this tick
+            np.add(tau, dist[j], out=tau_m)
+            # A2 balancer, held over the tick: τ_b = β g_2(q)
+            tau_b = beta * gravity(pm, pd, q)[1]
+            # --- coupled motor/link dynamics, semi-implicit Euler ---
+            for _ in range(self.nsub):
+                # τ_s = K (θ − q) + D (θ̇ − q̇)
+                np.subtract(theta, q, out=tau_s)
+                tau_s *= K
+                np.subtract(dtheta, dq, out=tmp)
+                tmp *= D
+                tau_s += tmp
+                # q̈ = aba(q, q̇, τ_s + τ_b)
+                tau_s[1] += tau_b
+                ddq = aba(pm, pd, q, dq, tau_s)
+                tau_s[1] -= tau_b
+                # B θ̈ = τ_m − τ_s − F_c tanh(θ̇/ε) − F_v θ̇
+                np.multiply(dtheta, inv_eps, out=acc)
+                np.tanh(acc, out=acc)
+                acc *= Fc
+                acc += tau_s
+                np.multiply(Fv, dtheta, out=tmp)
+                acc += tmp
+                np.subtract(tau_m, acc, out=acc)
+                acc *= h_inv_B
+                dtheta += acc
+                ddq *= h
+                dq += ddq
+                np.multiply(dtheta, h, out=tmp)
+                theta += tmp
+                np.multiply(dq, h, out=tmp)
+                q += tmp
+        self.tick += self.ticks
+        self.cmd_prev2 = self.cmd_prev
+        self.cmd_prev = np.array(q_c, dtype=float)
+        if not np.isfinite(q).all() or np.abs(q - theta).max() > 0.5:
+            raise SimulationError(
+                f"simulation diverged at t = {self.tick * dt:.3f} s; reduce the integration "
+                "step (controller.substeps) or check the parameters")
+        self._draw()
 
 
 def simulate(
@@ -163,166 +356,36 @@ def simulate(
     Returns
     -------
     SimResult
+
+    Notes
+    -----
+    Cost O(N · ticks · substeps): one ``aba`` call and about forty 6-vector
+    numpy operations per step (``benchmarks/simulator.py`` measures it).
     """
     q_command = np.asarray(q_command, dtype=float)
     if q_command.ndim != 2 or q_command.shape[1] != N_JOINTS or q_command.shape[0] < 2:
         raise SimulationError(f"q_command must be (N, 6) with N ≥ 2, got {q_command.shape}")
     if not np.all(np.isfinite(q_command)):
         raise SimulationError("q_command holds non-finite values")
-    ctl = params.section("controller")
-    j = params.section("joints")
-    f_s = float(servo_rate_hz or ctl["servo_rate_hz"])
-    ticks = int(round(cycle_s * f_s))
-    if ticks < 1 or abs(ticks / f_s - cycle_s) > 1e-9:
-        raise SimulationError(f"cycle {cycle_s * 1e3:g} ms is not a whole number of servo ticks at {f_s:g} Hz")
-    nsub = int(substeps or ctl["substeps"])
-    dt = 1.0 / f_s
-    h = dt / nsub
+    twin = ElasticTwin(params, model, cycle_s, rng=rng, substeps=substeps,
+                       servo_rate_hz=servo_rate_hz, fine_rate_hz=fine_rate_hz)
+    twin.reset(q_command[0])
     N = q_command.shape[0]
-
-    K = params.arr("joints", "gear_stiffness")
-    D = params.arr("joints", "gear_damping")
-    B = params.arr("joints", "motor_inertia")
-    Fc = params.arr("joints", "coulomb_friction")
-    Fv = params.arr("joints", "viscous_friction")
-    tau_max = params.arr("joints", "torque_limit")
-    Kp = params.arr("controller", "position_gain")
-    wv = params.arr("controller", "velocity_bandwidth")
-    wi = params.arr("controller", "velocity_integral")
-    res = params.encoder_resolution
-    offset = params.encoder_offset + mastering_offset(model, params)
-    beta = float(j["balancer_a2"])
-    Bwv = B * wv
-    inv_B = 1.0 / B
-
-    # references at the servo rate and the run's scatter, precomputed
-    ref = _interpolate(q_command, ticks, ctl["interpolation"])
-    n_ticks = ref.shape[0]
-    noise = params.section("noise")
-    corner = float(noise["disturbance_corner_hz"])
-    a = np.exp(-2 * np.pi * corner * dt)
-    white = rng.standard_normal((n_ticks, N_JOINTS))
-    # first-order low-pass, scaled to unit variance: y = a y + sqrt(1 - a²) w
-    tau_d = lfilter([np.sqrt(1 - a * a)], [1.0, -a], white, axis=0)
-    tau_d *= params.arr("noise", "disturbance_torque")
-    enc_noise = rng.standard_normal((n_ticks, N_JOINTS)) * (float(noise["encoder_noise_counts"]) * res)
-
-    # initial state: at rest, motor measured at q_c(0), link deflected by gravity
-    theta = q_command[0] - offset
-    q = static_equilibrium(model, params, theta)
-    theta = np.array(theta, dtype=float)
-    q = np.array(q, dtype=float)
-    dtheta = np.zeros(N_JOINTS)
-    dq = np.zeros(N_JOINTS)
-    tau_s0 = K * (theta - q)
-    integ = tau_s0 / (Bwv * wi)
-    meas_prev = np.round((theta + offset) / res) * res
-
     out_qm = np.empty((N, N_JOINTS))
     out_qa = np.empty((N, N_JOINTS))
     out_th = np.empty((N, N_JOINTS))
     out_tau = np.empty((N, N_JOINTS))
-    saturated = np.zeros(N_JOINTS, dtype=int)
-    fine_every = None
-    if fine_rate_hz:
-        fine_every = int(round(f_s / fine_rate_hz))
-        q_fine = np.empty((n_ticks // fine_every + 1, N_JOINTS))
-        nf = 0
-    pm, pd = model.model, model.data
-    aba = pin.aba
-    # constants folded for the in-place loop (allocation-light: ~40 numpy
-    # calls and one aba per step; see benchmarks/simulator.py)
-    inv_res = 1.0 / res
-    enc_noise *= inv_res  # in counts
-    h_inv_B = h * inv_B
-    inv_eps = 1.0 / FRICTION_EPS
-    meas = np.empty(N_JOINTS)
-    vel = np.empty(N_JOINTS)
-    e_v = np.empty(N_JOINTS)
-    tau = tau_s0.copy()
-    tau_m = np.empty(N_JOINTS)
-    tau_s = np.empty(N_JOINTS)
-    tmp = np.empty(N_JOINTS)
-    acc = np.empty(N_JOINTS)
-    tick = 0
     report_every = max(1, N // 50)
     for k in range(N):
-        for jt in range(ticks):
-            # --- encoder: θ_m = quant(θ + δ_enc + n) ---
-            np.add(theta, offset, out=meas)
-            meas *= inv_res
-            meas += enc_noise[tick]
-            np.rint(meas, out=meas)
-            meas *= res
-            if jt == 0:
-                out_qm[k] = meas
-                out_qa[k] = q
-                out_th[k] = theta
-                out_tau[k] = tau
-            if fine_every and tick % fine_every == 0:
-                q_fine[nf] = q
-                nf += 1
-            # --- position P loop, velocity PI loop, torque limit ---
-            # θ̇_m = (θ_m − θ_m,prev) f_s
-            np.subtract(meas, meas_prev, out=vel)
-            vel *= f_s
-            meas_prev[:] = meas
-            # e_v = K_p (q_ref − θ_m) − θ̇_m
-            np.subtract(ref[tick], meas, out=e_v)
-            e_v *= Kp
-            e_v -= vel
-            # ∫ e_v dt ;  τ_m = clip(B ω_v (e_v + ω_i ∫e_v), ±τ_max)
-            np.multiply(e_v, dt, out=tmp)
-            integ += tmp
-            np.multiply(wi, integ, out=tau)
-            tau += e_v
-            tau *= Bwv
-            if (np.abs(tau) > tau_max).any():
-                sat = np.abs(tau) > tau_max
-                saturated += sat
-                integ -= np.where(sat, tmp, 0.0)  # anti-windup: undo the step
-                np.clip(tau, -tau_max, tau_max, out=tau)
-            np.add(tau, tau_d[tick], out=tau_m)
-            # A2 balancer, held over the tick: τ_b = β g_2(q)
-            tau_b = beta * pin.computeGeneralizedGravity(pm, pd, q)[1]
-            # --- coupled motor/link dynamics, semi-implicit Euler ---
-            for _ in range(nsub):
-                # τ_s = K (θ − q) + D (θ̇ − q̇)
-                np.subtract(theta, q, out=tau_s)
-                tau_s *= K
-                np.subtract(dtheta, dq, out=tmp)
-                tmp *= D
-                tau_s += tmp
-                # q̈ = aba(q, q̇, τ_s + τ_b)
-                tau_s[1] += tau_b
-                ddq = aba(pm, pd, q, dq, tau_s)
-                tau_s[1] -= tau_b
-                # B θ̈ = τ_m − τ_s − F_c tanh(θ̇/ε) − F_v θ̇
-                np.multiply(dtheta, inv_eps, out=acc)
-                np.tanh(acc, out=acc)
-                acc *= Fc
-                acc += tau_s
-                np.multiply(Fv, dtheta, out=tmp)
-                acc += tmp
-                np.subtract(tau_m, acc, out=acc)
-                acc *= h_inv_B
-                dtheta += acc
-                ddq *= h
-                dq += ddq
-                np.multiply(dtheta, h, out=tmp)
-                theta += tmp
-                np.multiply(dq, h, out=tmp)
-                q += tmp
-            tick += 1
-        if not np.isfinite(q).all() or np.abs(q - theta).max() > 0.5:
-            raise SimulationError(
-                f"simulation diverged at cycle {k} (t = {k * cycle_s:.3f} s); "
-                "reduce the integration step (controller.substeps) or check the parameters"
-            )
+        out_qm[k] = twin._meas
+        out_qa[k] = twin.q
+        out_th[k] = twin.theta
+        out_tau[k] = twin.tau
+        twin.step(q_command[k])
         if progress is not None and (k % report_every == 0 or k == N - 1):
             progress(k + 1, N)
     t_fine = q_arm_fine = None
-    if fine_every:
-        q_arm_fine = q_fine[:nf]
-        t_fine = np.arange(nf) * fine_every * dt
-    return SimResult(out_qm, out_qa, out_th, out_tau, saturated, t_fine, q_arm_fine)
+    if twin.fine_every:
+        q_arm_fine = np.array(twin.fine)
+        t_fine = np.arange(len(twin.fine)) * twin.fine_every * twin.dt
+    return SimResult(out_qm, out_qa, out_th, out_tau, twin.saturated.copy(), t_fine, q_arm_fine)

@@ -121,45 +121,63 @@ class TwinPlant:
                       x_external=x_external, tracker=tracker, meta=meta)
 
     # --- external device ------------------------------------------------
-    def _fine_rate(self) -> float:
-        return float(self.tracker_params.rate_hz) if hasattr(self.tracker_params, "rate_hz") else 250.0
-
     @property
     def tracker_params(self):
+        """The simulated device (its frame and clock are unknown to the learner)."""
         if self._tracker_params is None:
             from ..measure.tracker import TrackerParams
 
             self._tracker_params = TrackerParams()
         return self._tracker_params
 
-    def _measure(self, sim: SimResult):
-        from ..measure import tracker as trk
+    def _tracker_run(self, sim: SimResult):
+        """Device samples of one run: the device clock starts anew every run."""
+        from dataclasses import replace as dc_replace
 
-        # true TCP at a fine rate (the tracker samples faster than the cycle)
+        from ..measure import simulate_tracker
+
+        base = self.tracker_params
+        params = dc_replace(base, clock_offset_s=base.clock_offset_s + self.rng.uniform(-0.2, 0.2))
         x_fine = self.model.fk_many(sim.q_arm_fine)
-        data = trk.simulate_tracker(sim.t_fine, x_fine, self.tracker_params, rng=self.rng)
+        return simulate_tracker(sim.t_fine, x_fine, params, rng=self.rng)
+
+    def _fine_rate(self) -> float:
+        return float(self.tracker_params.sample_rate_hz)
+
+    def _measure(self, sim: SimResult):
+        """Raw device data and its estimate in the robot frame and clock."""
+        from ..measure import estimate_clock, to_robot
+
+        data = self._tracker_run(sim)
         calib = self.calibration()
-        x_ext = self._to_robot(data, calib, sim)
-        return data, x_ext
-
-    def _to_robot(self, data, calib, sim: SimResult):
-        from ..measure import calibrate as cal
-
         t = np.arange(sim.q_motor.shape[0]) * self.cycle_s
         x_motor = self.nominal_model.fk_many(sim.q_motor)
-        offset, drift = cal.estimate_clock(t, x_motor, data, calib.R, calib.p)
-        synced = calib.with_clock(offset, drift)
-        return cal.to_robot(data, synced, t)
+        clock = estimate_clock(t, x_motor, data, calib.R, calib.p,
+                               offset_guess_s=calib.clock_offset_s, search_s=0.5)
+        offset, drift = clock
+        synced = calib.with_clock(offset, drift, source="estimate_clock")
+        return data, to_robot(data, synced, t)
 
     def calibration(self):
-        """The tracker calibration (computed once from the ``calibration`` path)."""
+        """The tracker calibration, made once from the built-in ``calibration`` path.
+
+        Like on a real cell: the robot holds static poses, the device measures
+        them, and the frame is registered to the encoder TCP (the static gear
+        deflection at those poses ends up in the residuals).
+        """
         if self._calibration is None:
-            from ..measure import calibrate as cal
+            from ..measure import calibrate_static
             from ..paths import load_path
 
             path = load_path("calibration", self.nominal_model, cycle_s=self.cycle_s)
-            self._calibration = cal.calibrate_from_run(self, path)
+            sim = self.simulate(path.q, fine_rate_hz=self._fine_rate())
+            data = self._tracker_run(sim)
+            x_motor = self.nominal_model.fk_many(sim.q_motor)
+            t = np.arange(path.n) * self.cycle_s
+            self._calibration = calibrate_static(t, x_motor, data, q_motor=sim.q_motor)
             self.counter.calibration += 1
+            log.info("tracker calibrated: %d poses, residual rms %.3f mm", len(self._calibration.residuals_m),
+                     self._calibration.rms_residual_m * 1e3)
         return self._calibration
 
 
