@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "run a path on the digital twin and print its path errors"),
     "robot": ("robot", "show robot parameter files"),
     "path": ("path", "show or export planned paths"),
+    "rsi": ("rsi", "run the learned controller on a KUKA over RSI, or play the robot with the twin"),
 }
 
 

@@ -1,1 +1,39 @@
-"""paths"""
+"""Paths: full-speed planning, inverse kinematics, built-in test paths, user path files.
+
+Public API
+----------
+* :class:`Path`, :class:`PathError` — the planned path and the refusal of one;
+* :func:`load_path` — a built-in name, a ``.toml`` move program or a ``.csv``
+  timed path → :class:`Path` for a robot model;
+* :func:`plan_path` with the moves :class:`Lin`, :class:`Circ`,
+  :class:`Circle`, :class:`Wait` and :class:`PlannerLimits`;
+* :func:`solve_ik` — inverse kinematics of whole trajectories;
+* :func:`write_path_csv`;
+* :data:`BUILTIN_PATHS`, :func:`builtin_path`.
+"""
+
+from .builtin import BUILTIN_PATHS, builtin_path
+from .ik import solve_ik
+from .io import load_path, read_path_csv, read_path_toml, write_path_csv
+from .path import Path, PathError
+from .planner import TOOL_DOWN, Circ, Circle, Lin, PlannerLimits, Wait, path_kinematics, plan_path
+
+__all__ = [
+    "Path",
+    "PathError",
+    "load_path",
+    "read_path_csv",
+    "read_path_toml",
+    "write_path_csv",
+    "plan_path",
+    "path_kinematics",
+    "Lin",
+    "Circ",
+    "Circle",
+    "Wait",
+    "PlannerLimits",
+    "TOOL_DOWN",
+    "solve_ik",
+    "BUILTIN_PATHS",
+    "builtin_path",
+]

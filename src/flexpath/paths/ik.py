@@ -67,6 +67,7 @@ __all__ = [
     "check_joint_limits",
     "check_joint_speeds",
     "describe_sample",
+    "limit_message",
     "HOME_DEG",
 ]
 
@@ -509,6 +510,13 @@ def find_speed_violation(q: np.ndarray, limits, cycle_s: float, *, rtol: float =
     return k + 1, j, float(qd[k, j])
 
 
+def limit_message(j: int, value: float, bound: float) -> str:
+    """``"A5 = 131.2° beyond its limit +130°"`` (more decimals when the excess is tiny)."""
+    v, b = value * RAD_TO_DEG, bound * RAD_TO_DEG
+    dec = 1 if abs(v - b) >= 0.05 else 3
+    return f"A{j + 1} = {v:.{dec}f}° beyond its limit {b:+.0f}°"
+
+
 def check_joint_limits(q: np.ndarray, limits, *, cycle_s: float | None = None, t: np.ndarray | None = None,
                        prefix: str = "") -> None:
     """Raise :class:`PathError` at the first sample outside the joint range.
@@ -518,8 +526,7 @@ def check_joint_limits(q: np.ndarray, limits, *, cycle_s: float | None = None, t
     v = find_limit_violation(q, limits)
     if v is not None:
         k, j, val, bound = v
-        raise PathError(f"{prefix}{describe_sample(k, cycle_s, t)}: A{j + 1} = {val * RAD_TO_DEG:.1f}° "
-                        f"beyond its limit {bound * RAD_TO_DEG:+.0f}°")
+        raise PathError(f"{prefix}{describe_sample(k, cycle_s, t)}: {limit_message(j, val, bound)}")
 
 
 def check_joint_speeds(q: np.ndarray, limits, cycle_s: float, *, prefix: str = "", hint: str = "") -> None:

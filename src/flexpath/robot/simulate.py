@@ -155,7 +155,10 @@ class ElasticTwin:
         self.Kp = params.arr("controller", "position_gain")
         wi = params.arr("controller", "velocity_integral")
         self.wi = wi
-        self.Bwv = B * params.arr("controller", "velocity_bandwidth")
+        # velocity-loop gain tuned for motor + link inertia at the mastering pose
+        q_m = params.arr("kinematics", "mastering_deg") * DEG_TO_RAD
+        self.J_tune = B + np.diag(model.mass_matrix(q_m))
+        self.Bwv = self.J_tune * params.arr("controller", "velocity_bandwidth")
         self.h_inv_B = self.h / B
         self.res = params.encoder_resolution
         self.inv_res = 1.0 / self.res

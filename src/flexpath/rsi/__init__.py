@@ -1,1 +1,105 @@
-"""rsi"""
+"""KUKA RSI (Robot Sensor Interface): run the learned controller on a real robot.
+
+Modules
+-------
+* :mod:`.config` — the controller's Ethernet config XML (tags, ``SENTYPE``,
+  port) and RSI context (Timeout budget, correction limits), read safely;
+* :mod:`.protocol` — telegram layouts, the strict fast parser, the
+  precomputed reply (pure functions, no sockets);
+* :mod:`.safety` — the bounds on everything sent and the reaction to every
+  fault (**read its docstring first**);
+* :mod:`.server` — :class:`StreamPlan` (the whole stream, planned and
+  checked before anything moves) and :class:`RsiServer` (the sensor side);
+* :mod:`.robot` — :class:`RsiRobot`, the digital twin as the robot side of
+  RSI, so the whole loop runs on one machine and in CI.
+
+Safety in one paragraph
+-----------------------
+The plan is checked first: the controller's commands against the joint
+ranges, speeds and its correction limit, the stream of total corrections
+against the safety limits (magnitude, rate — by default 5° and 50 °/s per
+axis, never past the AXISCORR/AXISCORRMON limits of the RSI context); a
+plan that would need clipping is refused.  At run time every reply passes
+an integer limiter, so no value on the wire exceeds the bounds whatever
+arrives; the learned modification ramps in and out; any fault (lost
+timing, bad telegram content, the robot not on the planned path, a
+following error) fades the correction to zero (path stream: time-scales
+the path to a stop) and the stream never resumes; garbage, oversized,
+DTD-bearing or foreign datagrams are dropped and counted; the server binds
+only the configured address (loopback by default, never a wildcard).
+
+Example (both sides on loopback)
+--------------------------------
+>>> cfg = load_config("RSI_EthernetConfig.xml")                          # doctest: +SKIP
+>>> plan = StreamPlan.build(path, controller, joint_limits=params.limits)  # doctest: +SKIP
+>>> server = RsiServer(cfg, plan, correction="absolute", bind=("127.0.0.1", 0))  # doctest: +SKIP
+>>> # thread: result = server.run(); robot side:
+>>> RsiRobot("kr6", cfg, cycle_s=plan.cycle_s, rng=rng, path=path).run(server.address)  # doctest: +SKIP
+"""
+
+from .config import (
+    DEFAULT_TIMEOUT_CYCLES,
+    RsiConfig,
+    RsiConfigError,
+    RsiContext,
+    RsiElement,
+    load_config,
+    load_context,
+    parse_config,
+    parse_context,
+)
+from .protocol import (
+    MAX_TELEGRAM_BYTES,
+    Layout,
+    ReplyTemplate,
+    Telegram,
+    TelegramParser,
+    build_telegram,
+    rob_layout,
+    sen_layout,
+)
+from .robot import RobotRunResult, RsiRobot
+from .safety import CorrectionLimiter, SafetyError, SafetyLimits, check_stream, ramp_profile
+from .server import (
+    COUNTER_KINDS,
+    RsiServer,
+    RsiServerError,
+    ServeResult,
+    StreamPlan,
+    parse_hostport,
+    parse_trigger,
+)
+
+__all__ = [
+    "COUNTER_KINDS",
+    "DEFAULT_TIMEOUT_CYCLES",
+    "MAX_TELEGRAM_BYTES",
+    "CorrectionLimiter",
+    "Layout",
+    "ReplyTemplate",
+    "RobotRunResult",
+    "RsiConfig",
+    "RsiConfigError",
+    "RsiContext",
+    "RsiElement",
+    "RsiRobot",
+    "RsiServer",
+    "RsiServerError",
+    "SafetyError",
+    "SafetyLimits",
+    "ServeResult",
+    "StreamPlan",
+    "Telegram",
+    "TelegramParser",
+    "build_telegram",
+    "check_stream",
+    "load_config",
+    "load_context",
+    "parse_config",
+    "parse_context",
+    "parse_hostport",
+    "parse_trigger",
+    "ramp_profile",
+    "rob_layout",
+    "sen_layout",
+]

@@ -1,0 +1,217 @@
+"""Built-in test paths, all planned at full speed (default :class:`PlannerLimits`) with the tool down.
+
+The geometry of the first three lives in TOML move programs in ``paths/data``
+(the same format as users' files, see :mod:`flexpath.paths.io`); ``long`` is
+generated here from a fixed seed.  Figures below are for the nominal ``kr6``
+at the 12 ms cycle (the 4 ms cycle gives the same motion, sampled 3× denser).
+
+``reference``
+    The paper's horizontal reference path (Figure 3): a loop in the plane
+    z = 0.75 m — from (1.10, −0.45) a 0.5 m line along +y blends into a full
+    small circle of 80 mm diameter (counter-clockwise, tangent to the line),
+    runs on 0.35 m, turns back on a half circle of r = 0.2 m, returns 0.85 m
+    along −y at x = 0.70 m and turns back to the start (blends 20 mm).  A1
+    sweeps 74°.  Length 3.21 m; top speed 1.47 m/s on the lines, 0.47 m/s in
+    the small circle (held there by the 6 m/s² centripetal limit); the two
+    turns are programmed at ≤ 0.5 m/s so that, as in the paper, the large
+    deviations occur in the small circle.  6.7 s (560 cycles) with 0.3 s
+    standstill before and 0.6 s after.
+``circles``
+    The paper's second path: larger horizontal and vertical circles at
+    higher speed — a 0.4 m circle in the plane z = 0.70 m and one in the
+    vertical plane x = 1.15 m, two turns each at 0.8 m/s (1.7× the small
+    circle of ``reference``), joined by 0.3 m lines (blends 30 mm).  Length
+    5.93 m; 8.8 s (732 cycles).
+``calibration``
+    14 static poses — the 8 corners and 6 face centres of the box
+    x 0.75…1.35 m, y −0.3…0.3 m, z 0.45…1.05 m (0.6 m in each direction,
+    non-coplanar) — each held still for 1.0 s, joined by exact-stop lines at
+    full speed.  ``meta["holds"]`` lists the 14 hold windows
+    ``[start_s, end_s]``: sample times within which the TCP and the joint
+    angles are exactly constant (≥ 0.98 s each; the first one includes the
+    initial standstill).  Length 6.31 m; 1.65 m/s top; 26.2 s.
+``long``
+    Deterministic 10-minute benchmark path (``numpy.random.default_rng(1999)``):
+    472 mixed moves (201 lines, 130 arcs, 109 circles, 32 waits) in the box
+    x 0.75…1.30 m, y −0.45…0.45 m, z 0.50…1.00 m — lines (random blends
+    0–50 mm, some with the tool tilted up to 15° and turned up to 30° about
+    the vertical), arcs through random via points, full and partial circles
+    of 30–200 mm radius in horizontal and vertical planes, per-move speed
+    limits and short waits (which appear in ``meta["holds"]``).  Length
+    186.6 m, top speed 1.39 m/s; the motion ends at 590.7 s and the
+    standstill is padded to exactly 600 s: 50 000 cycles at 12 ms (150 000
+    at 4 ms).  Planning takes about 1.3 s (IK of the 50 000 samples 0.15 s).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from ..conventions import CYCLE_S
+from .io import builtin_program, plan_program
+from .path import Path, PathError
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["BUILTIN_PATHS", "builtin_path", "long_program", "LONG_SEED", "LONG_DURATION_S", "LONG_N_MOVES"]
+
+#: Names accepted by :func:`builtin_path` (and by ``load_path``).
+BUILTIN_PATHS: tuple[str, ...] = ("reference", "circles", "calibration", "long")
+
+LONG_SEED: int = 1999
+LONG_DURATION_S: float = 600.0
+#: Moves of ``long``: chosen so that the nominal robot needs ~591 s; the rest is standstill.
+LONG_N_MOVES: int = 472
+
+#: Workspace box of ``long``: (min, max) of x, y, z, m.
+_LONG_BOX = np.array([[0.75, 1.30], [-0.45, 0.45], [0.50, 1.00]])
+_TOOL_DOWN_Q = np.array([0.0, 1.0, 0.0, 0.0])  # (qw, qx, qy, qz) of diag(1, −1, −1)
+
+
+def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
+    """Plan the built-in path ``name`` for ``model`` at ``cycle_s``.
+
+    Raises
+    ------
+    PathError
+        Unknown name (listing the known ones), or the robot cannot follow the
+        path (a user robot with other kinematics or tighter limits).
+    """
+    if name not in BUILTIN_PATHS:
+        raise PathError(f"built-in path {name!r} unknown; use one of {', '.join(BUILTIN_PATHS)}")
+    where = f"built-in path {name!r}"
+    if name != "long":
+        return plan_program(builtin_program(name), model, cycle_s=cycle_s, where=where, default_name=name,
+                            extra_meta={"builtin": name})
+    data = long_program()
+    moves = data["move"]
+    while True:
+        try:
+            return plan_program(data, model, cycle_s=cycle_s, where=where, default_name=name,
+                                extra_meta={"builtin": name, "seed": LONG_SEED, "moves": len(moves)})
+        except PathError as exc:
+            # a slower (user) robot: keep the duration, drop moves from the end
+            if "more than total_s" not in str(exc) or len(moves) < 20:
+                raise
+            logger.warning("%s: this robot is too slow for %d moves in %g s; trying %d", where, len(moves),
+                           LONG_DURATION_S, int(len(moves) * 0.97))
+            moves = moves[: int(len(moves) * 0.97)]
+            data = {**data, "move": moves}
+
+
+def _in_box(points: np.ndarray, box: np.ndarray = _LONG_BOX) -> bool:
+    return bool(np.all(points >= box[:, 0] - 1e-9) and np.all(points <= box[:, 1] + 1e-9))
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _tilted(rng: np.random.Generator) -> list[float]:
+    """Tool-down orientation tilted ≤ 15° about a horizontal axis and turned ≤ 30° about z."""
+    from scipy.spatial.transform import Rotation
+
+    tilt_axis = np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a), 0.0])
+    R = (Rotation.from_rotvec(tilt_axis * np.radians(rng.uniform(0, 15)))
+         * Rotation.from_rotvec([0, 0, np.radians(rng.uniform(-30, 30))])
+         * Rotation.from_quat([1.0, 0.0, 0.0, 0.0]))  # scipy order (x, y, z, w): diag(1, −1, −1)
+    x, y, z, w = R.as_quat()
+    return [float(w), float(x), float(y), float(z)]
+
+
+def long_program(*, seed: int = LONG_SEED, n_moves: int = LONG_N_MOVES,
+                 duration_s: float = LONG_DURATION_S) -> dict[str, Any]:
+    """The move program of ``long`` (a dict in the TOML program format), deterministic in ``seed``."""
+    rng = np.random.default_rng(seed)
+    box = _LONG_BOX
+    p = np.array([1.05, 0.0, 0.75])
+    moves: list[dict[str, Any]] = []
+    blends = (0.0, 0.005, 0.01, 0.02, 0.02, 0.05)
+    speeds = (None, None, None, 0.3, 0.8, 1.5)
+    while len(moves) < n_moves:
+        kind = rng.choice(["LIN", "CIRC", "CIRCLE", "WAIT"], p=[0.45, 0.25, 0.22, 0.08])
+        mv: dict[str, Any] = {"type": str(kind)}
+        if kind == "WAIT":
+            mv["time"] = float(np.round(rng.uniform(0.1, 1.0), 3))
+            moves.append(mv)
+            continue
+        if kind == "LIN":
+            for _ in range(100):
+                q = rng.uniform(box[:, 0], box[:, 1])
+                if 0.05 < np.linalg.norm(q - p) < 0.7:
+                    break
+            mv["to"] = np.round(q, 4).tolist()
+            if rng.random() < 0.3:
+                mv["orientation"] = _tilted(rng) if rng.random() < 0.6 else _TOOL_DOWN_Q.tolist()
+            end = np.asarray(mv["to"])
+        elif kind == "CIRC":
+            ok = False
+            for _ in range(100):
+                q = np.round(rng.uniform(box[:, 0], box[:, 1]), 4)
+                chord = np.linalg.norm(q - p)
+                if not 0.08 < chord < 0.6:
+                    continue
+                perp = np.cross(q - p, rng.normal(size=3))
+                via = np.round(0.5 * (p + q) + _unit(perp) * chord * rng.uniform(0.15, 0.5), 4)
+                arc = _arc_points(p, via, q)
+                if arc is not None and _in_box(arc):
+                    ok = True
+                    break
+            if not ok:
+                continue
+            mv["via"], mv["to"] = via.tolist(), q.tolist()
+            end = q
+        else:  # CIRCLE
+            ok = False
+            for _ in range(100):
+                normal = [np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])][rng.integers(3)]
+                r = float(np.round(np.exp(rng.uniform(np.log(0.03), np.log(0.2))), 4))
+                ang = rng.uniform(0, 2 * np.pi)
+                basis = np.linalg.svd(normal[None, :])[2][1:]
+                radial = np.cos(ang) * basis[0] + np.sin(ang) * basis[1]
+                c = p - r * radial
+                phi = np.linspace(0, 2 * np.pi, 73)
+                pts = c + r * (np.cos(phi)[:, None] * basis[0] + np.sin(phi)[:, None] * basis[1])
+                if _in_box(pts) and abs(np.linalg.norm(p - c) - r) < 1e-3:
+                    ok = True
+                    break
+            if not ok:
+                continue
+            turns = float(rng.choice([0.5, 1.0, 1.0, 1.5, 2.0]))
+            mv.update(center=c.tolist(), normal=normal.tolist(), turns=turns)
+            # where the circle ends
+            w = p - c
+            w -= (w @ normal) * normal
+            rr = np.linalg.norm(w)
+            u = w / rr
+            v = np.cross(normal, u)
+            end = c + rr * (np.cos(2 * np.pi * turns) * u + np.sin(2 * np.pi * turns) * v)
+        b = blends[rng.integers(len(blends))]
+        if b:
+            mv["blend"] = b
+        s = speeds[rng.integers(len(speeds))]
+        if s is not None:
+            mv["v_max"] = s
+        moves.append(mv)
+        p = np.asarray(end, float)
+    return {"name": "long", "description": f"deterministic {duration_s:g} s benchmark path (seed {seed})",
+            "start": [1.05, 0.0, 0.75], "total_s": duration_s, "limits": {"blend": 0.02}, "move": moves}
+
+
+def _arc_points(p0: np.ndarray, via: np.ndarray, p1: np.ndarray, n: int = 49) -> np.ndarray | None:
+    u1, u2 = via - p0, p1 - p0
+    nv = np.cross(u1, u2)
+    if np.linalg.norm(nv) < 1e-9:
+        return None
+    c = p0 + np.cross(u1 @ u1 * u2 - u2 @ u2 * u1, nv) / (2.0 * (nv @ nv))
+    nn = _unit(nv)
+    u = _unit(p0 - c)
+    v = np.cross(nn, u)
+    rho = np.linalg.norm(p0 - c)
+    w = p1 - c
+    span = np.arctan2(w @ v, w @ u) % (2 * np.pi)
+    phi = np.linspace(0, span, n)
+    return c + rho * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v)
