@@ -32,6 +32,7 @@ from . import environment
 #: Benchmark name -> module (imported lazily, only when selected or for options).
 REGISTRY: dict[str, str] = {
     "optimizer": "benchmarks.optimizer",
+    "rsi_latency": "benchmarks.rsi_latency",
 }
 
 #: Top-level JSON key reserved for the environment description.

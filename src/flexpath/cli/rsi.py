@@ -82,6 +82,8 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--context", help="the RSI context (.rsi.xml / .rsix): Timeout and correction limits")
     p.add_argument("--cycle-ms", type=float, default=12.0, choices=[4.0, 12.0],
                    help="RSI cycle: 4 (#IPO_FAST) or 12 (#IPO) ms (default 12)")
+    p.add_argument("--rt-priority", type=int, metavar="P",
+                   help="run under SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE)")
 
 
 def _correction_arg(p: argparse.ArgumentParser) -> None:
@@ -101,8 +103,8 @@ def _serve(args: argparse.Namespace) -> int:
     from ..records import save_h5
     from ..robot.model import RobotModel
     from ..robot.params import load_robot
-    from ..rsi import RsiServer, SafetyLimits, StreamPlan, load_config, parse_hostport
     from ..io import refuse_existing
+    from ..rsi import RsiServer, SafetyLimits, StreamPlan, load_config, parse_hostport, set_realtime_priority
 
     cycle_s = check_cycle(args.cycle_ms / 1e3)
     if args.record:
@@ -136,6 +138,8 @@ def _serve(args: argparse.Namespace) -> int:
         console.print(f"RSI sensor on udp {host}:{port}: {args.stream} stream of [bold]{path.name}[/] "
                       f"({path.n} cycles of {cycle_s * 1e3:g} ms), {args.correction} corrections, "
                       f"Type={config.sentype!r}, trigger {args.trigger}; waiting for the robot …")
+        if args.rt_priority:
+            set_realtime_priority(args.rt_priority)
         result = server.run(max_cycles=args.max_cycles, start_timeout_s=args.start_timeout_s,
                             idle_timeout_s=args.idle_timeout_s)
     _print_serve(result)
@@ -178,7 +182,7 @@ def _robot(args: argparse.Namespace) -> int:
     from ..records import save_h5
     from ..robot.model import RobotModel
     from ..robot.params import load_robot
-    from ..rsi import RsiRobot, load_config, parse_hostport
+    from ..rsi import RsiRobot, load_config, parse_hostport, set_realtime_priority
 
     cycle_s = check_cycle(args.cycle_ms / 1e3)
     if args.record:
@@ -209,6 +213,8 @@ def _robot(args: argparse.Namespace) -> int:
                       f"{server[0]}:{server[1]}, {'lock-step' if args.lockstep else 'real time'}, "
                       f"{args.correction} corrections, Timeout budget {config.timeout_cycles} "
                       f"({config.timeout_source})")
+        if args.rt_priority:
+            set_realtime_priority(args.rt_priority)
         result = robot.run(server, max_cycles=args.max_cycles)
     timing = result.timing()
     style = "green" if result.status == "finished" else "red"

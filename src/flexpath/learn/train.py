@@ -76,8 +76,18 @@ class TrainSettings:
         Stop when the error improves by less than this fraction.
     excitation_rms_deg, excitation_limit_deg : float
         RMS and bound of the stochastic excitation per joint, deg.
+    excitation_band_hz : (float, float)
+        Pass band of the excitation, Hz (capped at 60 % of the Nyquist
+        frequency of the cycle).  Broad-band excitation pins the individual
+        impulse-response taps; a narrow band leaves them ill-determined.
     lam0, lam1 : float
         Level-2 regularisation (σ_e²/σ_Δq²; smoothness), m²/rad².
+    joint_weight : float
+        μ of a weak joint-space tracking term ``μ ‖q_d − q − G Δq_c‖²`` added
+        to the cartesian error (m²/rad²).  The cartesian rows leave 3–4 of
+        the 6 joint directions free; without this term the minimum-norm
+        solution spreads the correction over joints whose own motion does
+        not explain it, and the decoupled controller of Eq. 4 cannot learn it.
     correction_limit_deg : float
         Bound on |q_c − q_d| per joint, deg.
     delta_x_tol_mm : float
@@ -94,10 +104,12 @@ class TrainSettings:
     n_d: int = 15
     max_iterations: int = 8
     tol: float = 0.02
-    excitation_rms_deg: float = 0.02
-    excitation_limit_deg: float = 0.1
-    lam0: float = 1e-7
-    lam1: float = 1e-5
+    excitation_rms_deg: float = 0.05
+    excitation_limit_deg: float = 0.2
+    excitation_band_hz: tuple[float, float] = (0.5, 25.0)
+    lam0: float = 1e-3
+    lam1: float = 1e-1
+    joint_weight: float = 0.1
     correction_limit_deg: float = 10.0
     delta_x_tol_mm: float = 0.05
     max_measured_runs: int = 3
@@ -274,9 +286,10 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         # ---- run the robot with the current controller (+ excitation) ----
         t0 = time.perf_counter()
         q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
-        eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD,
+        band = (s.excitation_band_hz[0], min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
+        eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
-                         max_speed_rad_s=0.02 * limits.max_speed)
+                         max_speed_rad_s=0.1 * limits.max_speed)
         q_c = np.clip(q_ff + eps, limits.lower, limits.upper)
         rec = plant.run(path, q_c, external=need_measure)
         timer.add("simulate", t0)
@@ -297,9 +310,16 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         # ---- error of this run (Eq. 2 / Eq. 6) ----
         e, A = cartesian_error(rec, kinematics, mode=s.mode, frame=s.frame,
                                along_track=s.along_track, delta_x=delta_x, T_p=T_p)
+        p = e.shape[1]
+        if s.joint_weight > 0:
+            # weak joint-space term: pins the directions the cartesian rows leave free
+            mu = np.sqrt(s.joint_weight)
+            e = np.concatenate([e, mu * (path.q - rec.q_motor)], axis=1)
+            A = np.concatenate([A, np.broadcast_to(mu * np.eye(6), (path.n, 6, 6))], axis=1)
         e0 = e + predict_error_change(A, h, eps)  # without the excitation's effect
         w = weights_of(e0)
-        e_norm = e0[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e0)
+        e_c = e0[:, :p]
+        e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c)
         ok = w > 0
         err = np.linalg.norm(e_norm[ok], axis=1)
         info_rms = float(np.sqrt(np.mean(err**2))) * M_TO_MM

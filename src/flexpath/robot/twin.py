@@ -174,7 +174,7 @@ class TwinPlant:
             data = self._tracker_run(sim)
             x_motor = self.nominal_model.fk_many(sim.q_motor)
             t = np.arange(path.n) * self.cycle_s
-            self._calibration = calibrate_static(t, x_motor, data, q_motor=sim.q_motor)
+            self._calibration = calibrate_static(t, x_motor, data, q_motor=sim.q_motor, robot_max_speed=5e-3)
             self.counter.calibration += 1
             log.info("tracker calibrated: %d poses, residual rms %.3f mm", len(self._calibration.residuals_m),
                      self._calibration.rms_residual_m * 1e3)

@@ -68,6 +68,7 @@ from .server import (
     StreamPlan,
     parse_hostport,
     parse_trigger,
+    set_realtime_priority,
 )
 
 __all__ = [
@@ -102,4 +103,5 @@ __all__ = [
     "ramp_profile",
     "rob_layout",
     "sen_layout",
+    "set_realtime_priority",
 ]

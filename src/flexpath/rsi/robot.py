@@ -32,8 +32,10 @@ the trigger input, zeros for everything else; then the twin steps with
 What the robot side enforces (as a KRC with RSI would)
 ------------------------------------------------------
 * **Timing** — a reply must carry this cycle's IPOC and arrive in time:
-  real time (``realtime=True``): within ¾ of the cycle after the cycle
-  starts (the remaining quarter is the twin's own work); lock-step: within
+  real time (``realtime=True``): within ¾ of the cycle after the telegram
+  is sent (the remaining quarter is the twin's own work; a cycle the twin
+  itself starts late, on a non-real-time OS, is counted as ``overrun`` and
+  the schedule re-anchored, never blamed on the sensor); lock-step: within
   ``reply_timeout_s`` (replies slower than one cycle are counted as
   ``slow`` but not as late, so that CI load cannot make tests flaky).
   Late, missing or invalid replies (malformed, wrong ``Type``, missing or
@@ -126,7 +128,8 @@ class RobotRunResult:
         ``late`` (late, missing or invalid replies, what the budget counts),
         ``missing``, ``invalid``, ``stale`` (replies with an old IPOC),
         ``slow`` (lock-step replies slower than one cycle), ``foreign``,
-        ``clamped`` (cycles where AXISCORR clamped).
+        ``clamped`` (cycles where AXISCORR clamped), ``overrun`` (real time:
+        cycles the twin itself started more than a quarter cycle late).
     ipoc : (M,) ndarray
     reply_ns : (M,) ndarray
         Send → reply time, ns; -1 where no valid reply came.
@@ -386,7 +389,8 @@ class RsiRobot:
         sentype = self.config.sentype.encode()
         c0, c1 = self._corr_span
         perm = self._corr_perm
-        counters = dict.fromkeys(("late", "missing", "invalid", "stale", "slow", "foreign", "clamped"), 0)
+        counters = dict.fromkeys(("late", "missing", "invalid", "stale", "slow", "foreign", "clamped",
+                                  "overrun"), 0)
         ipocs = np.zeros(M, np.int64)
         reply_ns = np.full(M, -1, np.int64)
         sp_log = np.zeros((M, N_JOINTS))
@@ -413,12 +417,19 @@ class RsiRobot:
             sp = self._setpoint(k)
             q_meas = self.twin.read()
             pkt = self._telegram(k, q_meas, sp, counters["late"], ipoc)
+            t_send = clock()
             if self.realtime:
                 t_cycle = t_origin + k * T
-                _sleep_until(t_cycle)
-                deadline = t_cycle + 0.75 * T
-            t_send = clock()
-            if not self.realtime:
+                if t_send > t_cycle + 0.25 * T:
+                    # the twin itself missed its cycle (OS scheduling): count it, re-anchor the clock
+                    counters["overrun"] += 1
+                    if t_send > t_cycle + T:
+                        t_origin = t_send - k * T
+                else:
+                    _sleep_until(t_cycle)
+                    t_send = clock()
+                deadline = t_send + 0.75 * T
+            else:
                 deadline = t_send + self.reply_timeout_s
             sock.sendto(pkt, server)
             got = None

@@ -96,6 +96,7 @@ __all__ = [
     "COUNTER_KINDS",
     "parse_hostport",
     "parse_trigger",
+    "set_realtime_priority",
     "STREAMS",
     "CORRECTIONS",
 ]
@@ -145,6 +146,29 @@ def parse_hostport(text: str, *, default_port: int | None = None) -> tuple[str, 
     if not 0 <= p < 65536:
         raise ValueError(f"{text!r}: port {p} is not 0..65535")
     return host or "127.0.0.1", p
+
+
+def set_realtime_priority(priority: int) -> bool:
+    """Run this process under ``SCHED_FIFO`` at ``priority`` (1–99), if the OS allows it.
+
+    What a sensor PC does for RSI (with a PREEMPT_RT kernel ideally): the
+    server sleeps in ``recv`` most of the cycle and is woken first when a
+    telegram arrives.  Needs root or ``CAP_SYS_NICE``; returns False (and
+    logs why) where it is not possible.
+    """
+    import os
+
+    if not 1 <= int(priority) <= 99:
+        raise ValueError(f"real-time priority {priority} must be 1..99")
+    if not hasattr(os, "sched_setscheduler"):
+        logger.warning("SCHED_FIFO is not available on this OS; running at normal priority")
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except PermissionError:
+        logger.warning("no permission for SCHED_FIFO (needs root or CAP_SYS_NICE); running at normal priority")
+        return False
+    return True
 
 
 def parse_trigger(spec: str, layout: Layout) -> tuple[int | None, int]:
@@ -516,31 +540,19 @@ class RsiServer:
         self._fade_step = 1.0 / max(1, int(round(plan.limits.fade_s / self.cycle_s)))
         self._hold: list[int] = [0] * N_JOINTS
         self._refused: str | None = None
-        self._units = plan.total_units
+        # plan rows as plain lists: the per-cycle path touches no numpy
+        self._units = plan.total_units.tolist()
         self._n = plan.n
         self._tol_path = plan.limits.path_tolerance_deg
         self._tol_follow = plan.limits.following_tolerance_deg
-        self._setpoint_deg = (plan.path.q * RAD_TO_DEG) if plan.stream == "corrections" else None
+        self._setpoint_deg = (plan.path.q * RAD_TO_DEG).tolist() if plan.stream == "corrections" else None
         self._start_deg = (plan.path.q[0] * RAD_TO_DEG).tolist()
-        n = plan.n
-        self._al_aipos = np.full((n, N_JOINTS), np.nan)
-        self._al_aspos = np.full((n, N_JOINTS), np.nan)
-        self._al_rist = np.full((n, 3), np.nan)
-        self._al_total = np.zeros((n, N_JOINTS), dtype=np.int64)
-        self._al_have = np.zeros(n, dtype=bool)
-        self._log_n = 0
-        self._alloc_log(max(1024, 2 * n))
-
-    def _alloc_log(self, cap: int) -> None:
-        old = getattr(self, "_log", None)
-        new = {"ipoc": np.zeros(cap, np.int64), "k": np.zeros(cap, np.int64), "state": np.zeros(cap, np.int8),
-               "work_ns": np.zeros(cap, np.int64), "handle_ns": np.zeros(cap, np.int64),
-               "sent": np.zeros((cap, N_JOINTS), np.int64)}
-        if old is not None:
-            for key, arr in old.items():
-                new[key][: self._log_n] = arr[: self._log_n]
-        self._log = new
-        self._log_cap = cap
+        # per-cycle logs are plain lists (appending a tuple is cheaper than a numpy item write);
+        # they become arrays once, in _result
+        self._aligned: list[tuple | None] = [None] * plan.n  # k -> (AIPos, ASPos, RIst, C) as received/sent
+        self._log_rows: list[tuple] = []  # (ipoc, k, state, *sent) per answered telegram
+        self._log_times: dict[int, tuple[int, int]] = {}  # row -> (work_ns, handle_ns)
+        self._last_logged_ipoc: int | None = None
 
     def _fault(self, kind: str, ipoc: int, detail: str = "") -> None:
         self.counters[kind] += 1
@@ -633,25 +645,20 @@ class RsiServer:
             if state == _STREAM:
                 if k >= self._n:
                     self.state = _DONE
-                    self._hold = self._units[self._n - 1].tolist()
+                    self._hold = list(self._units[self._n - 1])
                     want = self._hold
                 else:
-                    want = self._units[k].tolist()
+                    want = self._units[k]
             elif state == _FADE:
                 want = self._fade_want(ipoc)
             else:
                 want = self._hold
         total = self.limiter.step(want)
         usable = not (tg.missing or tg.invalid)
-        if usable and 0 <= self._k < self._n and self.state != _WAIT and not self._al_have[self._k]:
-            k = self._k
-            self._al_have[k] = True
-            self._al_aipos[k] = aipos
-            if aspos is not None:
-                self._al_aspos[k] = aspos
-            if self._rist is not None:
-                self._al_rist[k] = vals[self._rist[0]:self._rist[0] + 3]
-            self._al_total[k] = total
+        k = self._k
+        if usable and 0 <= k < self._n and self.state != _WAIT and self._aligned[k] is None:
+            rist = vals[self._rist[0]:self._rist[0] + 3] if self._rist is not None else None
+            self._aligned[k] = (aipos, aspos, rist, total)
         self._remember_command(aspos if usable else None, total)
         return self._reply(total, ipoc_b)
 
@@ -685,7 +692,7 @@ class RsiServer:
     def _checks(self, k: int, ipoc: int, vals: list[float], aipos: list[float], aspos) -> None:
         kk = min(max(k, 0), self._n - 1)
         if aspos is not None:
-            sp = self._setpoint_deg[kk].tolist() if self._setpoint_deg is not None else self._start_deg
+            sp = self._setpoint_deg[kk] if self._setpoint_deg is not None else self._start_deg
             tol = self._tol_path
             for j in range(N_JOINTS):
                 dev = abs(aspos[j] - sp[j])
@@ -713,7 +720,7 @@ class RsiServer:
         if aspos is not None:
             sp = aspos
         elif self._setpoint_deg is not None:
-            sp = self._setpoint_deg[min(max(self._k, 0), self._n - 1)].tolist()
+            sp = self._setpoint_deg[min(max(self._k, 0), self._n - 1)]
         else:
             sp = self._start_deg
         self._last_cmd_deg = [s + t * q for s, t in zip(sp, total)]
@@ -721,9 +728,8 @@ class RsiServer:
     def _fade_want(self, ipoc: int) -> list[int]:
         # advance the fade by the cycles elapsed since the last telegram (1 normally)
         steps = 1
-        if self._log_n:
-            prev = int(self._log["ipoc"][self._log_n - 1])
-            steps = max(1, (ipoc - prev) // self.cycle_ms)
+        if self._last_logged_ipoc is not None:
+            steps = max(1, (ipoc - self._last_logged_ipoc) // self.cycle_ms)
         for _ in range(steps):
             sigma = max(0.0, self._fade_sigma - self._fade_step)
             if self.plan.stream == "path":
@@ -763,15 +769,9 @@ class RsiServer:
             out = [a * q for a in total]
         self._last_reply_total = total
         self.counters["answered"] += 1
-        i = self._log_n
-        if i >= self._log_cap:
-            self._alloc_log(2 * self._log_cap)
-        log = self._log
-        log["ipoc"][i] = int(ipoc_b)
-        log["k"][i] = self._k if self.state != _WAIT else -1
-        log["state"][i] = self.state
-        log["sent"][i] = [a - b for a, b in zip(total, prev)] if self.relative else total
-        self._log_n = i + 1
+        ipoc = self._last_ipoc
+        self._last_logged_ipoc = ipoc
+        self._log_rows.append((ipoc, self._k if self.state != _WAIT else -1, self.state, *total))
         return self.template.render(out, ipoc_b)
 
     # ------------------------------------------------------------------ loop
@@ -780,7 +780,7 @@ class RsiServer:
         self._stop.set()
 
     def run(self, *, max_cycles: int | None = None, start_timeout_s: float | None = None,
-            idle_timeout_s: float = 2.0, poll_s: float = 0.05) -> ServeResult:
+            idle_timeout_s: float = 2.0, poll_s: float = 0.05, busy_poll: bool = False) -> ServeResult:
         """Serve until the robot stops sending, ``max_cycles`` telegrams, or :meth:`stop`.
 
         Parameters
@@ -794,13 +794,21 @@ class RsiServer:
             (RSI has stopped on the robot).
         poll_s : float
             Socket timeout between checks of the above.
+        busy_poll : bool
+            Spin on a non-blocking socket instead of sleeping in ``recv``:
+            keeps the core and its caches hot (lower and steadier reply
+            times) at the cost of one busy core — for a dedicated sensor PC.
 
         Returns
         -------
         ServeResult
         """
         sock = self.sock
-        sock.settimeout(poll_s)
+        if busy_poll:
+            sock.setblocking(False)
+        else:
+            sock.settimeout(poll_s)
+        spins = 0
         buf = bytearray(RECV_BUFFER_BYTES)
         mv = memoryview(buf)
         recv, send, clock = sock.recvfrom_into, sock.sendto, time.perf_counter_ns
@@ -813,7 +821,11 @@ class RsiServer:
             while not self._stop.is_set():
                 try:
                     n, addr = recv(buf)
-                except socket.timeout:
+                except (socket.timeout, BlockingIOError):
+                    if busy_poll:
+                        spins += 1
+                        if spins & 0x3FFF:
+                            continue
                     now = time.monotonic()
                     if t_last is None:
                         if start_timeout_s is not None and now - t_start > start_timeout_s:
@@ -830,7 +842,7 @@ class RsiServer:
                     logger.debug("recv error %s", exc)
                     continue
                 t0 = clock()
-                before = self._log_n
+                before = len(self._log_rows)
                 reply = self.handle(bytes(mv[:n]), addr)
                 t1 = clock()
                 if reply is not None:
@@ -840,9 +852,8 @@ class RsiServer:
                         self.counters["send_error"] += 1
                         logger.warning("RSI send failed: %s", exc)
                     t2 = clock()
-                    if self._log_n > before:
-                        self._log["work_ns"][before] = t1 - t0
-                        self._log["handle_ns"][before] = t2 - t0
+                    if len(self._log_rows) > before:
+                        self._log_times[before] = (t1 - t0, t2 - t0)
                     t_last = time.monotonic()
                     if max_cycles is not None and self.counters["answered"] >= max_cycles:
                         message = f"answered {max_cycles} telegrams (--max-cycles)"
@@ -871,10 +882,17 @@ class RsiServer:
 
     # ---------------------------------------------------------------- result
     def _result(self, status: str, message: str) -> ServeResult:
-        n = self._log_n
-        log = {key: arr[:n].copy() for key, arr in self._log.items()}
+        rows = np.array(self._log_rows, dtype=np.int64).reshape(-1, 3 + N_JOINTS)
+        n = rows.shape[0]
         q = self.plan.quantum_deg
-        log["sent_deg"] = log.pop("sent") * q
+        total = rows[:, 3:]
+        if self.relative:  # what the replies carried: increments of the totals
+            total = np.diff(np.vstack([np.zeros((1, N_JOINTS), np.int64), total]), axis=0)
+        times = np.zeros((n, 2), np.int64)
+        for i, wt in self._log_times.items():
+            times[i] = wt
+        log = {"ipoc": rows[:, 0].copy(), "k": rows[:, 1].copy(), "state": rows[:, 2].astype(np.int8),
+               "sent_deg": total * q, "work_ns": times[:, 0].copy(), "handle_ns": times[:, 1].copy()}
         answered = log["handle_ns"] > 0
         timing = {"work": _stats_us(log["work_ns"][answered]), "handle": _stats_us(log["handle_ns"][answered]),
                   "cycles": int(n), "cycle_s": self.cycle_s}
@@ -887,22 +905,22 @@ class RsiServer:
                            faults=list(self.faults), timing=timing, log=log)
 
     def _record(self, status: str, timing: dict) -> Record | None:
-        have = self._al_have
-        n = int(np.argmin(have)) if not have.all() else have.size  # contiguous from k = 0
-        if n < 2:
+        n = next((k for k, row in enumerate(self._aligned) if row is None), len(self._aligned))
+        if n < 2:  # the record holds the cycles contiguous from k = 0
             return None
         plan = self.plan
         q = plan.quantum_deg
-        total_rad = self._al_total[:n] * q * DEG_TO_RAD
-        aspos = self._al_aspos[:n]
+        rows = self._aligned[:n]
+        total_rad = np.array([r[3] for r in rows], float) * q * DEG_TO_RAD
+        aspos = np.array([r[1] if r[1] is not None else [np.nan] * N_JOINTS for r in rows], float)
         if np.isfinite(aspos).all():
             setpoint = aspos * DEG_TO_RAD
         elif plan.stream == "path":
             setpoint = np.repeat(plan.path.q[:1], n, axis=0)
         else:
             setpoint = plan.path.q[:n]
-        q_motor = self._al_aipos[:n] * DEG_TO_RAD
-        rist = self._al_rist[:n]
+        q_motor = np.array([r[0] for r in rows], float) * DEG_TO_RAD
+        rist = np.array([r[2] if r[2] is not None else [np.nan] * 3 for r in rows], float)
         if np.isfinite(rist).all():
             x_motor = rist / 1e3
         else:
