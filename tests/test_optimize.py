@@ -329,3 +329,26 @@ def test_benchmark_cli_writes_json(tmp_path):
         [sys.executable, "-m", "benchmarks", "no-such-benchmark"], cwd=REPO, capture_output=True, text=True
     )
     assert bad.returncode != 0 and "unknown benchmark" in bad.stderr
+
+
+def test_solve_terms_equals_dense_sum_of_terms():
+    """Two terms with their own taps: banded solution = dense stacked solution."""
+    from flexpath.learn.optimize import lifted_matrix, solve_terms
+
+    rng = np.random.default_rng(11)
+    n = 120
+    A1, A2 = rng.standard_normal((n, 2, 6)), rng.standard_normal((n, 1, 6))
+    h1 = np.abs(rng.standard_normal((4, 6))); h1 /= h1.sum(0)
+    h2 = rng.standard_normal((6, 6)) * 0.3
+    e1, e2 = rng.standard_normal((n, 2)), rng.standard_normal((n, 1))
+    w1 = rng.uniform(0, 2, n); w1[::7] = 0
+    lam0, lam1 = 1e-3, 0.05
+    x = solve_terms([(A1, h1, e1, w1), (A2, h2, e2, None)], lam0=lam0, lam1=lam1)
+    L1 = lifted_matrix(A1, h1).toarray()
+    L2 = lifted_matrix(A2, h2).toarray()
+    W1 = np.repeat(w1, 2)
+    D = np.eye(6 * n) - np.eye(6 * n, k=-6)
+    M = L1.T @ (W1[:, None] * L1) + L2.T @ L2 + lam0 * np.eye(6 * n) + lam1 * D.T @ D
+    b = L1.T @ (W1 * e1.ravel()) + L2.T @ e2.ravel()
+    ref = np.linalg.solve(M, b).reshape(n, 6)
+    assert np.max(np.abs(x - ref)) / np.max(np.abs(ref)) < 1e-9

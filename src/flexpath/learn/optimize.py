@@ -523,6 +523,69 @@ def solve_commands(
     return x.reshape(n, N_JOINTS)
 
 
+def solve_terms(
+    terms: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]],
+    *,
+    lam0: float | np.ndarray,
+    lam1: float | np.ndarray = 0.0,
+) -> np.ndarray:
+    r"""Like :func:`solve_commands` for a sum of error terms with their own taps.
+
+    Minimises ``Σ_terms Σ_k w_k ‖e(k) − A_k Σ_i G_i Δq_c(k−i)‖² + regularisation``
+    where each term ``(A, h, e, weights)`` has its own impulse responses —
+    e.g. the motor-side taps for encoder rows and arm-side taps for the rows
+    measured at the TCP.  The normal matrix is the sum of the terms' banded
+    matrices (taps are zero-padded to a common length), so the cost stays
+    ``O(N (6 n_s)²)``.
+
+    Parameters
+    ----------
+    terms : list of (A, h, e, weights)
+        As in :func:`solve_commands`; all with the same ``N``.
+    lam0, lam1 : float or (6,) ndarray
+        Regularisation, counted once.
+
+    Returns
+    -------
+    (N, 6) ndarray
+    """
+    if not terms:
+        raise ValueError("solve_terms needs at least one term")
+    l0, l1 = _check_lambdas(lam0, lam1)
+    n_s = max(np.asarray(t[1]).shape[0] for t in terms)
+    abT = b = None
+    n = None
+    for A, h, e, weights in terms:
+        h = np.asarray(h, dtype=float)
+        if h.ndim == 2 and h.shape[0] < n_s:
+            h = np.vstack([h, np.zeros((n_s - h.shape[0], h.shape[1]))])
+        A, h, e, w = _check_problem(A, h, e, weights)
+        if n is None:
+            n = A.shape[0]
+        elif A.shape[0] != n:
+            raise ValueError(f"all terms need the same N; got {A.shape[0]} and {n}")
+        ST = _gram_time_last(A, w, n_s + 1)
+        part = _assemble_banded(ST, h, np.zeros(N_JOINTS), np.zeros(N_JOINTS), n=n)
+        rhs = _rhs(A, h, e, w)
+        abT = part if abT is None else abT + part
+        b = rhs if b is None else b + rhs
+    ab3 = abT.reshape(n, N_JOINTS, abT.shape[1])
+    # + I_N ⊗ Λ0 + (DᵀD) ⊗ Λ1, as in _assemble_banded (band wide enough for lam1: n_s ≥ 2)
+    ab3[:, :, 0] += l0
+    ab3[:-1, :, 0] += 2.0 * l1
+    ab3[-1, :, 0] += l1
+    if n > 1 and np.any(l1 > 0):
+        if abT.shape[1] <= N_JOINTS:
+            raise ValueError("solve_terms: lam1 > 0 needs taps of length ≥ 2")
+        ab3[:-1, :, N_JOINTS] -= l1
+    try:
+        x = scipy.linalg.solveh_banded(abT.T, b.ravel(), lower=True, overwrite_ab=True,
+                                       overwrite_b=True, check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise ValueError(f"normal matrix not positive definite ({exc}); increase lam0") from exc
+    return x.reshape(n, N_JOINTS)
+
+
 # ---------------------------------------------------------------------------
 # reference solvers
 # ---------------------------------------------------------------------------

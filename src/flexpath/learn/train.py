@@ -44,7 +44,8 @@ from ..records import Record
 from .excitation import excitation
 from .feedforward import FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
-from .optimize import predict_error_change, solve_commands
+from .elastic import Compliance, arm_taps, fit_compliance
+from .optimize import predict_error_change, solve_terms
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +83,10 @@ class TrainSettings:
         impulse-response taps; a narrow band leaves them ill-determined.
     lam0, lam1 : float
         Level-2 regularisation (σ_e²/σ_Δq²; smoothness), m²/rad².
+    compliance : bool
+        External mode: also identify the joint compliances from the measured
+        run (:mod:`flexpath.learn.elastic`) so that Level 2 predicts how its
+        corrections change the deformation; off = the paper's constant Δx.
     joint_weight : float
         μ of a weak joint-space tracking term ``μ ‖q_d − q − G Δq_c‖²`` added
         to the cartesian error (m²/rad²).  The cartesian rows leave 3–4 of
@@ -110,6 +115,7 @@ class TrainSettings:
     lam0: float = 1e-3
     lam1: float = 1e-1
     joint_weight: float = 0.1
+    compliance: bool = True
     correction_limit_deg: float = 10.0
     delta_x_tol_mm: float = 0.05
     max_measured_runs: int = 3
@@ -267,6 +273,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     ctrl = FeedforwardController.standard(cycle_s=cycle, n_d=s.n_d)
     model: JointModel | None = None
     delta_x: np.ndarray | None = None
+    compliance: Compliance | None = None
     history: list[IterationInfo] = []
     controllers: list[FeedforwardController] = []
     messages: list[str] = []
@@ -291,45 +298,66 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
         q_c = np.clip(q_ff + eps, limits.lower, limits.upper)
-        rec = plant.run(path, q_c, external=need_measure)
-        timer.add("simulate", t0)
+        if need_measure and model is not None:
+            rec_id = None  # re-measuring Δx: the model of the last run carries on
+        else:
+            rec_id = plant.run(path, q_c)  # encoder run with excitation (identification)
+            encoder_runs += 1
         if need_measure:
+            # measured run without excitation: the excitation would shake the arm and
+            # leave its deformation in Δx, which is reused in every later iteration
+            rec = plant.run(path, q_ff, external=True)
             tracker_runs += 1
             delta_x = rec.x_external - rec.x_motor
             need_measure = False
+            if s.compliance:
+                compliance = fit_compliance(rec.q_motor, delta_x, _tcp_jacobians(kinematics, rec.q_motor),
+                                            cycle, mask=mask)
+                log.info("compliance c = %s s² (explains %.0f %% of Δx)", np.round(compliance.c, 7),
+                         100 * compliance.explained)
         else:
-            encoder_runs += 1
-        # held-out model quality: the previous model predicts this new run
-        if model is not None:
-            quality = model.quality(q_c, rec.q_motor)
-        # ---- Level 1: identification (continues from the previous model) ----
-        t0 = time.perf_counter()
-        model = identify(q_c, rec.q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
-        timer.add("identify", t0)
+            rec = rec_id
+        timer.add("simulate", t0)
+        if rec_id is not None:
+            # held-out model quality: the previous model predicts this new run
+            if model is not None:
+                quality = model.quality(q_c, rec_id.q_motor)
+            # ---- Level 1: identification (continues from the previous model) ----
+            t0 = time.perf_counter()
+            model = identify(q_c, rec_id.q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
+            timer.add("identify", t0)
+            if len(history) == 0:
+                quality = model.quality(q_c, rec_id.q_motor)  # first run: in-sample
+        eps_rec = eps if rec is rec_id else np.zeros_like(eps)
         h = model.fir_taps()
         # ---- error of this run (Eq. 2 / Eq. 6) ----
         e, A = cartesian_error(rec, kinematics, mode=s.mode, frame=s.frame,
                                along_track=s.along_track, delta_x=delta_x, T_p=T_p)
-        p = e.shape[1]
+        # error terms, each with the taps of what it measures (motor or arm side)
+        if external:
+            h_n = arm_taps(h, compliance.c, cycle) if compliance is not None else h
+            terms = [(A[:, :2], h_n, e[:, :2])]
+            if s.along_track:
+                terms.append((A[:, 2:], h, e[:, 2:]))
+        else:
+            terms = [(A, h, e)]
         if s.joint_weight > 0:
             # weak joint-space term: pins the directions the cartesian rows leave free
             mu = np.sqrt(s.joint_weight)
-            e = np.concatenate([e, mu * (path.q - rec.q_motor)], axis=1)
-            A = np.concatenate([A, np.broadcast_to(mu * np.eye(6), (path.n, 6, 6))], axis=1)
-        e0 = e + predict_error_change(A, h, eps)  # without the excitation's effect
-        w = weights_of(e0)
-        e_c = e0[:, :p]
+            terms.append((np.broadcast_to(mu * np.eye(6), (path.n, 6, 6)), h, mu * (path.q - rec.q_motor)))
+        # remove the excitation's predicted effect: the optimum refers to q_ff
+        terms = [(A_t, h_t, e_t + predict_error_change(A_t, h_t, eps_rec)) for A_t, h_t, e_t in terms]
+        e_c = terms[0][2] if external else terms[0][2]
+        w = weights_of(e_c)
         e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c)
         ok = w > 0
         err = np.linalg.norm(e_norm[ok], axis=1)
         info_rms = float(np.sqrt(np.mean(err**2))) * M_TO_MM
         info_max = float(err.max()) * M_TO_MM
-        if len(history) == 0:
-            quality = model.quality(q_c, rec.q_motor)  # first run: in-sample
         # ---- Level 2: optimal commands for this path ----
         t0 = time.perf_counter()
-        e_w = np.where(np.isfinite(e0), e0, 0.0)
-        dq = solve_commands(A, h, e_w, lam0=s.lam0, lam1=s.lam1, weights=w)
+        dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), w) for A_t, h_t, e_t in terms],
+                         lam0=s.lam0, lam1=s.lam1)
         q_star = q_ff + dq
         t_opt = timer.add("optimise", t0)
         # ---- Level 3: feedforward controller ----

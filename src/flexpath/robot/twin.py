@@ -69,6 +69,7 @@ class TwinPlant:
         self.rng = np.random.default_rng(seed)
         self._tracker_params = tracker
         self._calibration = None
+        self._arm_registration = None
         self.progress = progress
         self.counter = RunCounter()
         self.sim_seconds = 0.0
@@ -97,7 +98,7 @@ class TwinPlant:
             raise ValueError(f"q_command has shape {q_command.shape}; the path needs {path.q.shape}")
         sim = self.simulate(q_command, fine_rate_hz=self._fine_rate() if external else None)
         x_motor = self.nominal_model.fk_many(sim.q_motor)
-        x_arm = self.model.fk_many(sim.q_arm)
+        x_arm = self.arm_frame(self.model.fk_many(sim.q_arm))
         meta = {
             "cycle_s": self.cycle_s,
             "robot": self.params.name,
@@ -107,6 +108,7 @@ class TwinPlant:
             "run_index": self.counter.encoder + self.counter.external,
             "flexpath_version": __version__,
             "torque_saturated_ticks": sim.saturated.tolist(),
+            "x_arm_frame": "true TCP registered to the encoder frame over static poses",
         }
         tracker = x_external = None
         if external:
@@ -119,6 +121,41 @@ class TwinPlant:
         return Record(t=t, q_desired=path.q, q_command=q_command, q_motor=sim.q_motor,
                       x_desired=path.x, x_motor=x_motor, q_arm=sim.q_arm, x_arm=x_arm,
                       x_external=x_external, tracker=tracker, meta=meta)
+
+    # --- truth in the frame a calibration gives -----------------------------
+    def arm_frame(self, x: np.ndarray) -> np.ndarray:
+        """Map true TCP positions (N, 3) into the robot's registered frame.
+
+        A measured TCP is only ever known after registering the measuring
+        device to the robot over static poses (the paper's calibration): the
+        static, pose-averaged offset between the true arm and the encoder
+        TCP — gravity sag, link-length and encoder-zero errors of a variant —
+        becomes part of that frame.  The twin's truth ``x_arm`` is expressed
+        in the same frame (the rigid transform that registers the true static
+        TCP to the encoder TCP over the calibration poses), so that what is
+        left is path error, not absolute-accuracy error.
+        """
+        if self._arm_registration is None:
+            self._arm_registration = self._static_registration()
+        R, p = self._arm_registration
+        return x @ R.T + p
+
+    def _static_registration(self):
+        from ..measure import register_frames
+        from ..paths import load_path
+        from .simulate import mastering_offset, static_equilibrium
+
+        path = load_path("calibration", self.nominal_model, cycle_s=self.cycle_s)
+        holds = path.meta["holds"]
+        offset = self.params.encoder_offset + mastering_offset(self.model, self.params)
+        x_true, x_enc = [], []
+        for start, end in holds:
+            q_cmd = path.q[int(round(0.5 * (start + end) / self.cycle_s))]
+            q_link = static_equilibrium(self.model, self.params, q_cmd - offset)
+            x_true.append(self.model.fk(q_link)[0])
+            x_enc.append(self.nominal_model.fk(q_cmd)[0])
+        cal = register_frames(np.array(x_true), np.array(x_enc))
+        return cal.R, cal.p
 
     # --- external device ------------------------------------------------
     @property

@@ -70,7 +70,7 @@ RECV_BUFFER_BYTES: int = 65536 + 1024
 #: ``Telegram.error`` kinds (the packet cannot be answered: no trustworthy IPOC).
 FATAL_KINDS: tuple[str, ...] = ("oversize", "dtd", "malformed", "no_ipoc")
 
-_NUM = rb"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d{1,3})?"
+_NUM = rb"[-+]?(?:\d{1,15}(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d{1,2})?"  # always finite as a float
 _NUM_RE = re.compile(_NUM)
 _NAME = rb"[A-Za-z_][A-Za-z0-9_.\-]*"
 _ATTR_VAL = rb'"[^"<&]*"'

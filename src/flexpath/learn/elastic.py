@@ -1,0 +1,125 @@
+"""A coarse model of the gear elasticity, identified from one measured run.
+
+The paper records the deformation ``Δx = x_a − f(q)`` (Eq. 7) once and adds it
+as a constant offset in later iterations, assuming that the accelerations —
+and with them the deformation — change little during adaptation.  The
+commands do change, though, and so do the accelerations; flexpath also
+identifies from the *same* measured run how the deformation depends on them,
+so that Level 2 can predict how its corrections move the arm, not only the
+motor.
+
+Model (quasi-static, per joint, decoupled — like the joint models of Eq. 1)::
+
+    q_a(k) ≈ q(k) − c ∘ q̈(k),    q̈(k) = (q(k) − 2 q(k−1) + q(k−2)) / T²
+    Δx(k)  ≈ −J(k) (c ∘ q̈(k)) + b₀ + b₁ t_k                            (fit, c ≥ 0)
+
+``c_j`` (s²) is the compliance of joint ``j`` times its effective inertia —
+``M_jj / K_j`` for a single joint.  ``b₀ + b₁ t`` takes the slowly varying
+static part (gravity sag along the path, calibration offsets).
+
+For Level 2 the arm-side response to command changes is then again a per-joint
+FIR (``n_s + 2`` taps)::
+
+    δq_a(k) = Σ_i h_a,i δq_c(k−i),
+    h_a,i = h_i − (c / T²) (h_i − 2 h_{i−1} + h_{i−2})       (h_0 = h_{−1} = 0)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from ..conventions import N_JOINTS
+
+
+@dataclass(frozen=True)
+class Compliance:
+    """Identified joint compliances and how well they explain Δx.
+
+    Attributes
+    ----------
+    c : (6,) ndarray
+        ``c_j`` of ``q_a = q − c ∘ q̈``, s².
+    residual_rms_m : float
+        rms of the 3-D misfit of Δx, m.
+    explained : float
+        Share of the variance of Δx (after the static part) the model explains.
+    """
+
+    c: np.ndarray
+    residual_rms_m: float
+    explained: float
+
+    def to_dict(self) -> dict:
+        return {"c_s2": self.c.tolist(), "residual_rms_m": self.residual_rms_m, "explained": self.explained}
+
+
+def backward_acceleration(q: np.ndarray, cycle_s: float) -> np.ndarray:
+    """``q̈(k) = (q(k) − 2q(k−1) + q(k−2)) / T²`` (0 for the first two samples)."""
+    acc = np.zeros_like(q)
+    acc[2:] = (q[2:] - 2 * q[1:-1] + q[:-2]) / cycle_s**2
+    return acc
+
+
+def fit_compliance(q_motor: np.ndarray, delta_x: np.ndarray, J_pos: np.ndarray, cycle_s: float,
+                   *, mask: np.ndarray | None = None, c_max: float = 1e-2) -> Compliance:
+    """Fit ``c`` (≥ 0) of the quasi-static deflection model to a measured ``Δx``.
+
+    Parameters
+    ----------
+    q_motor : (N, 6) ndarray
+        Encoder angles of the measured run, rad.
+    delta_x : (N, 3) ndarray
+        ``x_a − f(q)`` of the same run, m; NaN where the device had no sample.
+    J_pos : (N, 3, 6) ndarray
+        Position rows of the TCP Jacobian at ``q_motor``, m/rad.
+    cycle_s : float
+        Cycle, s.
+    mask : (N,) ndarray of bool, optional
+        Samples to use (default: all finite ones).
+    c_max : float
+        Upper bound on each ``c_j``, s².
+
+    Returns
+    -------
+    Compliance
+    """
+    n = q_motor.shape[0]
+    acc = backward_acceleration(q_motor, cycle_s)
+    ok = np.all(np.isfinite(delta_x), axis=1)
+    if mask is not None:
+        ok &= mask
+    if ok.sum() < 20:
+        raise ValueError("fit_compliance: fewer than 20 usable samples of Δx")
+    t = np.arange(n) * cycle_s
+    t = t - t[ok].mean()
+    # regressors: [−J ∘ q̈ (6) | I₃ (3) | I₃ t (3)]
+    X = np.concatenate([-(J_pos * acc[:, None, :]), np.broadcast_to(np.eye(3), (n, 3, 3)),
+                        np.eye(3)[None] * t[:, None, None]], axis=2)
+    Xo = X[ok].reshape(-1, N_JOINTS + 6)
+    yo = delta_x[ok].reshape(-1)
+    # columns scaled to unit norm; bounds on c scaled alike (c ≥ 0, c ≤ c_max)
+    scale = np.maximum(np.linalg.norm(Xo, axis=0), 1e-300)
+    lb = np.r_[np.zeros(N_JOINTS), np.full(6, -np.inf)]
+    ub = np.r_[c_max * scale[:N_JOINTS], np.full(6, np.inf)]
+    sol = lsq_linear(Xo / scale, yo, bounds=(lb, ub), method="bvls")
+    theta = sol.x / scale
+    res = yo - Xo @ theta
+    static = yo - Xo[:, N_JOINTS:] @ np.linalg.lstsq(Xo[:, N_JOINTS:], yo, rcond=None)[0]
+    explained = 1.0 - float(np.sum(res**2) / max(np.sum(static**2), 1e-300))
+    return Compliance(c=theta[:N_JOINTS], residual_rms_m=float(np.sqrt(np.mean(res.reshape(-1, 3) ** 2) * 3)),
+                      explained=explained)
+
+
+def arm_taps(h: np.ndarray, c: np.ndarray, cycle_s: float) -> np.ndarray:
+    """Arm-side FIR taps ``h_a`` (n_s + 2, 6) from motor taps ``h`` (n_s, 6) and ``c`` (6,)."""
+    n_s = h.shape[0]
+    hp = np.zeros((n_s + 2, h.shape[1]))
+    hp[:n_s] = h
+    # second backward difference of the tap sequence (index i-1 ↔ lag i)
+    d2 = hp.copy()
+    d2[1:] -= 2 * hp[:-1]
+    d2[2:] += hp[:-2]
+    return hp - (np.asarray(c) / cycle_s**2) * d2
