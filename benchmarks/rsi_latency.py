@@ -47,9 +47,12 @@ _CONFIG = """<ROOT>
     <ELEMENT TAG="DEF_Delay" TYPE="LONG" INDX="INTERNAL"/><ELEMENT TAG="Digin" TYPE="LONG" INDX="1"/>
   </ELEMENTS></SEND>
   <RECEIVE><ELEMENTS>
-    <ELEMENT TAG="AKorr.A1" TYPE="DOUBLE" INDX="1" HOLDON="1"/><ELEMENT TAG="AKorr.A2" TYPE="DOUBLE" INDX="2" HOLDON="1"/>
-    <ELEMENT TAG="AKorr.A3" TYPE="DOUBLE" INDX="3" HOLDON="1"/><ELEMENT TAG="AKorr.A4" TYPE="DOUBLE" INDX="4" HOLDON="1"/>
-    <ELEMENT TAG="AKorr.A5" TYPE="DOUBLE" INDX="5" HOLDON="1"/><ELEMENT TAG="AKorr.A6" TYPE="DOUBLE" INDX="6" HOLDON="1"/>
+    <ELEMENT TAG="AKorr.A1" TYPE="DOUBLE" INDX="1" HOLDON="1"/>
+    <ELEMENT TAG="AKorr.A2" TYPE="DOUBLE" INDX="2" HOLDON="1"/>
+    <ELEMENT TAG="AKorr.A3" TYPE="DOUBLE" INDX="3" HOLDON="1"/>
+    <ELEMENT TAG="AKorr.A4" TYPE="DOUBLE" INDX="4" HOLDON="1"/>
+    <ELEMENT TAG="AKorr.A5" TYPE="DOUBLE" INDX="5" HOLDON="1"/>
+    <ELEMENT TAG="AKorr.A6" TYPE="DOUBLE" INDX="6" HOLDON="1"/>
   </ELEMENTS></RECEIVE>
 </ROOT>"""
 
@@ -145,7 +148,8 @@ def machine_jitter(seconds: float = 1.0) -> dict:
             break
     g = np.array(gaps) * 1e6
     return {"seconds": seconds, "stalls_over_100us_per_s": float(g.size / seconds),
-            "stalls_over_1ms_per_s": float((g > 1000).sum() / seconds), "max_stall_us": float(g.max() if g.size else 0.0)}
+            "stalls_over_1ms_per_s": float((g > 1000).sum() / seconds),
+            "max_stall_us": float(g.max() if g.size else 0.0)}
 
 
 def _pct(us: np.ndarray) -> dict:

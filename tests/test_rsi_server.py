@@ -165,11 +165,28 @@ def test_repeated_and_stale_ipocs_change_nothing(correction):
     assert np.all(np.abs(next_total - last_total) <= p.limits.max_rate_deg_s * CYCLE_S + 1e-6)
 
 
+def test_a_restarted_robot_clock_is_followed_and_the_fade_goes_on():
+    p = plan()
+    k_big = int(np.argmax(np.abs(p.total_deg).max(axis=1)))
+    with server(p) as srv:
+        run = [corrections(srv.handle(telegram(p, k, 500_000 + MS * k), ROBOT)) for k in range(k_big + 1)]
+        assert np.abs(run[-1]).max() > 0.5
+        # RSI restarted on the robot: IPOC starts again from a small number
+        after = [corrections(srv.handle(telegram(p, k_big, 1000 + MS * i), ROBOT)) for i in range(60)]
+        counters = dict(srv.counters)
+    after = np.array(after)
+    assert counters["ipoc_backwards"] == 4  # three answered as stale, then the new clock is followed
+    np.testing.assert_array_equal(after[:3], np.array(run[-1:] * 3))
+    n_fade = int(round(p.limits.fade_s / CYCLE_S))
+    assert np.all(after[3 + n_fade:] == 0)  # not held at the old total: faded to zero
+    assert np.all(np.diff(np.abs(after), axis=0) <= 1e-9)
+
+
 def test_bad_content_is_answered_with_the_safe_value():
     p = plan()
     with server(p) as srv:
         run = [corrections(srv.handle(telegram(p, k, 1000 + MS * k), ROBOT)) for k in range(100)]
-        bad = telegram(p, 100, 1000 + MS * 100).replace(b'A3="', b'A3="x', 1)  # RIst.A → not; AIPos.A3
+        bad = telegram(p, 100, 1000 + MS * 100).replace(b'A3="', b'A3="x', 1)  # AIPos A3 not a number
         r1 = corrections(srv.handle(bad, ROBOT))
         missing = telegram(p, 101, 1000 + MS * 101)
         missing = missing[:missing.index(b"<AIPos")] + missing[missing.index(b"<ASPos"):]
@@ -273,6 +290,11 @@ def test_loopback_survives_bad_packets_floods_and_strangers():
             replies.append(r)
             return r
 
+        def drain(n: int) -> None:
+            while len(replies) < n:
+                r, _ = rob.recvfrom(65536)
+                replies.append(r)
+
         def wait_packets(n: int) -> None:
             t_end = time.monotonic() + 5
             while srv.counters["packets"] < n and time.monotonic() < t_end:
@@ -306,14 +328,7 @@ def test_loopback_survives_bad_packets_floods_and_strangers():
                         rob.sendto(telegram(p, k - 1, ipoc - MS), srv.address)  # the last IPOC again
                     flood += 1
                 wait_packets(sent + len(bad) + 1 + flood)
-            while True:  # drain the answers to the repeats (same total as before)
-                try:
-                    rob.settimeout(0.2)
-                    r, _ = rob.recvfrom(65536)
-                    replies.append(r)
-                except socket.timeout:
-                    break
-            rob.settimeout(2.0)
+                drain(len(replies) + sum(1 for i in range(50) if i % 3 == 2))  # the answers to the repeats
             for _ in range(30):  # the robot goes on: still answered, within limits
                 exchange(telegram(p, k, ipoc))
                 ipoc += MS

@@ -17,6 +17,8 @@ from .. import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "run the paper's experiment on the digital twin and write a report"),
     "simulate": ("simulate", "run a path on the digital twin and print its path errors"),
+    "train": ("train", "learn a feedforward controller on the digital twin"),
+    "evaluate": ("evaluate", "compare a controller with the standard one on the twin"),
     "robot": ("robot", "show robot parameter files"),
     "path": ("path", "show or export planned paths"),
     "rsi": ("rsi", "run the learned controller on a KUKA over RSI, or play the robot with the twin"),

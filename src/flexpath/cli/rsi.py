@@ -60,8 +60,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--program", choices=["follow", "hold"],
                    help="follow: run the path and raise the trigger at its start (for --stream corrections); "
                         "hold: stand at the path's start (for --stream path). Default follow with --path")
-    r.add_argument("--server", metavar="HOST:PORT", help="the sensor's address (default 127.0.0.1 and the config's PORT)")
-    r.add_argument("--bind", metavar="HOST:PORT", default="127.0.0.1:0", help="the robot's own address (default 127.0.0.1:0)")
+    r.add_argument("--server", metavar="HOST:PORT",
+                   help="the sensor's address (default 127.0.0.1 and the config's PORT)")
+    r.add_argument("--bind", metavar="HOST:PORT", default="127.0.0.1:0",
+                   help="the robot's own address (default 127.0.0.1:0)")
     _correction_arg(r)
     r.add_argument("--lockstep", action="store_true",
                    help="do not sleep to the cycle: wait for each reply and run as fast as possible")

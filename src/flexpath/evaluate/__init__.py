@@ -5,6 +5,7 @@
 * :mod:`.iso9283` — path accuracy ``AT_p`` and repeatability ``RT_p``.
 """
 
+from .compare import Comparison, compare
 from .iso9283 import Iso9283Result, iso9283_path, plane_crossings
 from .metrics import (
     PAD_S,
@@ -21,6 +22,8 @@ from .metrics import (
 )
 
 __all__ = [
+    "Comparison",
+    "compare",
     "PAD_S",
     "V_MIN_M_S",
     "ErrorStats",

@@ -1,1 +1,30 @@
-"""learn"""
+"""The learning method (Lange & Hirzinger 1999, §2–3), independent of the plant.
+
+* :mod:`.identify` — Level 1: joint impulse-response models (Eq. 1), recursive Kalman filter;
+* :mod:`.excitation` — the stochastic excitation that makes identification converge;
+* :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
+* :mod:`.elastic` — a compliance model identified from the measured run (extends Eq. 7);
+* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 and its JSON file;
+* :mod:`.train` — the training driver (internal / external mode) over any plant.
+"""
+
+from .feedforward import ControllerError, FeedforwardController, fit_feedforward
+from .identify import JointModel, identify
+from .optimize import dense_solve, solve_commands, solve_terms
+from .train import TrainResult, TrainSettings, cartesian_error, train, train_twin
+
+__all__ = [
+    "ControllerError",
+    "FeedforwardController",
+    "JointModel",
+    "TrainResult",
+    "TrainSettings",
+    "cartesian_error",
+    "dense_solve",
+    "fit_feedforward",
+    "identify",
+    "solve_commands",
+    "solve_terms",
+    "train",
+    "train_twin",
+]

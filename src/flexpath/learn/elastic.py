@@ -123,3 +123,26 @@ def arm_taps(h: np.ndarray, c: np.ndarray, cycle_s: float) -> np.ndarray:
     d2[1:] -= 2 * hp[:-1]
     d2[2:] += hp[:-2]
     return hp - (np.asarray(c) / cycle_s**2) * d2
+
+
+def smooth_offset(delta_x: np.ndarray, cycle_s: float, *, cutoff_hz: float = 4.0) -> np.ndarray:
+    """Zero-phase low-pass of a measured offset ``Δx`` (N, 3); NaN gaps stay NaN.
+
+    The deformation is driven by the path's accelerations (a few Hz), the
+    device noise is white: filtering ``Δx`` before it is reused in every
+    iteration keeps the device noise out of the learned commands.  Gaps are
+    bridged by linear interpolation for the filter only.
+    """
+    from scipy.signal import butter, filtfilt
+
+    x = np.array(delta_x, dtype=float)
+    ok = np.all(np.isfinite(x), axis=1)
+    if ok.sum() < 16:
+        return x
+    idx = np.arange(x.shape[0])
+    filled = np.column_stack([np.interp(idx, idx[ok], x[ok, d]) for d in range(x.shape[1])])
+    nyq = 0.5 / cycle_s
+    b, a = butter(2, min(cutoff_hz / nyq, 0.99))
+    out = filtfilt(b, a, filled, axis=0, padtype="odd", padlen=min(3 * max(len(a), len(b)), x.shape[0] - 1))
+    out[~ok] = np.nan
+    return out

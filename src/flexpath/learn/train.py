@@ -44,7 +44,7 @@ from ..records import Record
 from .excitation import excitation
 from .feedforward import FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
-from .elastic import Compliance, arm_taps, fit_compliance
+from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
 from .optimize import predict_error_change, solve_terms
 
 log = logging.getLogger(__name__)
@@ -96,8 +96,12 @@ class TrainSettings:
     correction_limit_deg : float
         Bound on |q_c − q_d| per joint, deg.
     delta_x_tol_mm : float
-        External mode: the final check passes when the rms change of Δx
-        normal to the motion is below this, mm.
+        External mode: the final check passes when the rms change of the
+        (smoothed) Δx normal to the motion is below this, mm.
+    offset_cutoff_hz : float
+        Δx is low-pass filtered (zero phase) at this frequency before it is
+        reused: the deformation follows the path's accelerations, the device
+        noise is white.
     max_measured_runs : int
         External mode: tracker runs allowed (after calibration).
     """
@@ -116,8 +120,9 @@ class TrainSettings:
     lam1: float = 1e-1
     joint_weight: float = 0.1
     compliance: bool = True
-    correction_limit_deg: float = 10.0
-    delta_x_tol_mm: float = 0.05
+    correction_limit_deg: float = 5.0
+    delta_x_tol_mm: float = 0.1
+    offset_cutoff_hz: float = 4.0
     max_measured_runs: int = 3
 
     def __post_init__(self) -> None:
@@ -237,6 +242,123 @@ def cartesian_error(record: Record, kinematics, *, mode: str, frame: str = "posi
     return np.concatenate([e_n, e_t], axis=1), np.concatenate([A_n, A_t], axis=1)
 
 
+@dataclass(frozen=True)
+class StepResult:
+    """One pass of Levels 1–3 over recorded runs (see :func:`learn_step`)."""
+
+    model: JointModel
+    q_star: np.ndarray
+    controller: FeedforwardController
+    error_rms_mm: float
+    error_max_mm: float
+    seconds: dict[str, float]
+
+
+def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSettings,
+               q_ff: np.ndarray | None = None, excitation_in_record: np.ndarray | None = None,
+               model: JointModel | None = None, id_runs: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
+               delta_x: np.ndarray | None = None, compliance: Compliance | None = None,
+               trained_on: dict | None = None) -> StepResult:
+    """Levels 1–3 once: identify, optimise the commands of ``record``, fit Eq. 4.
+
+    The plant-free core of :func:`train` — it also serves offline training
+    from recorded or imported runs.
+
+    Parameters
+    ----------
+    path : Path
+        The training path.
+    kinematics : RobotModel
+        Nominal kinematics (TCP Jacobians).
+    record : Record
+        The run whose error is minimised (its ``q_command`` = ``q_ff`` +
+        ``excitation_in_record``).
+    settings : TrainSettings
+    q_ff : (N, 6) ndarray, optional
+        The commands of the current controller without excitation
+        (default ``record.q_command − excitation_in_record``).
+    excitation_in_record : (N, 6) ndarray, optional
+        Excitation contained in ``record.q_command`` (its predicted effect is
+        removed from the error), default none.
+    model : JointModel, optional
+        The joint model so far (prior of the identification).
+    id_runs : tuple of (q_command, q_motor)
+        Runs to identify from (in order), continuing from ``model``.
+    delta_x : (N, 3) ndarray, optional
+        External mode: the deformation offset (Eq. 7).
+    compliance : Compliance, optional
+        External mode: the compliance model (arm-side taps).
+
+    Returns
+    -------
+    StepResult
+    """
+    s = settings
+    cycle = path.cycle_s
+    timer = _Timer()
+    external = s.mode == "external"
+    mask = motion_mask(path.x, cycle)
+    T_p = motion_frame(path.x, cycle)
+    eps_rec = np.zeros_like(record.q_command) if excitation_in_record is None else excitation_in_record
+    if q_ff is None:
+        q_ff = record.q_command - eps_rec
+    # ---- Level 1: identification (continues from the previous model) ----
+    t0 = time.perf_counter()
+    for q_c, q_m in id_runs:
+        model = identify(q_c, q_m, cycle_s=cycle, n_s=s.n_s, prior=model)
+    timer.add("identify", t0)
+    if model is None:
+        raise ValueError("learn_step needs a joint model: give id_runs (a run with excitation) or a model")
+    h = model.fir_taps()
+    # ---- error of this run (Eq. 2 / Eq. 6) ----
+    t0 = time.perf_counter()
+    e, A = cartesian_error(record, kinematics, mode=s.mode, frame=s.frame,
+                           along_track=s.along_track, delta_x=delta_x, T_p=T_p)
+    # error terms, each with the taps of what it measures (motor or arm side)
+    if external:
+        h_n = arm_taps(h, compliance.c, cycle) if compliance is not None else h
+        terms = [(A[:, :2], h_n, e[:, :2])]
+        if s.along_track:
+            terms.append((A[:, 2:], h, e[:, 2:]))
+    else:
+        terms = [(A, h, e)]
+    if s.joint_weight > 0:
+        # weak joint-space term: pins the directions the cartesian rows leave free
+        mu = np.sqrt(s.joint_weight)
+        terms.append((np.broadcast_to(mu * np.eye(6), (path.n, 6, 6)), h, mu * (path.q - record.q_motor)))
+    # remove the excitation's predicted effect: the optimum refers to q_ff
+    terms = [(A_t, h_t, e_t + predict_error_change(A_t, h_t, eps_rec)) for A_t, h_t, e_t in terms]
+    e_c = terms[0][2]
+    w = mask.astype(float)
+    w[~np.all(np.isfinite(e_c), axis=1)] = 0.0
+    e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c)
+    err = np.linalg.norm(e_norm[w > 0], axis=1)
+    # ---- Level 2: optimal commands for this path ----
+    dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), w) for A_t, h_t, e_t in terms],
+                     lam0=s.lam0, lam1=s.lam1)
+    q_star = q_ff + dq
+    timer.add("optimise", t0)
+    # ---- Level 3: feedforward controller ----
+    t0 = time.perf_counter()
+    ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on)
+    timer.add("fit", t0)
+    return StepResult(model=model, q_star=q_star, controller=ctrl,
+                      error_rms_mm=float(np.sqrt(np.mean(err**2))) * M_TO_MM,
+                      error_max_mm=float(err.max()) * M_TO_MM, seconds=dict(timer.totals))
+
+
+def measured_offset(record: Record, kinematics, path: Path, settings: TrainSettings):
+    """Δx of Eq. 7 from a measured run (smoothed), and its compliance model."""
+    cycle = path.cycle_s
+    dx = smooth_offset(record.x_external - record.x_motor, cycle, cutoff_hz=settings.offset_cutoff_hz)
+    comp = None
+    if settings.compliance:
+        comp = fit_compliance(record.q_motor, dx, _tcp_jacobians(kinematics, record.q_motor), cycle,
+                              mask=motion_mask(path.x, cycle))
+        log.info("compliance c = %s s² (explains %.0f %% of Δx)", np.round(comp.c, 7), 100 * comp.explained)
+    return dx, comp
+
+
 def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | None = None,
           rng: np.random.Generator, robot_name: str | None = None,
           on_iteration: Callable[[IterationInfo], None] | None = None) -> TrainResult:
@@ -284,11 +406,6 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     it = 0
     need_measure = external
 
-    def weights_of(e: np.ndarray) -> np.ndarray:
-        w = mask.astype(float)
-        w[~np.all(np.isfinite(e), axis=1)] = 0.0
-        return w
-
     while True:
         # ---- run the robot with the current controller (+ excitation) ----
         t0 = time.perf_counter()
@@ -308,63 +425,24 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             # leave its deformation in Δx, which is reused in every later iteration
             rec = plant.run(path, q_ff, external=True)
             tracker_runs += 1
-            delta_x = rec.x_external - rec.x_motor
+            delta_x, compliance = measured_offset(rec, kinematics, path, s)
             need_measure = False
-            if s.compliance:
-                compliance = fit_compliance(rec.q_motor, delta_x, _tcp_jacobians(kinematics, rec.q_motor),
-                                            cycle, mask=mask)
-                log.info("compliance c = %s s² (explains %.0f %% of Δx)", np.round(compliance.c, 7),
-                         100 * compliance.explained)
         else:
             rec = rec_id
         timer.add("simulate", t0)
-        if rec_id is not None:
-            # held-out model quality: the previous model predicts this new run
-            if model is not None:
-                quality = model.quality(q_c, rec_id.q_motor)
-            # ---- Level 1: identification (continues from the previous model) ----
-            t0 = time.perf_counter()
-            model = identify(q_c, rec_id.q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
-            timer.add("identify", t0)
-            if len(history) == 0:
-                quality = model.quality(q_c, rec_id.q_motor)  # first run: in-sample
-        eps_rec = eps if rec is rec_id else np.zeros_like(eps)
-        h = model.fir_taps()
-        # ---- error of this run (Eq. 2 / Eq. 6) ----
-        e, A = cartesian_error(rec, kinematics, mode=s.mode, frame=s.frame,
-                               along_track=s.along_track, delta_x=delta_x, T_p=T_p)
-        # error terms, each with the taps of what it measures (motor or arm side)
-        if external:
-            h_n = arm_taps(h, compliance.c, cycle) if compliance is not None else h
-            terms = [(A[:, :2], h_n, e[:, :2])]
-            if s.along_track:
-                terms.append((A[:, 2:], h, e[:, 2:]))
-        else:
-            terms = [(A, h, e)]
-        if s.joint_weight > 0:
-            # weak joint-space term: pins the directions the cartesian rows leave free
-            mu = np.sqrt(s.joint_weight)
-            terms.append((np.broadcast_to(mu * np.eye(6), (path.n, 6, 6)), h, mu * (path.q - rec.q_motor)))
-        # remove the excitation's predicted effect: the optimum refers to q_ff
-        terms = [(A_t, h_t, e_t + predict_error_change(A_t, h_t, eps_rec)) for A_t, h_t, e_t in terms]
-        e_c = terms[0][2] if external else terms[0][2]
-        w = weights_of(e_c)
-        e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c)
-        ok = w > 0
-        err = np.linalg.norm(e_norm[ok], axis=1)
-        info_rms = float(np.sqrt(np.mean(err**2))) * M_TO_MM
-        info_max = float(err.max()) * M_TO_MM
-        # ---- Level 2: optimal commands for this path ----
-        t0 = time.perf_counter()
-        dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), w) for A_t, h_t, e_t in terms],
-                         lam0=s.lam0, lam1=s.lam1)
-        q_star = q_ff + dq
-        t_opt = timer.add("optimise", t0)
-        # ---- Level 3: feedforward controller ----
-        t0 = time.perf_counter()
-        new_ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask,
-                                   trained_on=trained_on)
-        timer.add("fit", t0)
+        if rec_id is not None and model is not None:
+            quality = model.quality(q_c, rec_id.q_motor)  # held out: the last model predicts this run
+        step = learn_step(path, kinematics, rec, settings=s, q_ff=q_ff,
+                          excitation_in_record=eps if rec is rec_id else None, model=model,
+                          id_runs=((q_c, rec_id.q_motor),) if rec_id is not None else (),
+                          delta_x=delta_x, compliance=compliance, trained_on=trained_on)
+        for key, val in step.seconds.items():
+            timer.totals[key] += val
+        if model is None:
+            quality = step.model.quality(q_c, rec_id.q_motor)  # first run: in-sample
+        model = step.model
+        new_ctrl = step.controller
+        info_rms, info_max, t_opt = step.error_rms_mm, step.error_max_mm, step.seconds["optimise"]
         info = IterationInfo(iteration=it, error_rms_mm=info_rms, error_max_mm=info_max,
                              tracker_runs=tracker_runs, encoder_runs=encoder_runs,
                              model_rms=float(np.mean(quality.free_run_rms)),
@@ -399,14 +477,14 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                     chk = plant.run(path, q_fin, external=True)
                     timer.add("simulate", t0)
                     tracker_runs += 1
-                    dx_new = chk.x_external - chk.x_motor
+                    dx_new, comp_new = measured_offset(chk, kinematics, path, s)
                     change = np.einsum("kpi,ki->kp", T_p, dx_new - delta_x)
                     good = mask & np.all(np.isfinite(change), axis=1)
                     rms_change = float(np.sqrt(np.mean(np.sum(change[good] ** 2, axis=1)))) * M_TO_MM
                     dx_checks.append(rms_change)
                     if rms_change > s.delta_x_tol_mm and tracker_runs < s.max_measured_runs:
                         messages.append(f"Δx changed by {rms_change:.3f} mm rms: continuing with the new Δx")
-                        delta_x = dx_new
+                        delta_x, compliance = dx_new, comp_new
                         converged = False
                         rises = 0
                         ctrl = new_ctrl
@@ -426,3 +504,49 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                        encoder_runs=encoder_runs, converged=converged, rolled_back=rolled_back,
                        delta_x_checks=tuple(dx_checks), settings=s, seconds=dict(timer.totals),
                        messages=tuple(messages))
+
+
+def train_twin(robot: str = "kr6", path: str | Path = "reference", *, mode: str = "external",
+               seed: int = 0, cycle_s: float | None = None, settings: TrainSettings | None = None,
+               on_iteration: Callable[[IterationInfo], None] | None = None, progress=None) -> tuple[TrainResult, Path]:
+    """Train a controller on the digital twin (plan the path, build the plant, train).
+
+    Parameters
+    ----------
+    robot : str
+        Robot spec of the twin (``kr6``, ``kr6:variant=3``, a TOML file).
+    path : str or Path
+        Path spec or a planned path.
+    mode : {"external", "internal"}
+    seed : int
+        Seeds the twin's scatter and the excitation.
+    cycle_s : float, optional
+        Command cycle (default 12 ms, or the path's).
+    settings : TrainSettings, optional
+        Overrides ``mode`` when given.
+
+    Returns
+    -------
+    (TrainResult, Path)
+
+    Examples
+    --------
+    >>> from flexpath.learn import train_twin
+    >>> result, path = train_twin("kr6", "reference", mode="external", seed=0)   # doctest: +SKIP
+    >>> result.controller.save("ctrl.json")                                    # doctest: +SKIP
+    """
+    from ..conventions import CYCLE_S
+    from ..paths import load_path
+    from ..robot.twin import TwinPlant
+
+    if isinstance(path, Path):
+        cycle_s = path.cycle_s
+    cycle_s = cycle_s or CYCLE_S
+    plant = TwinPlant(robot, cycle_s=cycle_s, seed=seed, progress=progress)
+    if not isinstance(path, Path):
+        path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
+    s = settings or TrainSettings(mode=mode)
+    rng = np.random.default_rng([seed, 1])
+    result = train(plant, path, plant.nominal_model, settings=s, rng=rng, robot_name=plant.params.name,
+                   on_iteration=on_iteration)
+    return result, path

@@ -7,14 +7,15 @@ the *total* correction ``C(k)`` (``--correction absolute``) or its increment
 
 What is bounded
 ---------------
-======================  ==============================================  =====================================
-quantity                bound                                           default
-======================  ==============================================  =====================================
-``|C_j(k)|``            ``max_correction_deg[j]``                       5° (corrections); path range + 5° (path)
-``|C_j(k) − C_j(k−1)|`` ``max_rate_deg_s[j] · T``                       50 °/s (corrections); max joint speed (path)
-robot command           joint position and speed limits of the robot    checked on the whole plan before start
-both of the above       never past the robot's own correction limits    AXISCORR / AXISCORRMON of the RSI context
-======================  ==============================================  =====================================
+``|C_j(k)|`` ≤ ``max_correction_deg[j]``
+    Default 5° (corrections stream); the path's own range + 5° (path stream).
+``|C_j(k) − C_j(k−1)|`` ≤ ``max_rate_deg_s[j] · T``
+    Default 50 °/s (corrections stream); the joint's maximum speed (path stream).
+the robot's command ``ASPos + C``
+    Within the joint ranges and speeds: checked on the whole plan before start.
+both bounds
+    Never past the robot's own correction limits (AXISCORR ``LowerLim/UpperLim``,
+    AXISCORRMON ``Max``) when the RSI context is given (:meth:`SafetyLimits.within`).
 
 The magnitude bound is applied *after* the rate bound, in integer units of
 the reply's last decimal (``10^-precision`` degrees), so a value on the wire
@@ -38,35 +39,37 @@ Ramps and fades
 
 Faults and reactions
 --------------------
-=========================================  ===========================================  ===========
-event (counter name)                       reaction                                     fault?
-=========================================  ===========================================  ===========
-datagram ≥ 64 KiB (``oversize``)           dropped before parsing, no reply             no [1]
-``<!DOCTYPE``/``<!ENTITY`` (``dtd``)       dropped, no reply                            no [1]
-not well-formed, ``&``, comments           dropped, no reply                            no [1]
-(``malformed``)
-no integer IPOC (``no_ipoc``)              dropped, no reply                            no [1]
-sender ≠ the robot (``foreign``)           dropped before parsing, no reply             no
-unknown elements/attributes (``extra_tag``) ignored                                     no
-a configured element or attribute          answered with the fade value                 yes
-missing (``missing_tag``)
-a value not a finite number                answered with the fade value                 yes
-(``non_numeric``)
-IPOC skips cycles (``ipoc_jump``)          fade; the path index follows the IPOC        yes
-IPOC repeated (``ipoc_repeat``) or         answered with the last total (absolute) or   yes
-going back (``ipoc_backwards``)            zero increment (relative); state unchanged
-robot's ``Delay`` grows (``robot_late``)   fade                                         yes
-``ASPos`` ≠ the planned setpoint by more   fade (the robot is not running this path)    yes
-than ``path_tolerance_deg``
-(``path_mismatch``)
-``AIPos`` ≠ the last command by more       fade (wrong correction mode, runaway, …)     yes
-than ``following_tolerance_deg``
-(``following_error``)
-trigger input released while streaming     fade                                         yes
-(``trigger_released``)
-start pose ≠ path start (path stream,      refused: nothing moves, the server stops     —
-``start_refused``)                         answering and the robot's Timeout stops it
-=========================================  ===========================================  ===========
+Each event has a counter of the same name (:data:`flexpath.rsi.server.COUNTER_KINDS`).
+
+Dropped, no reply (not a fault by itself [1]):
+
+* ``oversize`` — a datagram of 64 KiB or more (before any parsing);
+* ``dtd`` — ``<!DOCTYPE`` or ``<!ENTITY`` anywhere;
+* ``malformed`` — not well-formed, an ``&``, a comment, CDATA, nesting;
+* ``no_ipoc`` — no integer IPOC (nothing to echo);
+* ``foreign`` — a sender other than the robot (before any parsing).
+
+Ignored: ``extra_tag`` — elements or attributes the config does not list.
+
+Faults (the stream fades; it never resumes):
+
+* ``missing_tag``, ``non_numeric`` — a configured value absent or not a
+  finite number: answered with the fade value;
+* ``ipoc_jump`` — the IPOC skipped cycles (replies were lost): the path
+  index follows the IPOC;
+* ``ipoc_repeat``, ``ipoc_backwards`` — answered with the last total
+  (absolute) or a zero increment (relative), state unchanged; after 3 in a
+  row the robot's clock has restarted and is followed (still fading);
+* ``robot_late`` — the robot's ``Delay`` counter grew;
+* ``path_mismatch`` — ``ASPos`` differs from the planned setpoint by more
+  than ``path_tolerance_deg`` (the robot is not running this path);
+* ``following_error`` — ``AIPos`` differs from the last command by more
+  than ``following_tolerance_deg`` (wrong correction mode, runaway …);
+* ``trigger_released`` — the trigger input fell while streaming.
+
+Refused: ``start_refused`` — path stream, the robot is not at the path's
+start pose: nothing moves, the server stops answering and the robot's
+Timeout stops RSI.
 
 [1] the robot gets no reply for that cycle; it counts it as late and the
 next telegram shows an IPOC jump or a grown ``Delay``, which is a fault.

@@ -25,8 +25,10 @@ Correction modes (``correction``)
 Must match the ``RSI_ON`` / AXISCORR mode of the robot: ``"absolute"``
 sends ``C(k)``, ``"relative"`` sends ``C(k) − C(k−1)``.  Both are computed
 from the same bounded integer totals (:class:`~flexpath.rsi.safety.CorrectionLimiter`),
-so they produce the same motion; mixing them up integrates the totals (a
-runaway), which the following-error check catches.
+so they produce the same motion.  Mixing them up makes the robot integrate
+the totals (a runaway): the server's following-error check fades the
+stream, and the robot's own command-speed and AXISCORRMON monitoring stop
+it (``tests/test_rsi_loop.py`` shows both).
 
 States of the stream
 --------------------
@@ -38,10 +40,12 @@ fade).  A refused start (path stream off its start pose) ends the run.
 Per-cycle work
 --------------
 The reply is a precomputed template (:class:`~flexpath.rsi.protocol.ReplyTemplate`);
-per telegram the server parses (one regex match), indexes the plan, runs
-the integer limiter on six axes and formats six numbers: ≈ 20 µs in
-CPython, measured separately from the socket round trip
-(``benchmarks/rsi_latency.py``).  The cyclic garbage collector is paused
+per telegram the server parses (one regex match, floats only for the
+fields it uses), indexes the plan (plain lists, no numpy), runs the integer
+limiter on six axes, appends one tuple to the log and formats six numbers:
+≈ 15 µs in CPython with warm caches, 30–40 µs when woken from ``recv`` on a
+busy machine — measured separately from the socket round trip by
+``benchmarks/rsi_latency.py``.  The cyclic garbage collector is paused
 while serving.  Datagrams from addresses other than the robot's are
 dropped before parsing.
 
@@ -118,6 +122,8 @@ _STATE_NAMES = ("wait", "stream", "fade", "hold", "done")
 _FAULTS = frozenset({"missing_tag", "non_numeric", "ipoc_jump", "ipoc_repeat", "ipoc_backwards",
                      "robot_late", "path_mismatch", "following_error", "trigger_released"})
 _MAX_FAULT_LOG = 100
+#: Telegrams in a row whose IPOC does not advance before the server follows the robot's new clock.
+_STALE_RUN_MAX = 3
 
 
 class RsiServerError(RuntimeError):
@@ -537,9 +543,12 @@ class RsiServer:
         self._fade_from: list[int] = [0] * N_JOINTS
         self._fade_sigma = 1.0
         self._fade_kf = 0.0
-        self._fade_step = 1.0 / max(1, int(round(plan.limits.fade_s / self.cycle_s)))
+        self._fade_cycles = max(1, int(round(plan.limits.fade_s / self.cycle_s)))
+        self._fade_step = 1.0 / self._fade_cycles
         self._hold: list[int] = [0] * N_JOINTS
         self._refused: str | None = None
+        self._stale_run = 0  # consecutive telegrams whose IPOC did not advance
+        self._stream_faulted = False
         # plan rows as plain lists: the per-cycle path touches no numpy
         self._units = plan.total_units.tolist()
         self._n = plan.n
@@ -562,6 +571,7 @@ class RsiServer:
         if self.state == _STREAM:
             logger.warning("RSI fault %s at k = %d (IPOC %d)%s: fading out", kind, self._k, ipoc,
                            f": {detail}" if detail else "")
+            self._stream_faulted = True
             self.state = _FADE
             self._fade_from = list(self.limiter.total)
             self._fade_sigma = 1.0
@@ -612,9 +622,16 @@ class RsiServer:
             if d != self.cycle_ms:
                 if d <= 0:
                     self._fault("ipoc_repeat" if d == 0 else "ipoc_backwards", ipoc, f"{last} → {ipoc}")
-                    return self._repeat(ipoc_b)
-                self._fault("ipoc_jump", ipoc, f"+{d} ms, expected +{self.cycle_ms} ms")
-                faulty = "ipoc_jump"
+                    self._stale_run += 1
+                    if self._stale_run <= _STALE_RUN_MAX:
+                        return self._repeat(ipoc_b)
+                    # the robot's clock restarted: follow the new one (the fault is already fading us out)
+                    logger.warning("RSI IPOC restarted at %d (was %d): following the new clock", ipoc, last)
+                    faulty = "ipoc_backwards"
+                else:
+                    self._fault("ipoc_jump", ipoc, f"+{d} ms, expected +{self.cycle_ms} ms")
+                    faulty = "ipoc_jump"
+        self._stale_run = 0
         self._last_ipoc = ipoc
         if self._delay is not None:
             dv = vals[self._delay]
@@ -728,8 +745,8 @@ class RsiServer:
     def _fade_want(self, ipoc: int) -> list[int]:
         # advance the fade by the cycles elapsed since the last telegram (1 normally)
         steps = 1
-        if self._last_logged_ipoc is not None:
-            steps = max(1, (ipoc - self._last_logged_ipoc) // self.cycle_ms)
+        if self._last_logged_ipoc is not None:  # (at most one fade, whatever the IPOC did)
+            steps = min(max(1, (ipoc - self._last_logged_ipoc) // self.cycle_ms), self._fade_cycles)
         for _ in range(steps):
             sigma = max(0.0, self._fade_sigma - self._fade_step)
             if self.plan.stream == "path":
@@ -925,7 +942,7 @@ class RsiServer:
             x_motor = rist / 1e3
         else:
             x_motor = self.model.fk_many(q_motor)
-        complete = bool(n == plan.n and not self.faults and status != "refused")
+        complete = bool(n == plan.n and not self._stream_faulted and status != "refused")
         meta = {
             "cycle_s": self.cycle_s,
             "source": "rsi",

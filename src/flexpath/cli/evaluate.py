@@ -1,0 +1,40 @@
+"""Compare a learned controller with the standard controller on the twin:
+``flexpath evaluate --controller ctrl.json --robot kr6:variant=3 --path circles``."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import add_json_arg, console, write_json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", required=True, metavar="CTRL.json", help="controller file (flexpath train)")
+    p.add_argument("--robot", default="kr6", help="robot spec of the twin (default kr6)")
+    p.add_argument("--path", required=True, help="path spec: reference, circles, or a CSV/TOML path file")
+    p.add_argument("--seed", type=int, default=0, help="seed of the twin's scatter (default 0)")
+    p.add_argument("--correction-limit-deg", type=float, default=5.0,
+                   help="refuse commands that correct any axis by more than this (default 5°)")
+    add_json_arg(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from ..evaluate.compare import compare
+    from ..learn.feedforward import FeedforwardController
+
+    ctrl = FeedforwardController.load(args.controller)
+    cmp_ = compare(ctrl, args.robot, args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg)
+    out = cmp_.to_dict()
+    if args.json != "-":
+        table = Table(title=f"{cmp_.path} on {cmp_.robot}: standard vs {args.controller}")
+        for col in ("path difference", "standard rms", "max", "controller rms", "max", "reduction"):
+            table.add_column(col, justify="right")
+        for key in ("desired_motor", "motor_arm", "desired_arm"):
+            s, c = out["standard"][key], out["controller"][key]
+            table.add_row(key.replace("_", "−"), f"{s['rms_mm']:.3f}", f"{s['max_mm']:.3f}",
+                          f"{c['rms_mm']:.3f}", f"{c['max_mm']:.3f}", f"{-100 * out['reduction'][key]:+.0f} %")
+        console.print(table)
+    write_json(args.json, out)
+    return 0

@@ -1,0 +1,49 @@
+"""Learn a feedforward controller (Levels 1–3 of the method) on the digital twin:
+``flexpath train --robot kr6 --path reference --mode external --out ctrl.json``.
+
+Prints one line per iteration (error, runs used) and writes the controller as
+a small versioned JSON file."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import add_json_arg, add_robot_path_args, console, write_json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_robot_path_args(p)
+    p.add_argument("--mode", choices=["external", "internal"], default="external",
+                   help="external: tracker measurements (explicitly learned); internal: encoders only "
+                        "(universal controller). Default external")
+    p.add_argument("--out", required=True, metavar="CTRL.json", help="controller file to write")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument("--max-iterations", type=int, default=8, help="robot runs at most (default 8)")
+    add_json_arg(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io import refuse_existing
+    from ..learn.train import TrainSettings, train_twin
+
+    refuse_existing(args.out, overwrite=args.force)  # fail before minutes of training
+    quiet = args.json == "-"
+
+    def line(info) -> None:
+        if not quiet:
+            console.print(f"iteration {info.iteration}: error rms {info.error_rms_mm:.3f} mm, "
+                          f"max {info.error_max_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
+                          f"{info.encoder_runs} encoder")
+
+    settings = TrainSettings(mode=args.mode, max_iterations=args.max_iterations)
+    result, path = train_twin(args.robot, args.path, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
+                              settings=settings, on_iteration=line)
+    result.controller.save(args.out, overwrite=args.force)
+    if not quiet:
+        for msg in result.messages:
+            console.print(f"[yellow]{msg}[/]")
+        console.print(f"wrote {args.out}: {result.tracker_runs} tracker runs, {result.encoder_runs} encoder runs, "
+                      f"{'converged' if result.converged else 'not converged'}"
+                      f"{', rolled back' if result.rolled_back else ''}")
+    write_json(args.json, {"controller": args.out, "robot": args.robot, "path": path.name, **result.to_dict()})
+    return 0

@@ -1,0 +1,74 @@
+"""Standard controller against a learned one, on any robot and path of the twin."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..conventions import CYCLE_S, DEG_TO_RAD
+from .metrics import PathMetrics, path_metrics, reduction
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Table 1 metrics with the standard and the learned controller.
+
+    ``to_dict()`` gives ``{"standard": {...}, "controller": {...},
+    "reduction": {"desired_motor": 0.83, ...}}``.
+    """
+
+    robot: str
+    path: str
+    standard: PathMetrics
+    controller: PathMetrics
+    standard_record: Any = None
+    controller_record: Any = None
+
+    @property
+    def reduction(self) -> dict[str, float]:
+        return reduction(self.standard, self.controller)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"robot": self.robot, "path": self.path, "standard": self.standard.to_dict(),
+                "controller": self.controller.to_dict(), "reduction": self.reduction}
+
+
+def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
+            cycle_s: float | None = None, correction_limit_deg: float = 5.0,
+            keep_records: bool = False) -> Comparison:
+    """Run ``path`` on the twin ``robot`` with the standard and the given controller.
+
+    Parameters
+    ----------
+    controller : FeedforwardController
+        The learned controller (its cycle is used unless ``cycle_s`` is given).
+    robot : str
+        Robot spec of the twin that runs both.
+    path : str or Path
+        Path spec or planned path.
+    seed : int
+        Seed of the twin's scatter (both runs draw from one generator).
+    correction_limit_deg : float
+        Bound on |q_c − q_d| that ``controller.apply`` enforces, deg.
+
+    Returns
+    -------
+    Comparison
+    """
+    from ..paths import load_path
+    from ..paths.path import Path
+    from ..robot.twin import TwinPlant
+
+    cycle_s = cycle_s or getattr(controller, "cycle_s", CYCLE_S)
+    plant = TwinPlant(robot, cycle_s=cycle_s, seed=seed)
+    if not isinstance(path, Path):
+        path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
+    std = plant.run(path)
+    q_c = controller.apply(path.q, limits=plant.params.limits,
+                           correction_limit_rad=correction_limit_deg * DEG_TO_RAD)
+    ctl = plant.run(path, q_c)
+    return Comparison(robot=plant.params.name, path=path.name, standard=path_metrics(std),
+                      controller=path_metrics(ctl), standard_record=std if keep_records else None,
+                      controller_record=ctl if keep_records else None)
