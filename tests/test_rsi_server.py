@@ -257,6 +257,15 @@ def test_path_stream_fault_stops_along_the_path():
     assert 0.2 * full < travelled < 0.8 * full  # about half the distance of going on at full speed
 
 
+def test_risky_holdon_settings_are_warned_about(caplog):
+    p = plan()
+    with caplog.at_level("WARNING", logger="flexpath.rsi.server"):
+        server(p, correction="absolute").close()  # the example's HOLDON=1 is right for absolute
+        assert not caplog.records
+        server(p, correction="relative").close()
+    assert "repeat the last increment" in caplog.text
+
+
 def test_refusals_at_construction():
     p = plan()
     with pytest.raises(RsiConfigError, match="ONLYSEND"):

@@ -74,10 +74,14 @@ Timeout stops RSI.
 [1] the robot gets no reply for that cycle; it counts it as late and the
 next telegram shows an IPOC jump or a grown ``Delay``, which is a fault.
 
-Relative mode and lost replies: after a reply the robot did not get (or got
-late, with ``HOLDON=1`` repeating the last increment), the robot's total
-differs from flexpath's by at most one increment, i.e. by at most
-``max_rate_deg_s · T``; the fade that follows keeps that bounded.
+HOLDON and lost replies (robot side, beyond flexpath's reach): with
+absolute corrections ``HOLDON=1`` keeps the last total (good) and
+``HOLDON=0`` makes the robot jump back to zero correction; with relative
+corrections ``HOLDON=0`` adds nothing (good) and ``HOLDON=1`` *repeats* the
+last increment every late cycle, so the robot's total drifts from
+flexpath's by up to one increment (``≤ max_rate_deg_s · T``) per late cycle
+until the fade or the Timeout.  :class:`~flexpath.rsi.server.RsiServer`
+warns about both risky combinations when it reads the config.
 """
 
 from __future__ import annotations

@@ -487,6 +487,7 @@ class RsiServer:
                                  "axis positions — add <ELEMENT TAG=\"DEF_AIPos\" TYPE=\"DOUBLE\" INDX=\"INTERNAL\"/>")
         self.template = ReplyTemplate(sen_layout(config), config.correction_element,
                                       precision=precision, static=static)
+        _warn_holdon(config, correction)
         self._prec_fmt = 10.0 ** (-precision)
         self.trigger = trigger
         self._trig_idx, self._trig_mask = parse_trigger(trigger, self.rob)
@@ -965,6 +966,18 @@ class RsiServer:
         return Record(t=np.arange(n) * self.cycle_s, q_desired=plan.path.q[:n].copy(),
                       q_command=setpoint + total_rad, q_motor=q_motor, x_desired=plan.path.x[:n].copy(),
                       x_motor=np.ascontiguousarray(x_motor, dtype=float), meta=_jsonable(meta))
+
+
+def _warn_holdon(config: RsiConfig, correction: str) -> None:
+    """Log the HOLDON settings that are risky with this correction mode (see :mod:`.safety`)."""
+    name = config.correction_element
+    holdon = [el.holdon for el in config.receive if not el.internal and el.name == name]
+    if correction == "relative" and any(h for h in holdon):
+        logger.warning("%s: relative corrections with HOLDON=1 on %s: a late reply makes the robot repeat the "
+                       "last increment; HOLDON=0 is safer with relative corrections", config.source, name)
+    if correction == "absolute" and not all(h for h in holdon):
+        logger.warning("%s: absolute corrections with HOLDON=0 (or unset) on %s: a late reply makes the robot "
+                       "jump back to zero correction; set HOLDON=\"1\"", config.source, name)
 
 
 def _jsonable(obj: Any) -> Any:

@@ -1,0 +1,72 @@
+"""The training driver on the twin: error falls, external mode, rollback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flexpath.evaluate import compare
+from flexpath.learn import TrainSettings, train, train_twin
+import importlib
+
+train_module = importlib.import_module("flexpath.learn.train")
+from flexpath.paths import load_path
+from flexpath.robot.twin import TwinPlant
+
+
+@pytest.fixture(scope="module")
+def external_result():
+    return train_twin("kr6", "reference", mode="external", seed=4)
+
+
+def test_internal_mode_error_falls_over_iterations():
+    result, _ = train_twin("kr6", "reference", mode="internal", seed=2,
+                           settings=TrainSettings(mode="internal", max_iterations=3))
+    errs = [h.error_rms_mm for h in result.history]
+    assert errs[1] < 0.5 * errs[0]
+    assert result.tracker_runs == 0
+
+
+def test_external_mode_uses_at_most_two_tracker_runs_and_beats_standard(external_result):
+    result, path = external_result
+    assert result.tracker_runs <= 2
+    cmp_ = compare(result.controller, "kr6", path, seed=99)
+    assert cmp_.reduction["desired_arm"] > 0.5
+    assert cmp_.controller.desired_arm.rms_mm < cmp_.standard.desired_arm.rms_mm
+
+
+def test_external_controller_generalises_to_other_path_and_robot(external_result):
+    result, _ = external_result
+    assert compare(result.controller, "kr6", "circles", seed=5).reduction["desired_arm"] > 0.5
+    assert compare(result.controller, "kr6:variant=3", "reference", seed=5).reduction["desired_arm"] > 0.4
+
+
+def test_rollback_on_a_wrong_model(monkeypatch):
+    """A model that predicts the opposite response drives the error up: the driver rolls back."""
+    real_solve = train_module.solve_terms
+
+    def inverted(terms, **kw):
+        # the lifted model with G_i → −G_i: the optimal change flips sign
+        return -real_solve(terms, **kw)
+
+    monkeypatch.setattr(train_module, "solve_terms", inverted)
+    plant = TwinPlant("kr6", seed=1)
+    path = load_path("reference", plant.nominal_model)
+    res = train(plant, path, plant.nominal_model, settings=TrainSettings(mode="internal", max_iterations=6),
+                rng=np.random.default_rng(0))
+    assert res.rolled_back
+    assert res.controller.is_standard
+    assert any("rolled back" in m for m in res.messages)
+
+
+def test_controller_file_round_trip(external_result, tmp_path):
+    from flexpath.learn import ControllerError, FeedforwardController
+
+    result, _ = external_result
+    f = tmp_path / "ctrl.json"
+    result.controller.save(f)
+    back = FeedforwardController.load(f, expect_cycle_s=0.012)
+    np.testing.assert_array_equal(back.r, result.controller.r)
+    assert back.trained_on["mode"] == "external"
+    with pytest.raises(ControllerError):
+        FeedforwardController.load(f, expect_cycle_s=0.004)
