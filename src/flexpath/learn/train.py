@@ -42,7 +42,7 @@ from ..paths.path import Path
 from ..plant import Plant
 from ..records import Record
 from .excitation import excitation
-from .feedforward import FeedforwardController, fit_feedforward
+from .feedforward import ControllerError, FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
 from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
 from .optimize import predict_error_change, solve_terms
@@ -409,7 +409,19 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     while True:
         # ---- run the robot with the current controller (+ excitation) ----
         t0 = time.perf_counter()
-        q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
+        try:
+            q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
+        except ControllerError as exc:
+            if not history:
+                raise
+            # a controller whose commands leave the limits is never run: roll back
+            best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+            ctrl = controllers[best]
+            rolled_back = True
+            messages.append(f"the controller of iteration {it} was refused ({exc}); "
+                            f"rolled back to the controller of iteration {best}")
+            log.warning(messages[-1])
+            break
         band = (s.excitation_band_hz[0], min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
         eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
