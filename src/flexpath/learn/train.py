@@ -44,6 +44,7 @@ from ..records import Record
 from .excitation import excitation
 from .feedforward import ControllerError, FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
+from .direct import direct_feedforward
 from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
 from .optimize import predict_error_change, solve_terms
 
@@ -87,6 +88,13 @@ class TrainSettings:
         External mode: also identify the joint compliances from the measured
         run (:mod:`flexpath.learn.elastic`) so that Level 2 predicts how its
         corrections change the deformation; off = the paper's constant Δx.
+    level3 : {"direct", "fit"}
+        ``fit``: the paper's Level 3 — Eq. 4 fitted to ``q_c*`` by the
+        recursive Kalman filter.  ``direct``: that fit refined by the
+        coefficients that minimise the predicted error of Eq. 3 directly
+        (:mod:`flexpath.learn.direct`).
+    direct_ridge : float
+        Ridge of the direct refinement towards the controller that ran.
     joint_weight : float
         μ of a weak joint-space tracking term ``μ ‖q_d − q − G Δq_c‖²`` added
         to the cartesian error (m²/rad²).  The cartesian rows leave 3–4 of
@@ -120,6 +128,8 @@ class TrainSettings:
     lam1: float = 1e-1
     joint_weight: float = 0.1
     compliance: bool = True
+    level3: str = "direct"
+    direct_ridge: float = 1e-4
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
@@ -128,6 +138,8 @@ class TrainSettings:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is unknown; use 'internal' or 'external'")
+        if self.level3 not in ("direct", "fit"):
+            raise ValueError(f"level3 {self.level3!r} is unknown; use 'direct' or 'fit'")
         if self.frame not in ("position", "motion"):
             raise ValueError(f"frame {self.frame!r} is unknown; use 'position' or 'motion'")
 
@@ -258,7 +270,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                q_ff: np.ndarray | None = None, excitation_in_record: np.ndarray | None = None,
                model: JointModel | None = None, id_runs: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
                delta_x: np.ndarray | None = None, compliance: Compliance | None = None,
-               trained_on: dict | None = None) -> StepResult:
+               trained_on: dict | None = None, r_current: np.ndarray | None = None) -> StepResult:
     """Levels 1–3 once: identify, optimise the commands of ``record``, fit Eq. 4.
 
     The plant-free core of :func:`train` — it also serves offline training
@@ -288,6 +300,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         External mode: the deformation offset (Eq. 7).
     compliance : Compliance, optional
         External mode: the compliance model (arm-side taps).
+    r_current : (n_d, 6) ndarray, optional
+        Coefficients of the controller that ran ``record`` (``level3 = "direct"``).
 
     Returns
     -------
@@ -341,6 +355,11 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     # ---- Level 3: feedforward controller ----
     t0 = time.perf_counter()
     ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on)
+    if s.level3 == "direct":
+        # refine: the coefficients that minimise the predicted error of Eq. 3 directly
+        r0 = r_current if r_current is not None else np.zeros_like(ctrl.r)
+        r = direct_feedforward(terms, path.q, r0, weights=mask.astype(float), rho=s.direct_ridge)
+        ctrl = replace(ctrl, r=r)
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,
                       error_rms_mm=float(np.sqrt(np.mean(err**2))) * M_TO_MM,
@@ -447,7 +466,8 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         step = learn_step(path, kinematics, rec, settings=s, q_ff=q_ff,
                           excitation_in_record=eps if rec is rec_id else None, model=model,
                           id_runs=((q_c, rec_id.q_motor),) if rec_id is not None else (),
-                          delta_x=delta_x, compliance=compliance, trained_on=trained_on)
+                          delta_x=delta_x, compliance=compliance, trained_on=trained_on,
+                          r_current=ctrl.r)
         for key, val in step.seconds.items():
             timer.totals[key] += val
         if model is None:
