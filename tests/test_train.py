@@ -52,7 +52,8 @@ def test_rollback_on_a_wrong_model(monkeypatch):
     monkeypatch.setattr(train_module, "solve_terms", inverted)
     plant = TwinPlant("kr6", seed=1)
     path = load_path("reference", plant.nominal_model)
-    res = train(plant, path, plant.nominal_model, settings=TrainSettings(mode="internal", max_iterations=6),
+    res = train(plant, path, plant.nominal_model,
+                settings=TrainSettings(mode="internal", max_iterations=6, level3="fit"),
                 rng=np.random.default_rng(0))
     assert res.rolled_back
     assert res.controller.is_standard
