@@ -33,6 +33,9 @@ from . import environment
 REGISTRY: dict[str, str] = {
     "optimizer": "benchmarks.optimizer",
     "rsi_latency": "benchmarks.rsi_latency",
+    "simulator": "benchmarks.simulator",
+    "ilc_baseline": "benchmarks.learning",
+    "training": "benchmarks.training",
 }
 
 #: Top-level JSON key reserved for the environment description.

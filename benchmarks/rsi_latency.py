@@ -63,6 +63,9 @@ def add_arguments(p: argparse._ArgumentGroup) -> None:
     p.add_argument("--rsi-realtime", action="store_true", help="sleep to the cycle (100000 cycles = 400 s at 4 ms)")
     p.add_argument("--rsi-bare", action="store_true", help="ideal axes instead of the elastic twin on the robot side")
     p.add_argument("--rsi-correction", choices=["absolute", "relative"], default="absolute")
+    p.add_argument("--rsi-timeout", type=int, default=100,
+                   help="the robot's Timeout budget of late replies (default 100, KUKA's template); raise it to "
+                        "measure a whole run on a machine that is not real-time")
     p.add_argument("--rsi-pin", action="store_true",
                    help="pin the server to the last CPU and the robot to the first (Linux)")
     p.add_argument("--rsi-rt-priority", type=int, metavar="P",
@@ -193,7 +196,9 @@ def run(args: argparse.Namespace) -> dict:
 
     model = RobotModel.from_params(load_robot("kr6"))
     path = _path(n_path, cycle_s, args.seed, model)
-    cfg = parse_config(_CONFIG.replace("<PORT>0</PORT>", f"<PORT>{address[1]}</PORT>"), source="benchmark config")
+    text = _CONFIG.replace("<PORT>0</PORT>", f"<PORT>{address[1]}</PORT>")
+    text = text.replace("<ONLYSEND>", f"<TIMEOUT>{int(args.rsi_timeout)}</TIMEOUT><ONLYSEND>")
+    cfg = parse_config(text, source="benchmark config")
     with RsiRobot("kr6", cfg, cycle_s=cycle_s, rng=np.random.default_rng(args.seed), path=path,
                   correction=args.rsi_correction, realtime=args.rsi_realtime, lead_in_cycles=_LEAD,
                   tail_cycles=_TAIL, dynamics=not args.rsi_bare) as robot:
@@ -215,6 +220,7 @@ def run(args: argparse.Namespace) -> dict:
         "cycles": int(rr.cycles),
         "wall_s": wall,
         "robot_status": rr.status,
+        "timeout_budget": int(args.rsi_timeout),
         "late": int(rr.counters["late"]),
         "over_cycle": int((reply_us > cycle_us).sum()),
         "robot_overrun": int(rr.counters["overrun"]),
@@ -237,7 +243,8 @@ def print_table(result: dict) -> None:
     print(f"RSI loop on loopback: {result['cycles']} cycles of {result['cycle_ms']:g} ms, {result['mode']}, "
           f"{result['robot_side']}, {result['correction']} corrections, server {result['server_receive']}, "
           f"{'SCHED_FIFO, ' if result['sched_fifo'] else ''}{result['wall_s']:.1f} s wall")
-    print(f"  robot: {result['robot_status']}, late replies {result['late']}, over one cycle "
+    print(f"  robot: {result['robot_status']} (Timeout budget {result['timeout_budget']}), late replies "
+          f"{result['late']}, over one cycle "
           f"{result['over_cycle']}, robot overruns {result['robot_overrun']}")
     print(f"  server: {result['server_status']}, stream complete {result['stream_complete']}, "
           f"counters {result['server_counters']}")

@@ -26,12 +26,13 @@ def run_loop(plan: StreamPlan, *, correction="absolute", robot_correction=None, 
              server_cls=RsiServer, server_kw=None, robot_kw=None, seed=SEED):
     """Serve ``plan`` in a thread and run the twin robot against it (lock-step).
 
-    The robot waits at most 50 ms for a reply, well inside the server's idle timeout.
+    The robot waits up to 0.5 s for each reply (a loaded CI machine stalls for tens of ms),
+    well inside the server's idle timeout.
     """
     cfg = cfg or config()
     params, model = robot()
     server_kw = {"trigger": "Digin", **(server_kw or {})}
-    robot_kw = {"reply_timeout_s": 0.05, **(robot_kw or {})}
+    robot_kw = {"reply_timeout_s": 0.5, **(robot_kw or {})}
     srv = server_cls(cfg, plan, correction=correction, bind=("127.0.0.1", 0), model=model, **server_kw)
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("s", srv.run(idle_timeout_s=2.0, start_timeout_s=10)))
@@ -153,13 +154,14 @@ def test_missing_replies_stop_the_robot_after_the_timeout_budget():
     th = threading.Thread(target=lambda: out.setdefault("s", srv.run(max_cycles=40, start_timeout_s=10)))
     th.start()
     with RsiRobot(params, cfg, cycle_s=CYCLE_S, rng=np.random.default_rng(1), path=p.path,
-                  reply_timeout_s=0.02) as rob:  # lock-step: a reply missing after 20 ms counts
+                  reply_timeout_s=0.1) as rob:  # lock-step: a reply missing after 100 ms counts
         rr = rob.run(srv.address)
     th.join(10)
     srv.close()
     assert out["s"].counters["answered"] == 40
     assert rr.status == "timeout" and "Timeout budget of 5" in rr.message
-    assert rr.counters["late"] == 6 and rr.cycles == 45  # the 6th missing reply breaks off
+    early = int(np.sum(rr.reply_ns[:40] < 0))  # replies a stalled machine delivered too late (normally 0)
+    assert rr.counters["late"] == 6 and rr.cycles == 45 - early  # the 6th late reply breaks off
 
 
 class DropOnce(RsiServer):

@@ -93,6 +93,7 @@ def test_general_path_reads_what_the_fast_path_reads():
              + data[data.index(b"<RIst"):data.index(b"<AIPos")].replace(b'X="1203.2500" Y="-10.5000"',
                                                                      b'Y="-10.5000"  X="1203.2500"')
              + b'<Extra v="1"/></Rob>\n')
+    other = other.replace(b'TYPE="KUKA"', b"TYPE='KUKA'")  # single quotes are XML too
     slow = TelegramParser(ROB).parse(other)
     assert slow.error is None and slow.extra == 1
     assert slow.values == fast.values and slow.ipoc == b"4711"

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "robot": ("robot", "show robot parameter files"),
     "path": ("path", "show or export planned paths"),
     "rsi": ("rsi", "run the learned controller on a KUKA over RSI, or play the robot with the twin"),
+    "fleet": ("fleet", "evaluate a controller on a fleet of robots of the same type, on Dask"),
 }
 
 

@@ -102,10 +102,10 @@ def _serve(args: argparse.Namespace) -> int:
     from ..conventions import check_cycle
     from ..learn.feedforward import FeedforwardController
     from ..paths import load_path
+    from ..io import refuse_existing
     from ..records import save_h5
     from ..robot.model import RobotModel
     from ..robot.params import load_robot
-    from ..io import refuse_existing
     from ..rsi import RsiServer, SafetyLimits, StreamPlan, load_config, parse_hostport, set_realtime_priority
 
     cycle_s = check_cycle(args.cycle_ms / 1e3)
@@ -148,6 +148,8 @@ def _serve(args: argparse.Namespace) -> int:
     if args.record and result.record is not None:
         save_h5(result.record, args.record, overwrite=args.force)
         console.print(f"wrote {args.record} ({result.record.n} cycles)")
+    elif args.record:
+        console.print(f"[yellow]no record written to {args.record}: fewer than two path cycles were streamed[/]")
     write_json(args.json, result.to_dict())
     if result.status == "refused":
         return 3

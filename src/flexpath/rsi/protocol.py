@@ -73,7 +73,7 @@ FATAL_KINDS: tuple[str, ...] = ("oversize", "dtd", "malformed", "no_ipoc")
 _NUM = rb"[-+]?(?:\d{1,15}(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d{1,2})?"  # always finite as a float
 _NUM_RE = re.compile(_NUM)
 _NAME = rb"[A-Za-z_][A-Za-z0-9_.\-]*"
-_ATTR_VAL = rb'"[^"<&]*"'
+_ATTR_VAL = rb"(?:\"[^\"<&]*\"|'[^'<&]*')"
 _TOKEN_RE = re.compile(
     rb"(?P<ws>\s+)"
     rb"|(?P<prolog><\?xml(?:\s[^<>&]*)?\?>)"
@@ -81,7 +81,7 @@ _TOKEN_RE = re.compile(
     + rb")*)\s*(?P<empty>/)?>"
     rb"|(?P<text>[^<]+)"
 )
-_ATTR_RE = re.compile(rb"(" + _NAME + rb")\s*=\s*\"([^\"<&]*)\"")
+_ATTR_RE = re.compile(rb"(" + _NAME + rb")\s*=\s*(?:\"([^\"<&]*)\"|'([^'<&]*)')")
 _BOOL = {b"TRUE": 1.0, b"FALSE": 0.0, b"true": 1.0, b"false": 0.0}
 _NAN = math.nan
 
@@ -387,7 +387,7 @@ def _tokenize(data: bytes) -> tuple[bytes, dict[bytes, bytes], dict[bytes, tuple
         for am in _ATTR_RE.finditer(attrs_raw):
             if am.group(1) in attrs:
                 return None  # duplicate attribute
-            attrs[am.group(1)] = am.group(2)
+            attrs[am.group(1)] = am.group(2) if am.group(2) is not None else am.group(3)
         closing = m.group("close") is not None
         empty = m.group("empty") is not None
         if closing:

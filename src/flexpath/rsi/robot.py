@@ -120,7 +120,7 @@ class RobotRunResult:
     ----------
     status : str
         ``"finished"``, ``"timeout"``, ``"correction_limit"``,
-        ``"joint_limit"``, ``"speed_limit"``.
+        ``"joint_limit"``, ``"speed_limit"``, ``"interrupted"``.
     message : str
     cycles : int
         Cycles run (telegrams sent and stepped).
@@ -411,101 +411,104 @@ class RsiRobot:
         clock = time.perf_counter
         t_origin = clock()
         k = 0
-        for k in range(M):
-            ipoc = self.ipoc_start + k * self.cycle_ms
-            ipoc_b = str(ipoc).encode()
-            sp = self._setpoint(k)
-            q_meas = self.twin.read()
-            pkt = self._telegram(k, q_meas, sp, counters["late"], ipoc)
-            t_send = clock()
-            if self.realtime:
-                t_cycle = t_origin + k * T
-                if t_send > t_cycle + 0.25 * T:
-                    # the twin itself missed its cycle (OS scheduling): count it, re-anchor the clock
-                    counters["overrun"] += 1
-                    if t_send > t_cycle + T:
-                        t_origin = t_send - k * T
+        try:
+            for k in range(M):
+                ipoc = self.ipoc_start + k * self.cycle_ms
+                ipoc_b = str(ipoc).encode()
+                sp = self._setpoint(k)
+                q_meas = self.twin.read()
+                pkt = self._telegram(k, q_meas, sp, counters["late"], ipoc)
+                t_send = clock()
+                if self.realtime:
+                    t_cycle = t_origin + k * T
+                    if t_send > t_cycle + 0.25 * T:
+                        # the twin itself missed its cycle (OS scheduling): count it, re-anchor the clock
+                        counters["overrun"] += 1
+                        if t_send > t_cycle + T:
+                            t_origin = t_send - k * T
+                    else:
+                        _sleep_until(t_cycle)
+                        t_send = clock()
+                    deadline = t_send + 0.75 * T
                 else:
-                    _sleep_until(t_cycle)
-                    t_send = clock()
-                deadline = t_send + 0.75 * T
+                    deadline = t_send + self.reply_timeout_s
+                sock.sendto(pkt, server)
+                got = None
+                bad = False
+                while True:
+                    remaining = deadline - clock()
+                    if remaining <= 0:
+                        break
+                    sock.settimeout(remaining)
+                    try:
+                        n, addr = sock.recvfrom_into(buf)
+                    except socket.timeout:
+                        break
+                    except OSError:  # ICMP "port unreachable" while the server is not up
+                        continue
+                    t_reply = clock()
+                    if addr[:2] != server:
+                        counters["foreign"] += 1
+                        continue
+                    tg = parse(bytes(mv[:n]))
+                    if tg.error is None and tg.ipoc != ipoc_b and tg.ipoc is not None:
+                        counters["stale"] += 1
+                        continue
+                    if tg.error is not None or tg.type != sentype or tg.missing or tg.invalid:
+                        bad = True
+                        break
+                    vals = tg.values[c0:c1]
+                    got = np.array([vals[i] for i in perm])
+                    reply_ns[k] = int((t_reply - t_send) * 1e9)
+                    break
+                if got is None:
+                    counters["late"] += 1
+                    counters["invalid" if bad else "missing"] += 1
+                    if counters["late"] > self.budget:
+                        status = "timeout"
+                        message = (f"RSI broke off at cycle {k} (IPOC {ipoc}): {counters['late']} late or missing "
+                                   f"replies exceed the Timeout budget of {self.budget}")
+                        break
+                    got = np.where(holdon, last_in, 0.0)
+                else:
+                    last_in = got
+                    if reply_ns[k] > T * 1e9:
+                        counters["slow"] += 1
+                total = total + got if self.relative else got.copy()
+                clamped = np.clip(total, lo, hi)
+                if np.any(clamped != total):
+                    counters["clamped"] += 1
+                    total = clamped
+                if np.any(np.abs(total) > cmax):
+                    j = int(np.argmax(np.abs(total) > cmax))
+                    status = "correction_limit"
+                    message = (f"cycle {k}: total correction {AXES[j]} = {total[j]:.3f}° beyond the limit "
+                               f"{cmax[j]:g}° (AXISCORRMON): robot stopped")
+                    break
+                q_cmd = sp + total * DEG_TO_RAD
+                if np.any((q_cmd < jl) | (q_cmd > ju)):
+                    j = int(np.argmax((q_cmd < jl) | (q_cmd > ju)))
+                    status, message = "joint_limit", f"cycle {k}: command {AXES[j]} = {q_cmd[j] * RAD_TO_DEG:.3f}° " \
+                                                     "outside the joint range: robot stopped"
+                    break
+                if np.any(np.abs(q_cmd - prev_cmd) > vmax):
+                    j = int(np.argmax(np.abs(q_cmd - prev_cmd) > vmax))
+                    status = "speed_limit"
+                    message = (f"cycle {k}: command step {AXES[j]} = {(q_cmd[j] - prev_cmd[j]) * RAD_TO_DEG:.4f}° "
+                               f"exceeds the maximum joint speed: robot stopped")
+                    break
+                ipocs[k] = ipoc
+                sp_log[k] = sp
+                corr_log[k] = total * DEG_TO_RAD
+                cmd_log[k] = q_cmd
+                qm_log[k] = q_meas
+                qa_log[k] = self.twin.q
+                self.twin.step(q_cmd)
+                prev_cmd = q_cmd
             else:
-                deadline = t_send + self.reply_timeout_s
-            sock.sendto(pkt, server)
-            got = None
-            bad = False
-            while True:
-                remaining = deadline - clock()
-                if remaining <= 0:
-                    break
-                sock.settimeout(remaining)
-                try:
-                    n, addr = sock.recvfrom_into(buf)
-                except socket.timeout:
-                    break
-                except OSError:  # ICMP "port unreachable" while the server is not up
-                    continue
-                t_reply = clock()
-                if addr[:2] != server:
-                    counters["foreign"] += 1
-                    continue
-                tg = parse(bytes(mv[:n]))
-                if tg.error is None and tg.ipoc != ipoc_b and tg.ipoc is not None:
-                    counters["stale"] += 1
-                    continue
-                if tg.error is not None or tg.type != sentype or tg.missing or tg.invalid:
-                    bad = True
-                    break
-                vals = tg.values[c0:c1]
-                got = np.array([vals[i] for i in perm])
-                reply_ns[k] = int((t_reply - t_send) * 1e9)
-                break
-            if got is None:
-                counters["late"] += 1
-                counters["invalid" if bad else "missing"] += 1
-                if counters["late"] > self.budget:
-                    status = "timeout"
-                    message = (f"RSI broke off at cycle {k} (IPOC {ipoc}): {counters['late']} late or missing "
-                               f"replies exceed the Timeout budget of {self.budget}")
-                    break
-                got = np.where(holdon, last_in, 0.0)
-            else:
-                last_in = got
-                if reply_ns[k] > T * 1e9:
-                    counters["slow"] += 1
-            total = total + got if self.relative else got.copy()
-            clamped = np.clip(total, lo, hi)
-            if np.any(clamped != total):
-                counters["clamped"] += 1
-                total = clamped
-            if np.any(np.abs(total) > cmax):
-                j = int(np.argmax(np.abs(total) > cmax))
-                status = "correction_limit"
-                message = (f"cycle {k}: total correction {AXES[j]} = {total[j]:.3f}° beyond the limit "
-                           f"{cmax[j]:g}° (AXISCORRMON): robot stopped")
-                break
-            q_cmd = sp + total * DEG_TO_RAD
-            if np.any((q_cmd < jl) | (q_cmd > ju)):
-                j = int(np.argmax((q_cmd < jl) | (q_cmd > ju)))
-                status, message = "joint_limit", f"cycle {k}: command {AXES[j]} = {q_cmd[j] * RAD_TO_DEG:.3f}° " \
-                                                 "outside the joint range: robot stopped"
-                break
-            if np.any(np.abs(q_cmd - prev_cmd) > vmax):
-                j = int(np.argmax(np.abs(q_cmd - prev_cmd) > vmax))
-                status = "speed_limit"
-                message = (f"cycle {k}: command step {AXES[j]} = {(q_cmd[j] - prev_cmd[j]) * RAD_TO_DEG:.4f}° "
-                           f"exceeds the maximum joint speed: robot stopped")
-                break
-            ipocs[k] = ipoc
-            sp_log[k] = sp
-            corr_log[k] = total * DEG_TO_RAD
-            cmd_log[k] = q_cmd
-            qm_log[k] = q_meas
-            qa_log[k] = self.twin.q
-            self.twin.step(q_cmd)
-            prev_cmd = q_cmd
-        else:
-            k = M
+                k = M
+        except KeyboardInterrupt:  # keep what was recorded
+            status, message = "interrupted", f"interrupted (Ctrl-C) at cycle {k}"
         if status != "finished":
             logger.warning("twin robot: %s", message)
         m = k

@@ -385,7 +385,8 @@ class ServeResult:
     status : str
         ``"finished"`` (the robot stopped sending, or ``max_cycles``),
         ``"refused"`` (start pose check failed), ``"no_robot"`` (no
-        telegram within ``start_timeout_s``) or ``"stopped"`` (:meth:`RsiServer.stop`).
+        telegram within ``start_timeout_s``), ``"stopped"`` (:meth:`RsiServer.stop`)
+        or ``"interrupted"`` (Ctrl-C; the record so far is kept).
     message : str
         One line for a human.
     record : Record or None
@@ -484,7 +485,8 @@ class RsiServer:
         self.rob = rob_layout(config)
         if not self.rob.has("AIPos"):
             raise RsiConfigError(f"{config.source}: the SEND list has no DEF_AIPos; flexpath needs the "
-                                 "axis positions — add <ELEMENT TAG=\"DEF_AIPos\" TYPE=\"DOUBLE\" INDX=\"INTERNAL\"/>")
+                                 "axis positions — add "
+                                 "<ELEMENT TAG=\"DEF_AIPos\" TYPE=\"DOUBLE\" INDX=\"INTERNAL\"/>")
         self.template = ReplyTemplate(sen_layout(config), config.correction_element,
                                       precision=precision, static=static)
         _warn_holdon(config, correction)
@@ -882,6 +884,8 @@ class RsiServer:
             else:
                 if self._refused is None:
                     status, message = "stopped", "stopped"
+        except KeyboardInterrupt:  # keep what was recorded
+            status, message = "interrupted", "interrupted (Ctrl-C)"
         finally:
             if gc_was:
                 gc.enable()

@@ -1,0 +1,85 @@
+"""Bring your own robot and tracker: export commands, import logs, calibrate, train offline.
+
+The file loop (each step one CLI command, one library function)::
+
+    flexpath export --standard --path P --excitation --out c0.csv     make_commands + write_commands
+        … the robot runs c0.csv; its controller logs joints.csv, the tracker exports tracker.csv …
+    flexpath calibrate --tracker static.csv --joints static_joints.csv --out tracker.toml
+                                                                      calibrate_logs
+    flexpath import --commands c0.csv --joints j0.csv [--tracker t0.csv --calibration tracker.toml]
+                    [--map columns.toml] --out run0.h5                import_run
+    flexpath train --records run0.h5 run1.h5 … --out ctrl.json        train_records
+    flexpath export --controller ctrl.json --path P --excitation --out c1.csv   … and so on.
+
+The twin can play the cell: ``flexpath simulate --commands c0.csv
+--out-joints j0.csv --out-tracker t0.csv`` (:func:`simulate_logs`,
+:func:`write_twin_logs`).
+
+Modules
+-------
+* :mod:`.table` — delimited files, row-numbered issues (:class:`LogIssue`,
+  :class:`LogReport`, :class:`LogError`);
+* :mod:`.mapping` — ``columns.toml`` (:class:`ColumnMap`, :class:`LogFormat`);
+* :mod:`.joint_log` — robot joint logs: read, check, resample, write;
+* :mod:`.tracker_log` — tracker exports: read, check, write;
+* :mod:`.commands` — command trajectories and their sidecar;
+* :mod:`.importer` — :func:`import_run`, :func:`calibrate_logs`;
+* :mod:`.offline` — :func:`train_records`, :class:`RecordPlant`;
+* :mod:`.twin` — the twin as the cell.
+"""
+
+from .commands import CommandSet, controller_from_meta, make_commands, read_commands, sidecar_path, write_commands
+from .importer import ImportResult, LogCalibration, calibrate_logs, import_run, nominal_model
+from .joint_log import JointLog, follow_check, read_joint_log, resample_joints, write_joint_log
+from .mapping import ColumnMap, LogFormat
+from .offline import (
+    MissingRunError,
+    OfflineResult,
+    RecordPlant,
+    excitation_of,
+    load_records,
+    path_from_record,
+    train_records,
+)
+from .table import LogError, LogIssue, LogReport, format_rows, read_table
+from .tracker_log import TrackerLog, read_tracker_log, write_tracker_log
+from .twin import TwinLogs, simulate_logs, write_twin_logs
+
+__all__ = [
+    "ColumnMap",
+    "CommandSet",
+    "ImportResult",
+    "JointLog",
+    "LogCalibration",
+    "LogError",
+    "LogFormat",
+    "LogIssue",
+    "LogReport",
+    "MissingRunError",
+    "OfflineResult",
+    "RecordPlant",
+    "TrackerLog",
+    "TwinLogs",
+    "calibrate_logs",
+    "controller_from_meta",
+    "excitation_of",
+    "follow_check",
+    "format_rows",
+    "import_run",
+    "load_records",
+    "make_commands",
+    "nominal_model",
+    "path_from_record",
+    "read_commands",
+    "read_joint_log",
+    "read_table",
+    "read_tracker_log",
+    "resample_joints",
+    "sidecar_path",
+    "simulate_logs",
+    "train_records",
+    "write_commands",
+    "write_joint_log",
+    "write_tracker_log",
+    "write_twin_logs",
+]
