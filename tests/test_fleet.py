@@ -223,6 +223,32 @@ def test_a_task_is_retried_once(files, monkeypatch):
     assert events[0] == ("retry", "RuntimeError: transient failure")
 
 
+def test_train_per_robot_evaluates_the_robots_own_controller(files, monkeypatch):
+    import importlib
+
+    train_mod = importlib.import_module("flexpath.learn.train")  # the package's name `train` is the function
+
+    seen = []
+
+    class Result:  # what train_twin returns, without minutes of training: the fleet controller itself
+        controller, converged, tracker_runs, encoder_runs = files["controller"], True, 2, 5
+
+    def fake_train_twin(robot, path, *, seed, settings):
+        seen.append((robot, path.name, seed, settings.mode, settings.max_iterations))
+        return Result(), path
+
+    monkeypatch.setattr(train_mod, "train_twin", fake_train_twin)
+    df = fleet.run(files["controller"], robots=2, paths=[files["short"]], scheduler="serial", train_per_robot=True,
+                   train_max_iterations=3)
+    tasks = fleet.make_tasks(robots=2, paths=[files["short"]])
+    assert seen == [(t.robot, "short", t.run_seed, "external", 3) for t in tasks]
+    # the same controller on the same seeded twin: the "trained" columns repeat the fleet controller's
+    np.testing.assert_array_equal(df["trained_reduction_desired_arm"], df["reduction_desired_arm"])
+    np.testing.assert_array_equal(df["trained_desired_arm_rms_mm"], df["controller_desired_arm_rms_mm"])
+    assert df["trained_converged"].all() and (df["trained_tracker_runs"] == 2).all()
+    assert "trained" in df.attrs["summary"]
+
+
 # --------------------------------------------------------------------------- pieces
 def test_robot_deviations_follow_the_drawn_scatter():
     nominal = load_robot("kr6")
@@ -261,6 +287,7 @@ def test_summary_on_known_reductions():
     assert p["rank_correlation"]["groups"]["stiffness"] == pytest.approx(-1.0)
     assert p["rank_correlation"]["groups"]["damping"] is None  # constant deviation: undefined
     assert p["rank_correlation"]["strongest_parameters"][0] == {"parameter": "stiffness_rel_A2", "rho": -1.0}
+    assert p["rank_correlation"]["group_strongest"]["stiffness"] == {"parameter": "stiffness_rel_A2", "rho": -1.0}
     assert s["failures"] == [{"robot": "kr6:variant=20", "variant_seed": 20, "path": "reference",
                               "error": "PathError: x", "attempts": 2}]
     assert s["all_paths"]["n_robots"] == 20  # the robot whose task failed is not judged

@@ -1,5 +1,5 @@
 """Run the paper's experiment on the digital twin and write a report:
-``flexpath demo [--out DIR] [--seed S] [--quick] [--force]``.
+``flexpath demo [--out DIR] [--seed S] [--quick] [--repeats N] [--force]``.
 
 Trains the universal and the explicitly learned controllers, evaluates the
 eight cases of Table 1 (Lange & Hirzinger, ICRA 1999) on fresh twins, prints
@@ -102,6 +102,15 @@ def run(args: argparse.Namespace) -> int:
     secs = result.settings["seconds"]["total"]
     console.print("d = desired, m = motor (encoders), a = arm (true TCP); Δ d−a = change of d−a rms against the "
                   "block's standard row; ★ = the reductions the paper's text quotes (−68 %, −69 %, −48 %).")
+    spread = result.observations.get("spread")
+    if spread:
+        from ..report.html import percent_range
+        from ..report.table1 import HEADLINES
+
+        parts = [f"{_SHORT[c]} {percent_range(spread[c]['desired_arm_reduction']['min'], spread[c]['desired_arm_reduction']['max'])}"
+                 for c in HEADLINES]
+        console.print(f"Δ d−a rms over {len(result.observations['seeds_run'])} seeds (training and evaluation "
+                      f"repeated): {', '.join(parts)}.")
     console.print(f"Other robot: {result.settings['other_robot']}; "
                   f"evaluation twin seed {result.settings['seeds']['evaluation']}"
                   f"{'; QUICK run (shortened training)' if args.quick else ''}.")

@@ -58,9 +58,9 @@ def _print_summary(summary: dict, *, trained: bool) -> None:
     if trained and "trained" in summary:
         blocks.append(("trained per robot", summary["trained"]))
     for title, block in blocks:
-        table = Table(title=f"desired−arm rms reduction, {title}")
-        for col in ("path", "robots", "median", "5th pct", "95th pct", "≥ 50 %", "worst (variant)",
-                    "std rms mm", "ctl rms mm"):
+        table = Table(title=f"desired−arm rms reduction, {title} (percentiles over robots; worst: variant "
+                            "seed; median rms)")
+        for col in ("path", "robots", "median", "5th", "95th", "≥50%", "worst", "std mm", "ctl mm"):
             table.add_column(col, justify="right")
         for path, s in block["paths"].items():
             worst = s.get("worst")
@@ -76,14 +76,25 @@ def _print_summary(summary: dict, *, trained: bool) -> None:
             console.print(f"{title}: {_pct(ap['share_ge_50_on_every_path'])} of {ap['n_robots']} robots reach "
                           f"≥ 50 % on every path; worst robot {ap['worst']['robot']} "
                           f"({_pct(ap['worst']['reduction'])})")
-    for path, s in summary["paths"].items():
-        if s["n"] < 3:
-            continue
-        rc = s.get("rank_correlation", {})
-        groups = ", ".join(f"{g} {'—' if r is None else f'{r:+.2f}'}" for g, r in rc.get("groups", {}).items())
-        strongest = ", ".join(f"{x['parameter']} {x['rho']:+.2f}" for x in rc.get("strongest_parameters", [])[:3])
-        console.print(f"{path}: rank correlation of the reduction with the deviation — {groups}"
-                      + (f"; strongest single: {strongest}" if strongest else ""))
+    paths = [p for p, s in summary["paths"].items() if s["n"] >= 3]
+    if not paths:
+        return
+    table = Table(title="which tolerance hurts most: Spearman ρ of the reduction with the deviation")
+    table.add_column("group")
+    for p in paths:
+        table.add_column(f"{p}: strongest axis", justify="right")
+        table.add_column("group RMS", justify="right")
+    groups = summary["paths"][paths[0]]["rank_correlation"]["groups"]
+    for g in groups:
+        cells = []
+        for p in paths:
+            rc = summary["paths"][p]["rank_correlation"]
+            best = rc["group_strongest"].get(g)
+            rho = rc["groups"].get(g)
+            cells += [f"{best['parameter']} {best['rho']:+.2f}" if best and best["rho"] is not None else "—",
+                      "—" if rho is None else f"{rho:+.2f}"]
+        table.add_row(g, *cells)
+    console.print(table)
 
 
 def run(args: argparse.Namespace) -> int:

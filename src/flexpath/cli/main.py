@@ -23,6 +23,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "path": ("path", "show or export planned paths"),
     "rsi": ("rsi", "run the learned controller on a KUKA over RSI, or play the robot with the twin"),
     "fleet": ("fleet", "evaluate a controller on a fleet of robots of the same type, on Dask"),
+    "export": ("export", "write a controller's joint commands for a path as CSV, for a real robot"),
+    "import": ("import_", "import a real run (commands, joint log, tracker export) into a record"),
+    "calibrate": ("calibrate", "calibrate the tracker to the robot (frame and clock) from static poses"),
 }
 
 

@@ -9,10 +9,18 @@ from ._common import add_json_arg, add_robot_path_args, console, progress_bar, w
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_robot_path_args(p)
+    add_robot_path_args(p, path_required=False)  # --path: required unless --commands
     p.add_argument("--external", action="store_true", help="also measure with the simulated tracker")
     p.add_argument("--out", metavar="RUN.h5", help="write the run record (HDF5)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    # the twin playing a real cell through files (flexpath export / import)
+    p.add_argument("--commands", metavar="COMMANDS.csv",
+                   help="run these commands (flexpath export) instead of the standard controller; needs --out-joints")
+    p.add_argument("--out-joints", metavar="JOINTS.csv",
+                   help="write the controller's joint log (t_ms,A1..A6 in degrees, at the command cycle)")
+    p.add_argument("--out-tracker", metavar="TRACKER.csv",
+                   help="write the tracker export (time_ms,X,Y,Z in mm, its own frame and clock, dropouts as "
+                        "missing rows)")
     add_json_arg(p)
 
 
@@ -34,6 +42,10 @@ def run(args: argparse.Namespace) -> int:
     from ..records import save_h5
     from ..robot.twin import simulate_path
 
+    if args.commands or args.out_joints or args.out_tracker:
+        return _run_logs(args)
+    if not args.path:
+        raise ValueError("--path is required (or run exported commands with --commands … --out-joints …)")
     with progress_bar(f"simulating {args.path}") as update:
         rec = simulate_path(args.robot, args.path, cycle_s=args.cycle_ms / 1e3, seed=args.seed,
                             external=args.external, progress=update)
@@ -43,4 +55,44 @@ def run(args: argparse.Namespace) -> int:
     if args.json != "-":
         print_metrics(f"{rec.meta['path']} on {rec.meta['robot']}, standard controller", metrics)
     write_json(args.json, metrics)
+    return 0
+
+
+# --- the twin as a real cell: command file in, joint log and tracker export out ------------------
+
+
+def _run_logs(args: argparse.Namespace) -> int:
+    from ..io import refuse_existing
+    from ..logs import read_commands, simulate_logs, write_twin_logs
+    from ..robot.twin import TwinPlant
+
+    if not args.out_joints or args.out or args.external:
+        raise ValueError("with --commands/--out-tracker give --out-joints (and not --out/--external): the twin "
+                         "writes a joint log and a tracker export, as a real cell would")
+    if bool(args.commands) == bool(args.path):
+        raise ValueError("give either --commands (exported commands) or --path (standard controller)")
+    for target in (args.out_joints, args.out_tracker):
+        if target:
+            refuse_existing(target, overwrite=args.force)
+    cycle_s = args.cycle_ms / 1e3
+    if args.commands:
+        commands = read_commands(args.commands)
+        cycle_s = commands.cycle_s
+    plant = TwinPlant(args.robot, cycle_s=cycle_s, seed=args.seed)
+    if args.commands:
+        q_command = commands.q_command
+    else:
+        from ..paths import load_path
+
+        q_command = load_path(args.path, plant.nominal_model, cycle_s=cycle_s).q
+    logs = simulate_logs(plant, q_command, tracker=bool(args.out_tracker))
+    write_twin_logs(logs, args.out_joints, args.out_tracker, overwrite=args.force)
+    if args.json != "-":
+        console.print(f"wrote {args.out_joints} ({logs.t.size} cycles of {cycle_s * 1e3:g} ms)"
+                      + (f" and {args.out_tracker} ({int(logs.tracker.valid.sum())} samples at "
+                         f"{logs.tracker_params.sample_rate_hz:g} Hz, {int((~logs.tracker.valid).sum())} lost)"
+                         if args.out_tracker else ""))
+    write_json(args.json, {"joints": args.out_joints, "tracker": args.out_tracker, "n": int(logs.t.size),
+                           "cycle_s": cycle_s, "robot": plant.params.name, "seed": args.seed,
+                           "tracker_truth": logs.truth()})
     return 0

@@ -12,13 +12,17 @@ from ._common import add_json_arg, add_robot_path_args, console, write_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_robot_path_args(p)
+    add_robot_path_args(p, path_required=False)  # --path: required unless --records
+    p.set_defaults(robot=None)  # with --records the robot comes from the records
     p.add_argument("--mode", choices=["external", "internal"], default="external",
                    help="external: tracker measurements (explicitly learned); internal: encoders only "
                         "(universal controller). Default external")
     p.add_argument("--out", required=True, metavar="CTRL.json", help="controller file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--max-iterations", type=int, default=8, help="robot runs at most (default 8)")
+    p.add_argument("--records", nargs="+", metavar="RUN.h5",
+                   help="learn offline from recorded runs (flexpath import), oldest first: one pass of "
+                        "Levels 1-3; robot and path come from the records")
     add_json_arg(p)
 
 
@@ -27,6 +31,11 @@ def run(args: argparse.Namespace) -> int:
     from ..learn.train import TrainSettings, train_twin
 
     refuse_existing(args.out, overwrite=args.force)  # fail before minutes of training
+    if args.records:
+        return _run_records(args)
+    if not args.path:
+        raise ValueError("--path is required (or learn offline from imported runs with --records)")
+    args.robot = args.robot or "kr6"
     quiet = args.json == "-"
 
     def line(info) -> None:
@@ -46,4 +55,40 @@ def run(args: argparse.Namespace) -> int:
                       f"{'converged' if result.converged else 'not converged'}"
                       f"{', rolled back' if result.rolled_back else ''}")
     write_json(args.json, {"controller": args.out, "robot": args.robot, "path": path.name, **result.to_dict()})
+    return 0
+
+
+# --- offline training from records (flexpath import) -------------------------------------------
+
+
+def _run_records(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..learn.train import TrainSettings
+    from ..logs import load_records, nominal_model, train_records
+
+    records = load_records(args.records)
+    robot = args.robot or records[-1].meta.get("robot")
+    if not robot:
+        raise ValueError(f"{args.records[-1]}: no robot in the record's meta; pass --robot")
+    path = None
+    if args.path:
+        from ..paths import load_path
+
+        path = load_path(args.path, nominal_model(robot), cycle_s=records[-1].cycle_s)
+    result = train_records(records, settings=TrainSettings(mode=args.mode), robot=robot, path=path,
+                           names=[Path(f).name for f in args.records])
+    result.controller.save(args.out, overwrite=args.force)
+    if args.json != "-":
+        names = [Path(args.records[i]).name for i in result.id_records]
+        console.print(f"identified on {', '.join(names)}"
+                      + (f"; Δx from {Path(args.records[result.delta_x_record]).name}"
+                         if result.delta_x_record is not None else ""))
+        console.print(f"error of {Path(args.records[-1]).name}: rms {result.error_rms_mm:.3f} mm, "
+                      f"max {result.error_max_mm:.3f} mm")
+        for msg in result.messages:
+            console.print(f"[yellow]{msg}[/]")
+        console.print(f"wrote {args.out}")
+    write_json(args.json, {"controller": args.out, "robot": robot, "records": list(args.records),
+                           **result.to_dict()})
     return 0

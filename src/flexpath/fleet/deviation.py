@@ -65,6 +65,8 @@ class ParameterGroup:
         Factor from the column's unit to the label's (100 for relative → %).
     stems : tuple of str
         Column stems (or prefixes) of the per-axis deviations in the group.
+    unit : str
+        Unit of the plotted values (after ``scale``).
     """
 
     name: str
@@ -72,6 +74,11 @@ class ParameterGroup:
     label: str
     scale: float
     stems: tuple[str, ...]
+    unit: str = "%"
+
+    def members(self, columns) -> list[str]:
+        """The per-axis deviation columns of this group among ``columns``."""
+        return [c for c in columns if c.startswith(self.stems) and c != self.column]
 
 
 #: The groups in plot order.
@@ -84,8 +91,9 @@ PARAMETER_GROUPS: tuple[ParameterGroup, ...] = (
                    ("coulomb_rel", "viscous_rel")),
     ParameterGroup("motor_inertia", "dev_motor_inertia", "motor inertia, RMS deviation over axes (%)", 100.0,
                    ("motor_inertia_rel",)),
-    ParameterGroup("link", "dev_link_mm", "DH link lengths, RMS deviation (mm)", 1.0, ("link_",)),
-    ParameterGroup("encoder", "dev_encoder_deg", "encoder zero offsets, RMS (deg)", 1.0, ("encoder_offset",)),
+    ParameterGroup("link", "dev_link_mm", "DH link lengths, RMS deviation (mm)", 1.0, ("link_",), "mm"),
+    ParameterGroup("encoder", "dev_encoder_deg", "encoder zero offsets, RMS (deg)", 1.0, ("encoder_offset",),
+                   "deg"),
 )
 
 

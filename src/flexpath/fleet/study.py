@@ -13,6 +13,7 @@ holds the GIL.  Nothing unpicklable crosses to a worker (see :mod:`.task`).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import hashlib
 import importlib
@@ -30,6 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .. import __version__
+from ..paths.builtin import BUILTIN_PATHS as _BUILTIN_PATHS
 from ..io import atomic_path, atomic_write_bytes, atomic_write_text
 from . import task as _task
 from .deviation import robot_deviations
@@ -46,7 +48,6 @@ MAX_ATTEMPTS: int = 2
 #: Seconds to wait for a user's cluster to have a worker.
 WORKER_TIMEOUT_S: float = 300.0
 
-_BUILTIN_PATHS = ("reference", "circles", "calibration", "long")
 
 
 class MissingExtraError(ImportError, RuntimeError):
@@ -264,10 +265,11 @@ def _run_dask(todo: list[FleetTask], ctrl_doc, options, sources, outcomes: _Outc
         # (a dict given to scatter would become one Dask key per dict key: wrap it in a list)
         shipped = {spec: (client.scatter([src], hash=False)[0] if src is not None else None)
                    for spec, src in sources.items()}
+        ctrl_future = client.scatter([ctrl_doc], hash=False)[0]
         meta: dict[str, tuple[FleetTask, int, Any]] = {}  # key -> (task, attempt, future) of live tasks
 
         def submit(task: FleetTask, attempt: int):
-            fut = client.submit(_task.run_task, task, ctrl_doc, options, shipped[task.path], pure=False,
+            fut = client.submit(_task.run_task, task, ctrl_future, options, shipped[task.path], pure=False,
                                 key=f"flexpath-fleet-{token}-{task.key}-a{attempt}")
             meta[fut.key] = (task, attempt, fut)
             return fut
@@ -279,19 +281,23 @@ def _run_dask(todo: list[FleetTask], ctrl_doc, options, sources, outcomes: _Outc
                 if fut.status == "finished":
                     outcomes.finished(task, fut.result(), attempt)
                 else:
-                    exc = fut.exception()
+                    try:  # "error", or "cancelled" (by the cluster, or its worker was lost)
+                        exc = fut.exception()
+                    except (Exception, asyncio.CancelledError) as cancelled:  # noqa: BLE001
+                        exc = cancelled
                     if attempt < MAX_ATTEMPTS:
                         outcomes.retry(task, exc, attempt)
                         pending.add(submit(task, attempt + 1))
                     else:
-                        tb = "".join(_tb.format_exception(type(exc), exc, fut.traceback()))
+                        tb = "".join(_tb.format_exception(
+                            type(exc), exc, fut.traceback() if fut.status == "error" else exc.__traceback__))
                         outcomes.failed(task, exc, tb, attempt)
                 fut.release()
         finally:
             if meta:  # interrupted: do not leave our tasks running on someone's cluster
                 with contextlib.suppress(Exception):
                     client.cancel([m[2] for m in meta.values()], force=True)
-            for f in shipped.values():
+            for f in [*shipped.values(), ctrl_future]:
                 if f is not None:
                     with contextlib.suppress(Exception):
                         f.release()
@@ -480,6 +486,8 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
         raise ValueError(f"robot = {robot!r}: give the base robot (e.g. kr6); the fleet's robots are its "
                          "variants, chosen with robots and variant_seed_start")
     serial = isinstance(scheduler, str) and scheduler == "serial"
+    if scheduler is not None and (n_workers is not None or dashboard):
+        log.warning("n_workers and dashboard apply to the local cluster only; ignored with scheduler=%r", scheduler)
     if not serial:
         _require("distributed")
     from ..robot.params import load_robot

@@ -6,9 +6,11 @@ Table 1; the paper reports −48 % on its second robot).  Per path the summary
 gives its median, 5th and 95th percentile, the worst robot and the share of
 robots with a reduction ≥ 50 %; over all paths, the share of robots that
 reach 50 % on every path.  Rank correlations (Spearman ρ) of the reduction
-with each parameter group's deviation (:mod:`.deviation`) and with every
-single per-axis deviation say which tolerance hurts most: ρ < 0 means the
-reduction falls as that deviation grows.
+with each parameter group's RMS deviation (:mod:`.deviation`), with the
+group's most influential per-axis deviation (signed) and with every single
+per-axis deviation say which tolerance hurts most: ρ < 0 means the reduction
+falls as that deviation grows (for a signed deviation: as the parameter
+grows above nominal).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 
 from .deviation import PARAMETER_GROUPS, deviation_columns
 
-__all__ = ["CLAIM_REDUCTION", "summarize", "rank_correlation"]
+__all__ = ["CLAIM_REDUCTION", "summarize", "rank_correlation", "strongest_in_group"]
 
 #: The paper's claim that a fleet study checks: a reduction of at least this.
 CLAIM_REDUCTION: float = 0.5
@@ -70,13 +72,38 @@ def _spread(df, column: str) -> dict[str, Any]:
     return out
 
 
+def strongest_in_group(df, column: str, group) -> tuple[str | None, float]:
+    """The per-axis deviation of ``group`` with the largest |ρ| against ``column``, and that ρ.
+
+    With several paths, |ρ| is averaged over the paths and the ρ returned is
+    that of all paths pooled.  Picking the largest of 6–12 correlations
+    inflates it: with 100 robots, |ρ| ≈ 0.25 can be chance.
+    """
+    ok = df[df["status"] == "ok"]
+    best, best_score = None, -1.0
+    for c in group.members(ok.columns):
+        per_path = [abs(rank_correlation(rows[c], rows[column])) for _, rows in ok.groupby("path", sort=False)]
+        per_path = [r for r in per_path if math.isfinite(r)]
+        if per_path and np.mean(per_path) > best_score:
+            best, best_score = c, float(np.mean(per_path))
+    if best is None:
+        return None, float("nan")
+    return best, rank_correlation(ok[best], ok[column])
+
+
 def _correlations(df, column: str, *, top: int = 5) -> dict[str, Any]:
     ok = df[df["status"] == "ok"]
     y = ok[column].to_numpy(float)
     groups = {g.name: rank_correlation(ok[g.column], y) for g in PARAMETER_GROUPS if g.column in ok}
+    strongest = {}
+    for g in PARAMETER_GROUPS:
+        c, rho = strongest_in_group(ok, column, g)
+        if c is not None:
+            strongest[g.name] = {"parameter": c, "rho": rho}
     single = [(c, rank_correlation(ok[c], y)) for c in deviation_columns(ok.columns)]
     single = sorted((s for s in single if math.isfinite(s[1])), key=lambda s: -abs(s[1]))[:top]
-    return {"groups": groups, "strongest_parameters": [{"parameter": c, "rho": rho} for c, rho in single]}
+    return {"groups": groups, "group_strongest": strongest,
+            "strongest_parameters": [{"parameter": c, "rho": rho} for c, rho in single]}
 
 
 def _path_summary(df, prefix: str) -> dict[str, Any]:
@@ -139,7 +166,9 @@ def summarize(df) -> dict[str, Any]:
                               "worst": {"robot", "variant_seed", "reduction"}, "best": …,
                               "standard_desired_arm_rms_mm_median", "controller_desired_arm_rms_mm_median",
                               "reduction_desired_motor_median",
-                              "rank_correlation": {"groups": {GROUP: ρ}, "strongest_parameters": […]}}},
+                              "rank_correlation": {"groups": {GROUP: ρ of the RMS deviation},
+                                                   "group_strongest": {GROUP: {"parameter", "rho"}},
+                                                   "strongest_parameters": [{"parameter", "rho"}, …]}}},
              "all_paths": {"n_robots", "share_ge_50_on_every_path", "median_of_worst_path", "worst"},
              "trained": {same "paths" / "all_paths" for the per-robot controllers}   # train_per_robot only
              "failures": [{"robot", "variant_seed", "path", "error", "attempts"}]}

@@ -43,7 +43,7 @@ from .offline import (
 )
 from .table import LogError, LogIssue, LogReport, format_rows, read_table
 from .tracker_log import TrackerLog, read_tracker_log, write_tracker_log
-from .twin import TwinLogs, simulate_logs, write_twin_logs
+from .twin import TwinLogs, measure_run, simulate_logs, write_twin_logs
 
 __all__ = [
     "ColumnMap",
@@ -68,6 +68,7 @@ __all__ = [
     "import_run",
     "load_records",
     "make_commands",
+    "measure_run",
     "nominal_model",
     "path_from_record",
     "read_commands",

@@ -141,6 +141,7 @@ def train_records(
     *,
     settings=None,
     robot: str | None = None,
+    path: Path | None = None,
     names: Sequence[str] | None = None,
 ) -> OfflineResult:
     """Learn the next controller from recorded runs of one path (Levels 1–3 once).
@@ -155,6 +156,9 @@ def train_records(
     robot : str, optional
         Robot spec whose nominal kinematics are used; default the last
         record's ``meta["robot"]``.
+    path : Path, optional
+        The training path; default rebuilt from the records (it must be the
+        path the records were made on).
     names : sequence of str, optional
         Names of the records (file names) for messages and ``trained_on``.
 
@@ -192,7 +196,11 @@ def train_records(
                            "path")
     robot = robot or last.meta.get("robot") or "kr6"
     kin = nominal_model(robot)
-    path = path_from_record(last, kin)
+    if path is None:
+        path = path_from_record(last, kin)
+    elif path.q.shape != last.q_desired.shape or not np.allclose(path.q, last.q_desired, atol=1e-9, rtol=0.0):
+        raise LogError(f"the records were not made on the path {path.name!r} ({last.n} cycles of "
+                       f"{last.meta.get('path')!r} vs {path.n}); drop --path or give the records' path")
     cycle = path.cycle_s
     messages: list[str] = []
     eps = [excitation_of(r, limits=kin.limits) for r in records]
@@ -233,9 +241,10 @@ def train_records(
     held_out = model.quality(q_last.q_command, q_last.q_motor) if model is not None else None
     trained_on = {"robot": str(robot), "path": path.name, "mode": s.mode, "source": "records",
                   "records": [_name(r, i, names) for i, r in enumerate(records)]}
+    ran = controller_from_meta(last.meta.get("controller"))  # the controller that ran the last record
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
-                      trained_on=trained_on)
+                      trained_on=trained_on, r_current=None if ran is None else ran.r)
     quality = held_out if held_out is not None else step.model.quality(q_last.q_command, q_last.q_motor)
     mq = {("held_out" if held_out is not None else "in_sample"): quality.to_dict(), "n_s": s.n_s}
     ctrl = replace(step.controller, trained_on={**trained_on, "iterations": len(id_idx)}, model_quality=mq)

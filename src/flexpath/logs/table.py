@@ -41,6 +41,8 @@ SEPARATORS: tuple[str, ...] = (",", ";", "\t", " ")
 
 _NAN_CELLS = frozenset({"", "nan", "NaN", "NAN", "na", "NA", "n/a", "N/A", "-", "null", "NULL", "None"})
 
+_NOTE_KINDS = frozenset({"unit", "jitter", "alignment"})
+
 #: How many row numbers an issue keeps in :meth:`LogIssue.to_dict` (records' meta).
 MAX_ROWS_IN_META: int = 20
 
@@ -103,6 +105,11 @@ class LogIssue:
     message: str
     fatal: bool = False
 
+    @property
+    def is_note(self) -> bool:
+        """An inference (unit, jitter, alignment) rather than damage in the file."""
+        return self.kind in _NOTE_KINDS and not self.fatal
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable summary (at most :data:`MAX_ROWS_IN_META` row numbers)."""
         return {"kind": self.kind, "rows": [int(r) for r in self.rows[:MAX_ROWS_IN_META]],
@@ -163,10 +170,8 @@ class _Issues:
     def add(self, kind: str, rows: Iterable[int], message: str, *, fatal: bool = False) -> LogIssue:
         issue = LogIssue(kind=kind, rows=tuple(int(r) for r in rows), message=message, fatal=fatal)
         self.items.append(issue)
-        log = logger.error if fatal else logger.warning
-        if kind in ("unit", "jitter", "alignment") and not fatal:
-            log = logger.info
-        log("%s: %s", self.file.name, message)
+        # the report carries the findings; callers show them (the CLI prints every line)
+        logger.log(logging.DEBUG if fatal else logging.INFO, "%s: %s", self.file.name, message)
         return issue
 
     def report(self, n_rows: int, n_used: int, info: dict[str, Any] | None = None) -> LogReport:
@@ -304,7 +309,7 @@ def read_table(
                 msg = (f"row {row_no}: last line has {len(cells)} of {width} values (file cut off while "
                        "writing?); dropped")
                 issues.append(LogIssue("truncated", (row_no,), msg))
-                logger.warning("%s: %s", path.name, msg)
+                logger.info("%s: %s", path.name, msg)
                 continue
             raise LogError(
                 f"{path}: row {row_no} has {len(cells)} values but the header has {width} columns "

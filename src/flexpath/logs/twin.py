@@ -34,7 +34,7 @@ from .tracker_log import write_tracker_log
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["TwinLogs", "simulate_logs", "write_twin_logs"]
+__all__ = ["TwinLogs", "simulate_logs", "measure_run", "write_twin_logs"]
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,7 @@ def simulate_logs(
     tracker_params : TrackerParams, optional
         The device; default ``plant.tracker_params``.
     clock_spread_s : float
-        The device clock offset of this run is the device's offset plus a
-        uniform draw in ``± clock_spread_s`` (0: exactly the device's).
+        See :func:`measure_run`.
 
     Returns
     -------
@@ -105,9 +104,43 @@ def simulate_logs(
     q_command = np.asarray(q_command, float)
     params = tracker_params or plant.tracker_params
     sim = plant.simulate(q_command, fine_rate_hz=float(params.sample_rate_hz) if tracker else None)
-    t = np.arange(q_command.shape[0]) * plant.cycle_s
     if not tracker:
-        return TwinLogs(t=t, q_motor=sim.q_motor)
+        return TwinLogs(t=np.arange(q_command.shape[0]) * plant.cycle_s, q_motor=sim.q_motor)
+    return measure_run(plant, sim, tracker_params=params, clock_spread_s=clock_spread_s)
+
+
+def measure_run(
+    plant,
+    sim,
+    *,
+    tracker_params: TrackerParams | None = None,
+    clock_spread_s: float = 0.2,
+) -> TwinLogs:
+    """The joint log and the tracker's samples of a simulated run.
+
+    Parameters
+    ----------
+    plant : TwinPlant
+        The twin that simulated ``sim`` (true kinematics, generator).
+    sim : SimResult
+        From ``plant.simulate(q_command, fine_rate_hz=…)`` with the device's
+        sample rate as ``fine_rate_hz``.
+    tracker_params : TrackerParams, optional
+        The device; default ``plant.tracker_params``.  The same run can be
+        measured with several devices.
+    clock_spread_s : float
+        The device clock offset of this run is the device's offset plus a
+        uniform draw in ``± clock_spread_s`` (0: exactly the device's).
+
+    Returns
+    -------
+    TwinLogs
+    """
+    params = tracker_params or plant.tracker_params
+    if sim.t_fine is None:
+        raise ValueError("the simulation has no fine-rate arm trajectory; simulate with "
+                         "fine_rate_hz = the tracker's sample rate")
+    t = np.arange(sim.q_motor.shape[0]) * plant.cycle_s
     if clock_spread_s > 0:
         params = dataclasses.replace(
             params, clock_offset_s=params.clock_offset_s + plant.rng.uniform(-clock_spread_s, clock_spread_s))

@@ -368,15 +368,18 @@ def circle_figure(traces: Sequence[Trace], geometry: CircleGeometry, *, title: s
     hi_t = max(np.ceil(hi / step) * step, step)
     for tr, (phi, d) in zip(traces, devs):
         pax.plot(phi, d, **_plot_kw(tr, marker_size=4.0))
-    pax.set_rorigin(lo_t - 1.0 * (hi_t - lo_t))
+    pax.set_rorigin(lo_t - 0.7 * (hi_t - lo_t))
     pax.set_ylim(lo_t, hi_t)
-    pax.set_rticks(np.arange(lo_t, hi_t + step / 2, step))
-    pax.yaxis.set_major_formatter(lambda val, _pos: f"{val:+g} mm" if abs(val) > 1e-9 else "0")
-    pax.set_rlabel_position(22.5)
-    pax.tick_params(axis="y", labelsize=8)
-    for lab in pax.get_yticklabels():
-        lab.set_bbox(dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1))
-    pax.set_thetagrids(np.arange(0, 360, 45), labels=[f"{a}°" for a in range(0, 360, 45)], fontsize=8)
+    ticks = np.arange(lo_t, hi_t + step / 2, step)
+    pax.set_rticks(ticks)
+    pax.set_yticklabels([])
+    # ring labels on top of the curves, where the circle meets the straight line (0°)
+    for i, val in enumerate(ticks):
+        text = ("0" if abs(val) < 1e-9 else f"{val:+g}".replace("-", "−")) + (" mm" if i == len(ticks) - 1 else "")
+        pax.text(0.0, val, text, ha="left" if i == len(ticks) - 1 else "center", va="center", fontsize=8,
+                 zorder=10, bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=0.6))
+    pax.set_thetagrids(np.arange(0, 360, 45), labels=[f"{a}°" if a else "" for a in range(0, 360, 45)],
+                       fontsize=8)
     pax.set_title("(b) shape: distance from the centre − R, mm (+ outward),\n"
                   f"exaggerated; angle around the circle, 0° = +{geometry.axis_labels[0]}", fontsize=11)
 
@@ -504,7 +507,8 @@ def paths_figure(paths: Sequence, *, circle: CircleGeometry | None = None, title
     Parameters
     ----------
     paths : sequence of flexpath.paths.Path
-        The first is drawn from above (x–y), the others in 3-D.
+        The first is drawn from above (x up, y to the left: a true top view
+        with the robot base below), the others in 3-D.
     circle : CircleGeometry, optional
         The small circle of the first path, marked.
     title : str
@@ -513,31 +517,33 @@ def paths_figure(paths: Sequence, *, circle: CircleGeometry | None = None, title
     -------
     matplotlib.figure.Figure
     """
-    fig = Figure(figsize=(12.0, 5.0), layout="constrained")
+    fig = Figure(figsize=(12.0, 4.6), layout="constrained")
     fig.suptitle(title, fontsize=13, fontweight="bold")
+    gs = fig.add_gridspec(1, len(paths), width_ratios=[1.5] + [1.0] * (len(paths) - 1))
     speeds = [p.tcp_speed() for p in paths]
     vmax = max(float(s.max()) for s in speeds)
     sc = None
     for i, (p, s) in enumerate(zip(paths, speeds)):
         x = p.x * M_TO_MM
         if i == 0:
-            ax = fig.add_subplot(1, len(paths), 1)
-            sc = ax.scatter(x[:, 0], x[:, 1], c=s, s=6, cmap="viridis", vmin=0, vmax=vmax)
-            ax.plot(x[0, 0], x[0, 1], marker="s", color="k", markersize=7, linestyle="none", label="start / end")
+            ax = fig.add_subplot(gs[0, 0])
+            sc = ax.scatter(x[:, 1], x[:, 0], c=s, s=6, cmap="viridis", vmin=0, vmax=vmax)
+            ax.plot(x[0, 1], x[0, 0], marker="s", color="k", markersize=7, linestyle="none", label="start / end")
             if circle is not None:
                 c = circle.center * M_TO_MM
                 r = circle.radius * M_TO_MM
                 a = np.linspace(0, 2 * np.pi, 100)
-                ax.plot(c[0] + 1.6 * r * np.cos(a), c[1] + 1.6 * r * np.sin(a), color="#D55E00", linewidth=1.2,
+                ax.plot(c[1] + 1.6 * r * np.sin(a), c[0] + 1.6 * r * np.cos(a), color="#D55E00", linewidth=1.2,
                         linestyle="--", label=f"small circle (d = {2 * r:.0f} mm), zoomed in Fig. 7–9")
             ax.set_aspect("equal")
-            ax.set_xlabel("x, mm")
-            ax.set_ylabel("y, mm")
+            ax.invert_xaxis()  # y to the left: seen from above, z towards the viewer
+            ax.set_xlabel("y, mm")
+            ax.set_ylabel("x, mm")
             ax.set_title(f"{p.name}: seen from above (z = {np.median(x[:, 2]):.0f} mm)", fontsize=11)
-            ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(0.0, -0.12), ncol=2, frameon=False)
+            ax.legend(loc="upper center", fontsize=9, bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
             _style(ax)
         else:
-            ax = fig.add_subplot(1, len(paths), i + 1, projection="3d")
+            ax = fig.add_subplot(gs[0, i], projection="3d")
             ax.scatter(x[:, 0], x[:, 1], x[:, 2], c=s, s=5, cmap="viridis", vmin=0, vmax=vmax)
             ax.set_xlabel("x, mm", fontsize=9)
             ax.set_ylabel("y, mm", fontsize=9)

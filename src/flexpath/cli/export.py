@@ -1,0 +1,55 @@
+"""Write the joint command trajectory of a controller for a path, for a real robot:
+``flexpath export --controller ctrl.json --path reference --excitation --out commands.csv``.
+
+``commands.csv`` holds ``t,q1..q6`` (s and rad, ``--deg`` for degrees), one row
+per command cycle; ``commands.meta.json`` next to it holds what ``flexpath
+import`` needs later (path, robot, cycle, controller and its hash, the
+excitation and its seed, units)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import add_json_arg, console, write_json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--controller", metavar="CTRL.json", help="controller file (flexpath train)")
+    which.add_argument("--standard", action="store_true", help="the standard controller (commands = desired)")
+    p.add_argument("--path", required=True, help="path spec: reference, circles, calibration, long, or a CSV/TOML file")
+    p.add_argument("--robot", default="kr6", help="robot type whose nominal kinematics plan the path (default kr6)")
+    p.add_argument("--cycle-ms", type=float, default=12.0, choices=[4.0, 12.0], help="command cycle in ms (default 12)")
+    p.add_argument("--excitation", action="store_true",
+                   help="add the training excitation (for identification); it is recorded in the sidecar")
+    p.add_argument("--seed", type=int, help="seed of the excitation (default: derived from controller and path)")
+    p.add_argument("--correction-limit-deg", type=float, default=5.0,
+                   help="refuse commands that correct any axis by more than this (default 5°)")
+    p.add_argument("--deg", action="store_true", help="write the joint commands in degrees (default radians)")
+    p.add_argument("--out", required=True, metavar="COMMANDS.csv", help="command file to write (+ .meta.json sidecar)")
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
+    add_json_arg(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..conventions import RAD_TO_DEG
+    from ..logs import make_commands, write_commands
+
+    if args.seed is not None and not args.excitation:
+        raise ValueError("--seed is the excitation's seed; add --excitation (or drop --seed)")
+    commands = make_commands(args.path, robot=args.robot, controller=None if args.standard else args.controller,
+                             excite=args.excitation, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
+                             correction_limit_deg=args.correction_limit_deg)
+    csv_path, meta_path = write_commands(commands, args.out, deg=args.deg, overwrite=args.force)
+    meta = commands.meta
+    exc = meta["excitation"]
+    if args.json != "-":
+        console.print(f"wrote {csv_path} ({commands.n} cycles of {commands.cycle_s * 1e3:g} ms = "
+                      f"{commands.n * commands.cycle_s:.2f} s, {'deg' if args.deg else 'rad'}) and {meta_path.name}")
+        ctrl = "standard" if meta["controller"]["standard"] else (meta["controller"]["file"] or "given")
+        console.print(f"  path {meta['path_name']!r}, robot {meta['robot']}, controller {ctrl}"
+                      + (f", excitation seed {exc['seed']} ({max(exc['rms_rad']) * RAD_TO_DEG:.3f}° rms max)" if exc else ""))
+    write_json(args.json, {"commands": str(csv_path), "sidecar": str(meta_path), "n": commands.n,
+                           "cycle_s": commands.cycle_s, "path": meta["path"], "robot": meta["robot"],
+                           "excitation": exc, "controller_sha256": meta["controller"]["sha256"]})
+    return 0
