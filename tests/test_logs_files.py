@@ -258,8 +258,10 @@ def test_tracker_dropouts_are_reported_and_masked_not_bridged(tmp_path, tracker_
     cal = Calibration(R=np.eye(3), p=np.zeros(3), clock_offset_s=0.037)
     t_robot = np.arange(150) * CYCLE_S
     x = to_robot(log.data, cal, t_robot)
-    lost = (t_robot > (299 * 0.004)) & (t_robot < (309 * 0.004))
-    assert np.isnan(x[lost]).all() and np.isfinite(x[~lost & (t_robot < 2.3)]).all()
+    t_dev = t_robot + 0.037
+    lost = ((t_dev > 0.037 + 298 * 0.004) & (t_dev < 0.037 + 309 * 0.004)) | (np.abs(t_dev - 0.433) < 0.004)
+    away = (np.abs(t_dev - 0.433) > 0.008) & ((t_dev < 0.037 + 297 * 0.004) | (t_dev > 0.037 + 310 * 0.004))
+    assert np.isnan(x[lost]).all() and np.isfinite(x[away]).all()
 
 
 def test_tracker_duplicates_and_disorder_and_status_column(tmp_path, tracker_lines):

@@ -112,6 +112,10 @@ class TrainSettings:
         noise is white.
     max_measured_runs : int
         External mode: tracker runs allowed (after calibration).
+    remeasure_after : int
+        External mode: measure Δx again with the controller of this
+        iteration (the paper's check of Eq. 7 with the adapted controller) and
+        go on with the new Δx; 0 = only when training has converged.
     """
 
     mode: str = "external"
@@ -133,7 +137,8 @@ class TrainSettings:
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
-    max_measured_runs: int = 3
+    max_measured_runs: int = 2
+    remeasure_after: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -446,6 +451,9 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
         q_c = np.clip(q_ff + eps, limits.lower, limits.upper)
+        if (external and s.remeasure_after and it == s.remeasure_after
+                and tracker_runs < s.max_measured_runs):
+            need_measure = True  # Eq. 7 again, with the adapted controller
         if need_measure and model is not None:
             rec_id = None  # re-measuring Δx: the model of the last run carries on
         else:
@@ -456,7 +464,13 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             # leave its deformation in Δx, which is reused in every later iteration
             rec = plant.run(path, q_ff, external=True)
             tracker_runs += 1
-            delta_x, compliance = measured_offset(rec, kinematics, path, s)
+            dx_new, compliance = measured_offset(rec, kinematics, path, s)
+            if delta_x is not None:
+                change = np.einsum("kpi,ki->kp", T_p, dx_new - delta_x)
+                good = mask & np.all(np.isfinite(change), axis=1)
+                dx_checks.append(float(np.sqrt(np.mean(np.sum(change[good] ** 2, axis=1)))) * M_TO_MM)
+                messages.append(f"Δx measured again at iteration {it}: changed by {dx_checks[-1]:.3f} mm rms")
+            delta_x = dx_new
             need_measure = False
         else:
             rec = rec_id

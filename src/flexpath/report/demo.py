@@ -2,26 +2,23 @@
 
 :func:`run_demo` trains three controllers on the twin, evaluates the eight
 cases of Table 1 of Lange & Hirzinger (ICRA 1999) and writes a report
-directory:
+directory (:data:`DEMO_FILES`):
 
-==================================  ==================================================
-``results.json``                    the eight rows, the paper's rows, reductions,
-                                    settings (seeds, cycle, version, training
-                                    summaries), the numbers the report's text uses
-``report.html``                     one self-contained page (images embedded)
-``controller-universal.json``       trained with encoders only (internal mode)
-``controller-explicit.json``        trained with the tracker on ``reference``
-``controller-explicit-circles.json`` trained with the tracker on ``circles``
-``figure3.png``                     the desired paths, coloured by speed
-``figure7.png``                     standard controller, small circle: desired,
-                                    encoder TCP, arm TCP
-``figure8.png``                     small circle, arm side: standard / universal /
-                                    explicitly learned
-``figure9.png``                     the other robot: standard vs the first robot's
-                                    controller
-``error_along_path.png``            path error normal to the motion against time
-``learning.png``                    training error against learning iteration
-==================================  ==================================================
+* ``results.json`` — the eight rows, the paper's rows, the reductions, the
+  settings (seeds, cycle, version, training summaries, run times) and the
+  numbers the report's text is made of;
+* ``report.html`` — one self-contained page (images embedded);
+* ``controller-universal.json`` (encoders only, internal mode),
+  ``controller-explicit.json`` (tracker, trained on ``reference``),
+  ``controller-explicit-circles.json`` (tracker, trained on ``circles``);
+* ``figure3.png`` — the desired paths, coloured by speed;
+* ``figure7.png`` — standard controller on the small circle: desired path,
+  encoder TCP, arm TCP;
+* ``figure8.png`` — the small circle, arm side: standard / universal /
+  explicitly learned;
+* ``figure9.png`` — the other robot: standard vs the first robot's controller;
+* ``error_along_path.png`` — path error normal to the motion against time;
+* ``learning.png`` — training error against learning iteration.
 
 The eight cases (:data:`flexpath.report.table1.CASES`):
 
@@ -39,6 +36,11 @@ the run-to-run scatter it was trained on.  The standard and the learned run
 of one evaluation draw from one generator (:func:`flexpath.evaluate.compare`),
 so each row can be reproduced with ``flexpath evaluate --controller FILE
 --robot R --path P --seed 10S+7``.
+
+Spread: by default training and evaluation are repeated with the base seeds
+``S + 1 … S + 3`` (:data:`DEFAULT_REPEATS`; none with ``quick``); the report
+gives the range of each reduction over the seeds next to the table, the rows
+and figures are those of seed ``S``.
 
 "arm" is the twin's true arm-side TCP (``Record.x_arm``, registered to the
 robot frame as a calibration would be), not the noisy tracker estimate.
