@@ -4,7 +4,8 @@
 
 Real-time factor (RTF) = simulated seconds / wall seconds, one core (BLAS
 pinned to one thread by ``benchmarks/__init__``; the twin's loop is
-single-threaded anyway), best of ``--repeats``:
+single-threaded anyway), best of ``--repeats``; also against the CPU time of
+the process (``RTF cpu``), which other load on a shared machine disturbs less:
 
 * ``reference`` (6.7 s) at 12 ms — :meth:`TwinPlant.simulate` (the servo loop
   alone) and :meth:`TwinPlant.run` (plus the encoder and arm TCP of every
@@ -65,26 +66,29 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
                        help="rows of the profile tables (default 8)")
 
 
-def _best(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
-    times, out = [], None
-    while len(times) < repeats:
+def _best(fn: Callable[[], object], repeats: int) -> tuple[float, float, object]:
+    """(best wall time, best CPU time of this process, result) of up to ``repeats`` calls, s."""
+    walls, cpus, out = [], [], None
+    while len(walls) < repeats:
         gc.collect()
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
-        times.append(time.perf_counter() - t0)
-        if sum(times) > _REPEAT_BUDGET_S:
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        if sum(walls) > _REPEAT_BUDGET_S:
             break
-    return min(times), out
+    return min(walls), min(cpus), out
 
 
 def _rtf_row(name: str, plant, q: np.ndarray, repeats: int, *, what: str = "simulate", path=None) -> dict:
     sim_s = q.shape[0] * plant.cycle_s
     if what == "simulate":
-        wall, _ = _best(lambda: plant.simulate(q), repeats)
+        wall, cpu, _ = _best(lambda: plant.simulate(q), repeats)
     else:
-        wall, _ = _best(lambda: plant.run(path, q), repeats)
+        wall, cpu, _ = _best(lambda: plant.run(path, q), repeats)
     return {"case": name, "call": what, "cycle_ms": plant.cycle_s * 1e3, "cycles": int(q.shape[0]),
-            "sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall,
+            "sim_s": sim_s, "wall_s": wall, "cpu_s": cpu, "real_time_factor": sim_s / wall,
+            "real_time_factor_cpu": sim_s / cpu if cpu > 0 else None,
             "us_per_servo_tick": wall / (sim_s * _servo_rate(plant)) * 1e6}
 
 
@@ -138,7 +142,7 @@ def _per_call(fn: Callable[[int], object], n: int, repeats: int = 3) -> float:
     return best
 
 
-def _split(plant, q: np.ndarray, sim, wall: float, step_own_s: float | None, cycles: int) -> dict:
+def _split(plant, sim, wall: float, cycles: int) -> dict:
     """Share of the plain (unprofiled) run in aba, gravity, numpy ops + interpreter."""
     import pinocchio as pin
 
@@ -261,7 +265,7 @@ def _naive(n_cycles: int, repeats: int) -> dict:
     k0 = max(int(moving[0]) - 1, 0) if moving.size else 0
     q = path.q[k0:k0 + n_cycles]
     sim_s = q.shape[0] * CYCLE_S
-    wall_twin, sim = _best(lambda: plant.simulate(q), max(repeats, 3))
+    wall_twin, _, sim = _best(lambda: plant.simulate(q), max(repeats, 3))
     rows = [{"method": "flexpath ElasticTwin (semi-implicit Euler, 2 substeps/tick)", "wall_s": wall_twin,
              "real_time_factor": sim_s / wall_twin, "max_arm_diff_urad": 0.0, "max_tcp_diff_mm": 0.0}]
     x_twin = plant.model.fk_many(sim.q_arm)
@@ -309,12 +313,12 @@ def run(args: argparse.Namespace) -> dict:
         long = load_path("long", p.nominal_model, cycle_s=cycle)
         plan_s[f"{cycle * 1e3:g}ms"] = time.perf_counter() - t0
         n = int(round(min(long_s, long.n * cycle) / cycle))
-        rows.append(_rtf_row(f"long[0:{n * cycle:g} s]", p, long.q[:n], min(repeats, 2)))
+        rows.append(_rtf_row(f"long[0:{n * cycle:g} s]", p, long.q[:n], repeats))
         print(f"  long at {cycle * 1e3:g} ms done", flush=True)
 
     prof = _profile(plant, ref.q, top)
     wall_plain = rows[0]["wall_s"]
-    split = _split(plant, ref.q, prof.pop("sim"), wall_plain, prof["step_own_s"], ref.n)
+    split = _split(plant, prof.pop("sim"), wall_plain, ref.n)
     print("  profile done", flush=True)
 
     result: dict = {
@@ -322,6 +326,7 @@ def run(args: argparse.Namespace) -> dict:
         "real_time_factor_run": rows[1]["real_time_factor"],
         "real_time_factor_long_12ms": rows[2]["real_time_factor"],
         "real_time_factor_long_4ms": rows[3]["real_time_factor"],
+        "real_time_factor_cpu": rows[0]["real_time_factor_cpu"],
         "rows": rows,
         "long_planning_s": plan_s,
         "profile": prof,
@@ -335,7 +340,9 @@ def run(args: argparse.Namespace) -> dict:
         result["naive"] = None
         result["speedup_vs_solve_ivp"] = None
     result["targets"] = dict(TARGETS)
-    result["targets_met"] = {"real_time_factor": bool(result["real_time_factor"] >= TARGETS["real_time_factor_min"])}
+    rtf_min = TARGETS["real_time_factor_min"]
+    result["targets_met"] = {"real_time_factor": bool(result["real_time_factor"] >= rtf_min),
+                             "real_time_factor_cpu": bool((result["real_time_factor_cpu"] or 0.0) >= rtf_min)}
     return result
 
 
@@ -348,13 +355,19 @@ def _fmt(value: float | None, spec: str) -> str:
 def print_table(result: dict) -> None:
     """Print the RTF rows, the profile and the naive comparison."""
     print("Real-time factor of the elastic twin (simulated s / wall s, one core, best of repeats)")
-    header = f"{'case':<18} {'call':<9} {'cycle':>6} {'cycles':>7} {'sim s':>7} {'wall s':>8} {'RTF':>6} {'us/tick':>8}"
+    header = (f"{'case':<18} {'call':<9} {'cycle':>6} {'cycles':>7} {'sim s':>7} {'wall s':>8} {'RTF':>6} "
+              f"{'CPU s':>7} {'RTF cpu':>7} {'us/tick':>8}")
     print(header)
     print("-" * len(header))
     for r in result["rows"]:
         print(f"{r['case']:<18} {r['call']:<9} {r['cycle_ms']:>4g}ms {r['cycles']:>7} {r['sim_s']:>7.1f} "
-              f"{r['wall_s']:>8.3f} {r['real_time_factor']:>6.1f} {r['us_per_servo_tick']:>8.1f}")
-    print(f"target RTF >= {TARGETS['real_time_factor_min']:g} on reference: {result['targets_met']['real_time_factor']}")
+              f"{r['wall_s']:>8.3f} {r['real_time_factor']:>6.1f} {r['cpu_s']:>7.3f} "
+              f"{_fmt(r['real_time_factor_cpu'], '7.1f')} {r['us_per_servo_tick']:>8.1f}")
+    print("RTF = simulated s / wall s; RTF cpu = simulated s / CPU s of this process (less sensitive to other "
+          "load on a shared machine); us/tick = wall per 1 ms servo tick")
+    met = result["targets_met"]
+    print(f"target RTF >= {TARGETS['real_time_factor_min']:g} on reference: wall {met['real_time_factor']}, "
+          f"CPU {met['real_time_factor_cpu']}")
 
     prof = result["profile"]
     print(f"\ncProfile of simulate(reference): {prof['profiled_total_s']:.3f} s under the profiler")

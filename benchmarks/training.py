@@ -53,9 +53,10 @@ def _train(path_name_or_path, *, seed: int, max_iterations: int, cycle_s: float 
     from flexpath.learn import TrainSettings, train_twin
 
     settings = TrainSettings(mode="external", max_iterations=max_iterations)
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     res, path = train_twin("kr6", path_name_or_path, seed=seed, cycle_s=cycle_s, settings=settings)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     sec = {k: float(res.seconds.get(k, 0.0)) for k in PARTS}
     other = wall - sum(sec.values())
     learning = sec["identify"] + sec["optimise"] + sec["fit"]
@@ -63,7 +64,7 @@ def _train(path_name_or_path, *, seed: int, max_iterations: int, cycle_s: float 
     runs = res.encoder_runs + res.tracker_runs
     duration = path.n * path.cycle_s
     return {
-        "path": path.name, "cycles": path.n, "duration_s": duration, "wall_s": wall, "seconds": sec,
+        "path": path.name, "cycles": path.n, "duration_s": duration, "wall_s": wall, "cpu_s": cpu, "seconds": sec,
         "other_s": other, "learning_s": learning, "learning_with_other_s": learning + other,
         "iterations": iters, "encoder_runs": res.encoder_runs, "tracker_runs": res.tracker_runs, "runs": runs,
         "learning_per_iteration_s": (learning + other) / iters,
@@ -156,6 +157,8 @@ def print_table(result: dict) -> None:
               f"{r['learning_per_iteration_over_path_duration']:>10.4f}")
     print("runs: e = encoder runs (with excitation), t = tracker runs; learn = identify + optimise + fit + other; "
           "T = path duration")
+    print("CPU s of this process / wall s (below 1: the machine was busy with other work): "
+          + ", ".join(f"{r['path']} {r['cpu_s'] / r['wall_s']:.2f}" for r in result["rows"]))
     if "cli" in result:
         print(f"'{result['cli']['command']}': {result['cli']['wall_s']:.1f} s end to end")
     if "long_s" in result:

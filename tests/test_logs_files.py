@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from flexpath.conventions import CYCLE_S, DEG_TO_RAD
+from flexpath.conventions import CYCLE_FAST_S, CYCLE_S, DEG_TO_RAD
 from flexpath.logs import (
     ColumnMap,
     LogError,
@@ -158,9 +158,21 @@ def test_nan_row_is_reported_and_one_missing_cycle_bridged(tmp_path, joint_lines
     nan = report.of_kind("nan")
     assert nan[0].rows == (51,) and "A3_deg" in nan[0].message
     gap = report.of_kind("gap")
-    assert any("bridged linearly" in g.message for g in gap)
-    np.testing.assert_allclose(q_back[49], 0.5 * (q[48] + q[50]), atol=1e-9)
+    assert any("bridged by a cubic spline" in g.message for g in gap)
+    linear = 0.5 * (q[48] + q[50])
+    assert np.max(np.abs(q_back[49] - q[49])) < 0.05 * np.max(np.abs(linear - q[49]))  # better than a chord
     np.testing.assert_allclose(np.delete(q_back, 49, 0), np.delete(q, 49, 0), atol=1e-8)
+
+
+def test_many_lost_rows_are_bridged_and_reported_once(tmp_path, joint_lines):
+    lines, q = joint_lines
+    lost = set(range(20, 190, 10))  # 17 isolated rows lost
+    kept = [ln for i, ln in enumerate(lines) if i not in lost]
+    q_back, report = resampled(write_lines(tmp_path, "j.csv", kept))
+    gaps = report.of_kind("gap")
+    assert len(gaps) == 2  # one finding when reading, one when resampling: not one per gap
+    assert "17 gap(s)" in gaps[0].message and "17 command cycle(s) missing in 17 stretch(es)" in gaps[1].message
+    assert np.max(np.abs(q_back - q)) < 2e-5  # one 12 ms cycle bridged on a smooth motion
 
 
 def test_long_gap_is_refused_not_invented(tmp_path, joint_lines):
@@ -217,7 +229,7 @@ def test_stamp_jitter_snaps_and_other_rates_interpolate(tmp_path):
     q_back, report = resample_joints(log, n=N, cycle_s=CYCLE_S, t0_s=0.0)
     np.testing.assert_allclose(q_back, q, atol=1e-9)  # the samples belong to their cycles
     assert report.info["resample"] == "snap" and report.of_kind("jitter")
-    t4 = np.arange(3 * N) * 0.004  # a log at 4 ms of a 12 ms run
+    t4 = np.arange(3 * N) * CYCLE_FAST_S  # a log at 4 ms of a 12 ms run
     log = read_joint_log(write_joint_log(tmp_path / "fast.csv", t4, smooth_joints(t4), unit="rad"))
     q_back, report = resample_joints(log, n=N, cycle_s=CYCLE_S)
     assert report.info["resample"] == "interpolate"

@@ -9,7 +9,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+
+# flexpath's linear algebra is small banded solves and 6-vector loops: BLAS
+# threads only contend (on a loaded machine a 50 000-cycle solve got 8× slower).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from .. import __version__
 

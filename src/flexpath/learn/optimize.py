@@ -523,6 +523,24 @@ def solve_commands(
     return x.reshape(n, N_JOINTS)
 
 
+def _merge_terms(terms):
+    """Stack the rows of terms that share taps and weights (one banded assembly each)."""
+    groups: list[list] = []
+    for A, h, e, w in terms:
+        h = np.asarray(h, dtype=float)
+        for g in groups:
+            hg, wg = g[1], g[3]
+            same_w = (w is None and wg is None) or (
+                w is not None and wg is not None and np.array_equal(np.asarray(w), np.asarray(wg)))
+            if hg.shape == h.shape and np.array_equal(hg, h) and same_w:
+                g[0].append(np.asarray(A, dtype=float))
+                g[2].append(np.asarray(e, dtype=float))
+                break
+        else:
+            groups.append([[np.asarray(A, dtype=float)], h, [np.asarray(e, dtype=float)], w])
+    return [(np.concatenate(a, axis=1), h, np.concatenate(e, axis=1), w) for a, h, e, w in groups]
+
+
 def solve_terms(
     terms: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]],
     *,
@@ -552,6 +570,7 @@ def solve_terms(
     if not terms:
         raise ValueError("solve_terms needs at least one term")
     l0, l1 = _check_lambdas(lam0, lam1)
+    terms = _merge_terms(terms)
     n_s = max(np.asarray(t[1]).shape[0] for t in terms)
     abT = b = None
     n = None
@@ -567,8 +586,12 @@ def solve_terms(
         ST = _gram_time_last(A, w, n_s + 1)
         part = _assemble_banded(ST, h, np.zeros(N_JOINTS), np.zeros(N_JOINTS), n=n)
         rhs = _rhs(A, h, e, w)
-        abT = part if abT is None else abT + part
-        b = rhs if b is None else b + rhs
+        if abT is None:
+            abT, b = part, rhs
+        else:
+            abT += part
+            b += rhs
+            del part
     ab3 = abT.reshape(n, N_JOINTS, abT.shape[1])
     # + I_N ⊗ Λ0 + (DᵀD) ⊗ Λ1, as in _assemble_banded (band wide enough for lam1: n_s ≥ 2)
     ab3[:, :, 0] += l0

@@ -178,6 +178,7 @@ def _check_commands(cs: CommandSet, planned, model, file: str) -> None:
 
 def _clock_guesses(cal: Calibration, tracker: TrackerData, t0_s: float) -> list[tuple[str, float]]:
     ok = np.asarray(tracker.valid, bool)
+    # t_dev = offset + (1 + δ) t_log,  t_log = t0 + τ  ⇒  device reading at τ = 0: offset + (1 + δ) t0
     guesses = [("calibration", cal.clock_offset_s + (1.0 + cal.clock_drift) * t0_s)]
     if ok.any():
         guesses.append(("recordings start together", float(np.asarray(tracker.t)[ok][0])))

@@ -15,8 +15,9 @@ Checks (each reported with its rows, see :class:`flexpath.logs.LogReport`)
   angles; different angles under one stamp refuse the file (the time column
   lacks resolution or has the wrong unit);
 * gaps — reported here; :func:`resample_joints` bridges at most
-  ``max_missing_cycles`` missing command cycles (a lost log row) and refuses
-  longer gaps: encoder data is never invented over a real gap;
+  ``max_missing_cycles`` missing command cycles in a row (a lost log row) by
+  a cubic spline through the neighbouring cycles and refuses longer gaps:
+  encoder data is never invented over a real gap;
 * coverage — the log must span every command cycle of the run.
 
 Resampling (:func:`resample_joints`)
@@ -209,9 +210,11 @@ def read_joint_log(
     # -- gaps (bridged or refused when resampling) -------------------------
     step = float(np.median(np.diff(t)))
     big = np.flatnonzero(np.diff(t) > 1.5 * step)
-    for k in big:
-        issues.add("gap", (rows[k], rows[k + 1]), f"rows {rows[k]}–{rows[k + 1]}: gap of {t[k + 1] - t[k]:.4g} s "
-                   f"(≈ {round((t[k + 1] - t[k]) / step) - 1} missing rows)")
+    if big.size:
+        around = np.unique(np.r_[rows[big], rows[big + 1]])
+        widths = t[big + 1] - t[big]
+        issues.add("gap", around, f"{format_rows(around)}: {big.size} gap(s) in the time stamps (≈ "
+                   f"{int(np.sum(np.round(widths / step) - 1))} missing rows, longest {widths.max():.4g} s)")
     info.update(median_step_s=step, rate_hz=1.0 / step)
     report = issues.report(n_rows, t.size, info)
     return JointLog(t=t, q=q, rows=rows, report=report)
@@ -264,9 +267,10 @@ def resample_joints(
     mode : {"auto", "snap", "interpolate"}
         See the module docstring.
     max_missing_cycles : int
-        Longest run of missing cycles bridged (linearly in snap mode, by the
-        spline in interpolate mode; by holding the first/last sample at the
-        ends of the run).
+        Longest run of missing cycles bridged (by a cubic spline through the
+        cycles present in snap mode, by the spline through the samples in
+        interpolate mode; by holding the first/last sample at the ends of the
+        run).
 
     Returns
     -------
@@ -286,7 +290,8 @@ def resample_joints(
     issues = _Issues(Path(log.report.file), log.report.issues)
     info = dict(log.report.info)
     t0 = float(log.t[0]) if t0_s is None else float(t0_s)
-    rel = (log.t - t0) / cycle_s  # in cycles
+    # cycle k sits at log time t0 + k·T:  rel = (t − t0) / T
+    rel = (log.t - t0) / cycle_s
     info["t0_s"] = t0
     end = n - 1
     span_ok = (rel[0] <= max_missing_cycles + 0.5) and (rel[-1] >= end - max_missing_cycles - 0.5)
@@ -298,6 +303,7 @@ def resample_joints(
             "or set t0 (the log time of the first command) in the mapping",
             n_rows=log.report.n_rows, info=info)
     inside = (rel > -0.5) & (rel < end + 0.5)
+    # snap: k = round((t − t0) / T), jitter = |rel − k| in cycles
     k_near = np.round(rel).astype(int)
     jitter = np.abs(rel - k_near)
     step = np.median(np.diff(log.t))
@@ -340,6 +346,7 @@ def resample_joints(
     if missing.any():
         edges = np.diff(np.r_[0, missing.astype(np.int8), 0])
         starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        bridged: list[int] = []
         for a, b in zip(starts, stops):  # cycles a … b−1 missing
             length = b - a
             near = [int(row_of_k[a - 1])] if a > 0 else []
@@ -351,14 +358,16 @@ def resample_joints(
                     f"{(b - 1) * cycle_s:.4g} s); the importer bridges at most {max_missing_cycles} and never "
                     "invents longer stretches of encoder data — log every cycle, or cut the run",
                     n_rows=log.report.n_rows, info=info)
-            where = "start" if a == 0 else ("end" if b == n else "")
-            how = f"held at the {where} of the run" if where else "bridged linearly"
-            issues.add("gap", near, f"{format_rows(near)}: {length} command cycle(s) missing at "
-                       f"t = {a * cycle_s:.4g} s; {how}")
+            bridged += near
+        ends = [w for w, hit in (("start", missing[0]), ("end", missing[-1])) if hit]
+        how = "bridged by a cubic spline" + (f", held at the {' and '.join(ends)} of the run" if ends else "")
+        issues.add("gap", sorted(set(bridged)), f"{format_rows(sorted(set(bridged)))}: {int(missing.sum())} "
+                   f"command cycle(s) missing in {starts.size} stretch(es) of at most {max_missing_cycles}; {how}")
         if mode == "snap":
+            # a cubic spline through the cycles present, held at the ends of the run
             kk = np.flatnonzero(present)
-            for j in range(N_JOINTS):
-                q[:, j] = np.interp(np.arange(n), kk, q[kk, j])  # holds at the ends
+            fill = np.flatnonzero(missing)
+            q[fill] = CubicSpline(kk, q[kk], axis=0)(np.clip(fill, kk[0], kk[-1]))
     info["bridged_cycles"] = int(missing.sum())
     report = issues.report(log.report.n_rows, log.report.n_used, info)
     return q, report

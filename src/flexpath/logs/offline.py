@@ -242,6 +242,10 @@ def train_records(
     trained_on = {"robot": str(robot), "path": path.name, "mode": s.mode, "source": "records",
                   "records": [_name(r, i, names) for i, r in enumerate(records)]}
     ran = controller_from_meta(last.meta.get("controller"))  # the controller that ran the last record
+    if ran is None:
+        messages.append(f"{_name(last, len(records) - 1, names)} does not say which controller ran it: assumed "
+                        "the standard one (import runs from flexpath export to keep that information)")
+        logger.warning(messages[-1])
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
                       trained_on=trained_on, r_current=None if ran is None else ran.r)

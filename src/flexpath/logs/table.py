@@ -45,6 +45,8 @@ _NOTE_KINDS = frozenset({"unit", "jitter", "alignment"})
 
 #: How many row numbers an issue keeps in :meth:`LogIssue.to_dict` (records' meta).
 MAX_ROWS_IN_META: int = 20
+#: How many issues :meth:`LogReport.to_dict` keeps (an HDF5 attribute holds at most 64 kB).
+MAX_ISSUES_IN_META: int = 30
 
 
 class LogError(RecordError):
@@ -157,7 +159,8 @@ class LogReport:
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable summary for a record's ``meta``."""
         return {"file": Path(self.file).name, "n_rows": self.n_rows, "n_used": self.n_used,
-                "issues": [i.to_dict() for i in self.issues], **self.info}
+                "n_issues": len(self.issues), "issues": [i.to_dict() for i in self.issues[:MAX_ISSUES_IN_META]],
+                **self.info}
 
 
 class _Issues:
