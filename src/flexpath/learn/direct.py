@@ -79,7 +79,11 @@ def direct_feedforward(terms, q_desired: np.ndarray, r0: np.ndarray, *, weights:
         G += Cw @ Cf.T
         b += Cw @ e.reshape(-1)
     dg = np.sqrt(np.maximum(np.diag(G), 0.0)) + 1e-300
-    scale = np.repeat([dg[n_d * j:n_d * (j + 1)].max() for j in range(N_JOINTS)], n_d)
+    # per-joint scale, floored: a joint the path does not move (tiny regressors)
+    # must stay at its prior instead of being blown up to unit scale
+    per_joint = np.array([dg[n_d * j:n_d * (j + 1)].max() for j in range(N_JOINTS)])
+    per_joint = np.maximum(per_joint, 1e-3 * per_joint.max())
+    scale = np.repeat(per_joint, n_d)
     Gs = G / np.outer(scale, scale) + rho * np.eye(npar)
     dr = np.linalg.solve(Gs, b / scale) / scale
     # parameter index n_d*j + i  →  r[i, j]

@@ -128,6 +128,7 @@ def make_commands(
     controller: Any = None,
     excite: bool = False,
     seed: int | None = None,
+    rng: np.random.Generator | None = None,
     settings: Any = None,
     cycle_s: float = CYCLE_S,
     correction_limit_deg: float = 5.0,
@@ -148,6 +149,9 @@ def make_commands(
     seed : int, optional
         Seed of the excitation; default derived from the controller's ``r``
         and the path, so that every round of a file loop gets a new one.
+    rng : numpy.random.Generator, optional
+        Draw the excitation from this generator instead (``seed`` is then
+        recorded as None; the excitation itself is always recorded).
     settings : TrainSettings, optional
         Excitation rms, band and bound (default :class:`TrainSettings`).
     cycle_s : float
@@ -206,16 +210,20 @@ def make_commands(
     exc_meta = None
     q_c = q_ff
     if excite:
-        if seed is None:
-            seed = _auto_seed(ctrl.r, planned.name, planned.n)
+        if rng is None:
+            if seed is None:
+                seed = _auto_seed(ctrl.r, planned.name, planned.n)
+            rng = np.random.default_rng(seed)
+        else:
+            seed = None
         band = (s.excitation_band_hz[0], min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle_s))
-        raw = excitation(planned.n, cycle_s, rng=np.random.default_rng(seed),
+        raw = excitation(planned.n, cycle_s, rng=rng,
                          rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
         q_c = np.clip(q_ff + raw, limits.lower, limits.upper)
         eps = q_c - q_ff
-        exc_meta = {"seed": int(seed), "rms_deg": float(s.excitation_rms_deg), "band_hz": [float(b) for b in band],
+        exc_meta = {"seed": None if seed is None else int(seed), "rms_deg": float(s.excitation_rms_deg), "band_hz": [float(b) for b in band],
                     "limit_deg": float(s.excitation_limit_deg), "max_speed_fraction": 0.1,
                     "rms_rad": np.sqrt(np.mean(eps**2, axis=0)).tolist()}
     meta = {
@@ -243,7 +251,7 @@ def make_commands(
     }
     logger.info("commands for %s (%d cycles), controller %s%s", planned.name, planned.n,
                 "standard" if ctrl.is_standard else (ctrl_file or "given"),
-                f", excitation seed {seed}" if excite else "")
+                f", excitation (seed {seed})" if excite else "")
     return CommandSet(q_command=q_c, cycle_s=cycle_s, meta=meta, excitation=eps)
 
 
