@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out-tracker", metavar="TRACKER.csv",
                    help="write the tracker export (time_ms,X,Y,Z in mm, its own frame and clock, dropouts as "
                         "missing rows)")
+    p.add_argument("--repeats", type=int, default=1, metavar="N",
+                   help="run the same commands N times and add ISO 9283 path accuracy AT_p and "
+                        "repeatability RT_p over the repeats (default 1)")
     add_json_arg(p)
 
 
@@ -46,16 +49,36 @@ def run(args: argparse.Namespace) -> int:
         return _run_logs(args)
     if not args.path:
         raise ValueError("--path is required (or run exported commands with --commands … --out-joints …)")
+    if args.repeats < 1:
+        raise ValueError("--repeats must be ≥ 1")
     with progress_bar(f"simulating {args.path}") as update:
         rec = simulate_path(args.robot, args.path, cycle_s=args.cycle_ms / 1e3, seed=args.seed,
                             external=args.external, progress=update)
     metrics = path_metrics(rec).to_dict()
+    if args.repeats > 1:
+        metrics["iso9283"] = _iso9283(args, rec)
     if args.out:
         save_h5(rec, args.out, overwrite=args.force)
     if args.json != "-":
         print_metrics(f"{rec.meta['path']} on {rec.meta['robot']}, standard controller", metrics)
     write_json(args.json, metrics)
     return 0
+
+
+def _iso9283(args: argparse.Namespace, first) -> dict:
+    """AT_p / RT_p (ISO 9283) of the true arm path over ``args.repeats`` runs of one command set."""
+    from ..evaluate import iso9283_path
+    from ..paths import load_path
+    from ..robot.twin import TwinPlant
+
+    plant = TwinPlant(args.robot, cycle_s=args.cycle_ms / 1e3, seed=args.seed + 1)
+    path = load_path(args.path, plant.nominal_model, cycle_s=args.cycle_ms / 1e3)
+    runs = [first.x_arm] + [plant.run(path).x_arm for _ in range(args.repeats - 1)]
+    res = iso9283_path(path.x, runs, cycle_s=path.cycle_s, interpolation="cubic")
+    if args.json != "-":
+        console.print(f"ISO 9283 over {args.repeats} runs: AT_p = {res.at_p_mm:.3f} mm, "
+                      f"RT_p = {res.rt_p_mm:.3f} mm")
+    return {"at_p_mm": float(res.at_p_mm), "rt_p_mm": float(res.rt_p_mm), "runs": args.repeats}
 
 
 # --- the twin as a real cell: command file in, joint log and tracker export out ------------------

@@ -1,0 +1,58 @@
+"""The command line, called as a user would (patched argv through main())."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flexpath.cli.main import main
+
+
+def _json(capsys, argv):
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_simulate_json_has_table1_keys_and_iso9283(capsys):
+    out = _json(capsys, ["simulate", "--robot", "kr6", "--path", "reference", "--repeats", "3", "--json", "-"])
+    for key in ("desired_motor", "motor_arm", "desired_arm"):
+        assert set(out[key]) >= {"rms_mm", "max_mm"} and out[key]["rms_mm"] > 0
+    assert 0 < out["iso9283"]["rt_p_mm"] < out["iso9283"]["at_p_mm"]
+
+
+def test_robot_show_prints_the_variant(capsys):
+    assert main(["robot", "show", "kr6:variant=7"]) == 0
+    text = capsys.readouterr().out
+    assert "variant_seed = 7" in text and "gear_stiffness" in text
+
+
+def test_path_show_writes_csv(tmp_path, capsys):
+    f = tmp_path / "ref.csv"
+    assert main(["path", "show", "reference", "--csv", str(f)]) == 0
+    header = [ln for ln in f.read_text().splitlines() if not ln.startswith("#")][0]
+    assert header.startswith("t,x,y,z")
+
+
+def test_train_then_evaluate(tmp_path, capsys):
+    ctrl = tmp_path / "ctrl.json"
+    out = _json(capsys, ["train", "--robot", "kr6", "--path", "reference", "--mode", "internal",
+                         "--max-iterations", "2", "--out", str(ctrl), "--json", "-"])
+    assert out["tracker_runs"] == 0 and out["encoder_runs"] >= 2
+    ev = _json(capsys, ["evaluate", "--controller", str(ctrl), "--robot", "kr6", "--path", "reference",
+                        "--json", "-"])
+    assert set(ev) >= {"standard", "controller", "reduction"}
+    assert ev["reduction"]["desired_motor"] > 0.5
+    # an existing controller file is not overwritten
+    assert main(["train", "--path", "reference", "--out", str(ctrl)]) == 2
+    assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["simulate", "--robot", "kr9", "--path", "reference"], "unknown robot"),
+    (["simulate", "--path", "nowhere"], "nowhere"),
+    (["evaluate", "--controller", "missing.json", "--path", "reference"], "missing.json"),
+])
+def test_bad_input_gives_a_clear_error(capsys, argv, needle):
+    assert main(argv) == 2
+    assert needle in capsys.readouterr().err
