@@ -5,17 +5,21 @@
 * :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
 * :mod:`.elastic` — a compliance model identified from the measured run (extends Eq. 7);
 * :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 and its JSON file;
-* :mod:`.train` — the training driver (internal / external mode) over any plant.
+* :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
+* :mod:`.train` — the training driver (internal / external mode) over any plant;
+* :mod:`.ilc` — the textbook P-type ILC, the baseline of ``benchmarks``.
 """
 
 from .feedforward import ControllerError, FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
+from .ilc import IlcResult, p_type_ilc
 from .optimize import dense_solve, solve_commands, solve_terms
-from .train import TrainResult, TrainSettings, cartesian_error, train, train_twin
+from .train import TrainResult, TrainSettings, cartesian_error, learn_step, train, train_twin
 
 __all__ = [
     "ControllerError",
     "FeedforwardController",
+    "IlcResult",
     "JointModel",
     "TrainResult",
     "TrainSettings",
@@ -23,6 +27,8 @@ __all__ = [
     "dense_solve",
     "fit_feedforward",
     "identify",
+    "learn_step",
+    "p_type_ilc",
     "solve_commands",
     "solve_terms",
     "train",
