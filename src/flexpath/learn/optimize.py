@@ -353,6 +353,7 @@ def _assemble_banded(
     *,
     n: int,
     chunk: int = _CHUNK,
+    regularise: bool = True,
 ) -> np.ndarray:
     r"""Normal matrix ``M`` in LAPACK lower band storage, transposed.
 
@@ -411,6 +412,8 @@ def _assemble_banded(
         # M[6(m+d)+j, 6m+i] → ab3[m, i, 6d + j − i]  (d = 0: only j ≥ i, the lower triangle)
         for i in range(N_JOINTS):
             ab3[m0:m1, i, : width - i] = Pf[i, i:, :].T
+    if not regularise:  # lam1 only sized the band (a further term of solve_terms)
+        return abT
     # + I_N ⊗ Λ0 + (DᵀD) ⊗ Λ1   (DᵀD: 2 on the diagonal, 1 for the last sample, −1 off it)
     ab3[:, :, 0] += lam0
     ab3[:-1, :, 0] += 2.0 * lam1
@@ -502,25 +505,7 @@ def solve_commands(
     >>> dq.shape
     (100, 6)
     """
-    l0, l1 = _check_lambdas(lam0, lam1)
-    A, h, e, w = _check_problem(A, h, e, weights)
-    n = A.shape[0]
-    # S_k = w_k A_kᵀ A_k  (time last, zero-padded past the end)
-    ST = _gram_time_last(A, w, h.shape[0] + 1)
-    abT = _assemble_banded(ST, h, l0, l1, n=n)
-    del ST
-    b = _rhs(A, h, e, w)
-    log.debug("solve_commands: N=%d, n_s=%d, band width %d", n, h.shape[0], abT.shape[1])
-    try:
-        x = scipy.linalg.solveh_banded(
-            abT.T, b.ravel(), lower=True, overwrite_ab=True, overwrite_b=True, check_finite=False
-        )
-    except np.linalg.LinAlgError as exc:
-        raise ValueError(
-            f"normal matrix not positive definite ({exc}); increase lam0 (now {l0.tolist()}) "
-            "or check A and h for inf/huge values"
-        ) from exc
-    return x.reshape(n, N_JOINTS)
+    return solve_terms([(A, h, e, weights)], lam0=lam0, lam1=lam1)
 
 
 def _merge_terms(terms):
@@ -584,7 +569,8 @@ def solve_terms(
         elif A.shape[0] != n:
             raise ValueError(f"all terms need the same N; got {A.shape[0]} and {n}")
         ST = _gram_time_last(A, w, n_s + 1)
-        part = _assemble_banded(ST, h, np.zeros(N_JOINTS), np.zeros(N_JOINTS), n=n)
+        part = _assemble_banded(ST, h, l0, l1, n=n, regularise=abT is None)
+        del ST
         rhs = _rhs(A, h, e, w)
         if abT is None:
             abT, b = part, rhs
@@ -592,20 +578,15 @@ def solve_terms(
             abT += part
             b += rhs
             del part
-    ab3 = abT.reshape(n, N_JOINTS, abT.shape[1])
-    # + I_N ⊗ Λ0 + (DᵀD) ⊗ Λ1, as in _assemble_banded (band wide enough for lam1: n_s ≥ 2)
-    ab3[:, :, 0] += l0
-    ab3[:-1, :, 0] += 2.0 * l1
-    ab3[-1, :, 0] += l1
-    if n > 1 and np.any(l1 > 0):
-        if abT.shape[1] <= N_JOINTS:
-            raise ValueError("solve_terms: lam1 > 0 needs taps of length ≥ 2")
-        ab3[:-1, :, N_JOINTS] -= l1
+    log.debug("solve_terms: %d term(s), N=%d, n_s=%d, band width %d", len(terms), n, n_s, abT.shape[1])
     try:
         x = scipy.linalg.solveh_banded(abT.T, b.ravel(), lower=True, overwrite_ab=True,
                                        overwrite_b=True, check_finite=False)
     except np.linalg.LinAlgError as exc:
-        raise ValueError(f"normal matrix not positive definite ({exc}); increase lam0") from exc
+        raise ValueError(
+            f"normal matrix not positive definite ({exc}); increase lam0 (now {l0.tolist()}) "
+            "or check A and h for inf/huge values"
+        ) from exc
     return x.reshape(n, N_JOINTS)
 
 
