@@ -451,7 +451,7 @@ def render_report(result: "DemoResult", images: Mapping[str, bytes]) -> str:
 <body>
 <main>
 <h1>Learning a controller for fast movements of an elastic robot — on the digital twin</h1>
-<p class="sub">Lange &amp; Hirzinger, <i>Learning of a controller for non-recurring fast movements</i>, ICRA 1999:
+<p class="sub">F. Lange &amp; G. Hirzinger, learning feedforward control of a robot with elastic joints (KUKA KR6/1), ICRA 1999:
 Table 1 and Figures 7–9 reproduced by <code>flexpath demo</code> (flexpath {_e(st['flexpath_version'])},
 seed {st['seed']}).</p>
 {quick}
