@@ -112,6 +112,14 @@ class TrainSettings:
         noise is white.
     max_measured_runs : int
         External mode: tracker runs allowed (after calibration).
+    single_first_run : bool
+        External mode: identify and measure Δx in one first run.  Its excitation
+        is kept above ``measured_excitation_low_hz`` so that the Δx low-pass
+        (``offset_cutoff_hz``) removes the deformation it causes; the path's own
+        motion supplies the low frequencies for the identification.  Off: an
+        encoder run with broadband excitation, then a measured run without.
+    measured_excitation_low_hz : float
+        Lower band edge of that excitation, Hz.
     remeasure_after : int
         External mode: measure Δx again with the controller of this
         iteration (the paper's check of Eq. 7 with the adapted controller) and
@@ -139,6 +147,8 @@ class TrainSettings:
     offset_cutoff_hz: float = 4.0
     max_measured_runs: int = 2
     remeasure_after: int = 0
+    single_first_run: bool = True
+    measured_excitation_low_hz: float = 6.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -446,7 +456,9 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                             f"rolled back to the controller of iteration {best}")
             log.warning(messages[-1])
             break
-        band = (s.excitation_band_hz[0], min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
+        one_run = need_measure and model is None and s.single_first_run
+        lo = s.measured_excitation_low_hz if one_run else s.excitation_band_hz[0]
+        band = (lo, min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
         eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
@@ -456,6 +468,13 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             need_measure = True  # Eq. 7 again, with the adapted controller
         if need_measure and model is not None:
             rec_id = None  # re-measuring Δx: the model of the last run carries on
+        elif one_run:
+            # identification and Δx from one measured run: the excitation sits above the
+            # cut-off of the Δx low-pass, so it does not leave its deformation in Δx
+            rec_id = plant.run(path, q_c, external=True)
+            tracker_runs += 1
+            delta_x, compliance = measured_offset(rec_id, kinematics, path, s)
+            need_measure = False
         else:
             rec_id = plant.run(path, q_c)  # encoder run with excitation (identification)
             encoder_runs += 1
