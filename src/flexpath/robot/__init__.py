@@ -1,1 +1,29 @@
-"""robot"""
+"""The digital twin: kinematics and dynamics (Pinocchio), elastic joints, the
+KRC-like cascaded controller, parameter files and robots of the same type.
+
+* :mod:`.params` — robot specs (``kr6``, ``kr6:variant=SEED``, user TOML / URDF);
+* :mod:`.model` — :class:`RobotModel`: forward kinematics, TCP Jacobians, gravity, inertia;
+* :mod:`.simulate` — :class:`ElasticTwin` (one command cycle at a time) and :func:`simulate`;
+* :mod:`.twin` — :class:`TwinPlant`, the twin as a :class:`flexpath.plant.Plant`.
+"""
+
+from .limits import KR6_LIMITS, JointLimits
+from .model import RobotModel
+from .params import RobotParams, RobotSpecError, load_robot
+from .simulate import ElasticTwin, SimResult, SimulationError, simulate
+from .twin import TwinPlant, simulate_path
+
+__all__ = [
+    "KR6_LIMITS",
+    "ElasticTwin",
+    "JointLimits",
+    "RobotModel",
+    "RobotParams",
+    "RobotSpecError",
+    "SimResult",
+    "SimulationError",
+    "TwinPlant",
+    "load_robot",
+    "simulate",
+    "simulate_path",
+]
