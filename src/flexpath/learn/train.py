@@ -393,6 +393,18 @@ def measured_offset(record: Record, kinematics, path: Path, settings: TrainSetti
     return dx, comp
 
 
+def _normal_rms_mm(T_p: np.ndarray, mask: np.ndarray, d: np.ndarray) -> float:
+    """rms of the part of ``d`` (N, 3) normal to the motion over the masked, finite samples, mm."""
+    dn = np.einsum("kpi,ki->kp", T_p, d)
+    good = mask & np.all(np.isfinite(dn), axis=1)
+    return float(np.sqrt(np.mean(np.sum(dn[good] ** 2, axis=1)))) * M_TO_MM
+
+
+def _best(history: list[IterationInfo]) -> int:
+    """Index of the iteration whose controller had the smallest error."""
+    return int(np.argmin([h.error_rms_mm for h in history]))
+
+
 def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | None = None,
           rng: np.random.Generator, robot_name: str | None = None,
           on_iteration: Callable[[IterationInfo], None] | None = None) -> TrainResult:
@@ -449,7 +461,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             if not history:
                 raise
             # a controller whose commands leave the limits is never run: roll back
-            best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+            best = _best(history)
             ctrl = controllers[best]
             rolled_back = True
             messages.append(f"the controller of iteration {it} was refused ({exc}); "
@@ -485,9 +497,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             tracker_runs += 1
             dx_new, compliance = measured_offset(rec, kinematics, path, s)
             if delta_x is not None:
-                change = np.einsum("kpi,ki->kp", T_p, dx_new - delta_x)
-                good = mask & np.all(np.isfinite(change), axis=1)
-                dx_checks.append(float(np.sqrt(np.mean(np.sum(change[good] ** 2, axis=1)))) * M_TO_MM)
+                dx_checks.append(_normal_rms_mm(T_p, mask, dx_new - delta_x))
                 messages.append(f"Δx measured again at iteration {it}: changed by {dx_checks[-1]:.3f} mm rms")
             delta_x = dx_new
             need_measure = False
@@ -525,7 +535,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             else:
                 rises = 0
             if rises >= 2:
-                best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+                best = _best(history)
                 ctrl = controllers[best]
                 rolled_back = True
                 messages.append(f"error rose twice in a row; rolled back to the controller of iteration {best}")
@@ -533,7 +543,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                 break
             if info_rms <= prev and (prev - info_rms) < s.tol * prev:
                 converged = True
-                best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+                best = _best(history)
                 ctrl = controllers[best]
                 if external and tracker_runs < s.max_measured_runs:
                     # final measured check of Δx with the trained controller
@@ -543,9 +553,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                     timer.add("simulate", t0)
                     tracker_runs += 1
                     dx_new, comp_new = measured_offset(chk, kinematics, path, s)
-                    change = np.einsum("kpi,ki->kp", T_p, dx_new - delta_x)
-                    good = mask & np.all(np.isfinite(change), axis=1)
-                    rms_change = float(np.sqrt(np.mean(np.sum(change[good] ** 2, axis=1)))) * M_TO_MM
+                    rms_change = _normal_rms_mm(T_p, mask, dx_new - delta_x)
                     dx_checks.append(rms_change)
                     if rms_change > s.delta_x_tol_mm and tracker_runs < s.max_measured_runs:
                         messages.append(f"Δx changed by {rms_change:.3f} mm rms: continuing with the new Δx")
@@ -557,7 +565,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                         continue
                 break
         if it + 1 >= s.max_iterations:
-            best = int(np.argmin([h_.error_rms_mm for h_ in history]))
+            best = _best(history)
             ctrl = controllers[best]
             messages.append(f"stopped after {s.max_iterations} iterations")
             break
