@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 
 from ..conventions import CYCLE_S, DEG_TO_RAD
 from .metrics import PathMetrics, path_metrics, reduction

@@ -13,8 +13,7 @@ after calibration and clock synchronisation.
 from __future__ import annotations
 
 import logging
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,10 +35,6 @@ class RunCounter:
     encoder: int = 0
     external: int = 0
     calibration: int = 0
-
-    def to_dict(self) -> dict:
-        return {"encoder_runs": self.encoder, "tracker_runs": self.external,
-                "calibration_runs": self.calibration}
 
 
 class TwinPlant:
@@ -72,16 +67,12 @@ class TwinPlant:
         self._arm_registration = None
         self.progress = progress
         self.counter = RunCounter()
-        self.sim_seconds = 0.0
 
     # ------------------------------------------------------------------
     def simulate(self, q_command: np.ndarray, *, fine_rate_hz: float | None = None) -> SimResult:
         """Raw simulation of ``q_command`` (N, 6) on the true robot."""
-        t0 = time.perf_counter()
-        res = simulate(self.params, self.model, q_command, self.cycle_s, rng=self.rng,
-                       fine_rate_hz=fine_rate_hz, progress=self.progress)
-        self.sim_seconds += time.perf_counter() - t0
-        return res
+        return simulate(self.params, self.model, q_command, self.cycle_s, rng=self.rng,
+                        fine_rate_hz=fine_rate_hz, progress=self.progress)
 
     def run(self, path: Path, q_command: np.ndarray | None = None, *, external: bool = False) -> Record:
         """Execute ``q_command`` (default: the desired joint path) and record it.
@@ -112,7 +103,7 @@ class TwinPlant:
         }
         tracker = x_external = None
         if external:
-            tracker, x_external = self._measure(sim)
+            tracker, x_external = self._measure(sim, x_motor)
             self.counter.external += 1
             meta["external"] = True
         else:
@@ -181,14 +172,13 @@ class TwinPlant:
     def _fine_rate(self) -> float:
         return float(self.tracker_params.sample_rate_hz)
 
-    def _measure(self, sim: SimResult):
-        """Raw device data and its estimate in the robot frame and clock."""
+    def _measure(self, sim: SimResult, x_motor: np.ndarray):
+        """Raw device data and its estimate in the robot frame and clock (synchronised on ``x_motor``)."""
         from ..measure import estimate_clock, to_robot
 
         data = self._tracker_run(sim)
         calib = self.calibration()
         t = np.arange(sim.q_motor.shape[0]) * self.cycle_s
-        x_motor = self.nominal_model.fk_many(sim.q_motor)
         clock = estimate_clock(t, x_motor, data, calib.R, calib.p,
                                offset_guess_s=calib.clock_offset_s, search_s=0.5)
         offset, drift = clock
