@@ -160,7 +160,9 @@ def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
     corr = settings.correction_limit_deg * DEG_TO_RAD
 
     def point(runs: int, tracker: int, ctrl, what: str) -> dict:
-        rms = ev.rms(path.q if ctrl is None else ctrl.apply(path.q, limits=limits, correction_limit_rad=corr))
+        q_c = path.q if ctrl is None else ctrl.apply(path.q, limits=limits, correction_limit_rad=corr,
+                                                     kinematics=plant.nominal_model)
+        rms = ev.rms(q_c)
         return {"runs": runs, "tracker_runs": tracker, "rms_mm": rms, "reduction": ev.reduction(rms), "what": what}
 
     curve = [point(0, 0, None, "standard")]

@@ -26,7 +26,7 @@ def test_direct_recovers_coefficients_that_explain_the_error():
     r_true[2] = [0.1, 0.05, 0.1, 0.0, 0.05, 0.02]
     dq = np.einsum("kji,ij->kj", preview_regressors(q_d, 15), r_true)
     e = predict_error_change(A, h, dq)  # the error that r_true would remove
-    r = direct_feedforward([(A, h, e)], q_d, np.zeros((15, 6)), weights=np.ones(len(q_d)), rho=1e-10)
+    r = direct_feedforward([(A, h, e)], preview_regressors(q_d, 15), np.zeros((15, 6)), weights=np.ones(len(q_d)), rho=1e-10)
     dq_fit = np.einsum("kji,ij->kj", preview_regressors(q_d, 15), r)
     resid = e - predict_error_change(A, h, dq_fit)
     assert np.sqrt(np.mean(resid**2)) < 1e-3 * np.sqrt(np.mean(e**2))
@@ -36,6 +36,26 @@ def test_joint_that_does_not_move_keeps_its_prior():
     q_d, A, h = _problem()
     e = np.random.default_rng(1).standard_normal((len(q_d), 2)) * 1e-3
     r0 = np.full((15, 6), 0.01)
-    r = direct_feedforward([(A, h, e)], q_d, r0, weights=np.ones(len(q_d)), rho=1e-4)
+    r = direct_feedforward([(A, h, e)], preview_regressors(q_d, 15), r0, weights=np.ones(len(q_d)), rho=1e-4)
     np.testing.assert_allclose(r[:, 3], r0[:, 3], atol=1e-9)
     assert np.all(np.isfinite(r))
+
+
+def test_direct_recovers_a_scheduled_controller():
+    # basis [φ, φ ψ̃] with a known ψ̃: both halves of θ are recovered from the error alone
+    q_d, A, h = _problem()
+    n = len(q_d)
+    psi = np.column_stack([0.3 * np.sin(0.7 * np.arange(n) * 0.012 + j) for j in range(6)])
+    phi = preview_regressors(q_d, 15)
+    basis = np.concatenate([phi, phi * psi[:, :, None]], axis=2)
+    theta_true = np.zeros((30, 6))
+    theta_true[0] = [0.3, 0.25, 0.2, 0.0, 0.15, 0.1]
+    theta_true[15] = [0.2, -0.1, 0.1, 0.0, 0.05, 0.0]  # s(1, j)
+    e = predict_error_change(A, h, np.einsum("kjp,pj->kj", basis, theta_true))
+    theta = direct_feedforward([(A, h, e)], basis, np.zeros((30, 6)), weights=np.ones(n), rho=1e-12)
+    resid = e - predict_error_change(A, h, np.einsum("kjp,pj->kj", basis, theta))
+    assert np.sqrt(np.mean(resid**2)) < 1e-3 * np.sqrt(np.mean(e**2))
+    # without the scheduled columns the same error cannot be explained
+    r = direct_feedforward([(A, h, e)], phi, np.zeros((15, 6)), weights=np.ones(n), rho=1e-12)
+    resid_plain = e - predict_error_change(A, h, np.einsum("kjp,pj->kj", phi, r))
+    assert np.sqrt(np.mean(resid_plain**2)) > 0.05 * np.sqrt(np.mean(e**2))

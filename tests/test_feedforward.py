@@ -191,7 +191,7 @@ def test_json_round_trip(tmp_path):
     ctrl = _trained()
     path = ctrl.save(tmp_path / "ctrl.json")
     doc = json.loads(path.read_text())
-    assert doc["format"] == "flexpath-controller" and doc["version"] == 1
+    assert doc["format"] == "flexpath-controller" and doc["version"] == 2 and doc["schedule"] is None
     assert doc["joints"] == 6 and doc["n_d"] == N_D and len(doc["r"]) == N_D
     back = FeedforwardController.load(path, expect_cycle_s=CYCLE_S)
     np.testing.assert_array_equal(back.r, ctrl.r)  # bit-exact
@@ -215,7 +215,11 @@ def test_save_never_overwrites(tmp_path):
 @pytest.mark.parametrize(
     ("edit", "match"),
     [
-        (lambda d: d.update(version=2), r"'version' is 2.*upgrade"),
+        (lambda d: d.update(version=3), r"'version' is 3.*upgrade"),
+        (lambda d: d.update(schedule={"feature": "tcp_lever_arm_squared", "psi_ref_m2": [1] * 6, "s": [[0] * 6]}),
+         r"'schedule': s has shape \(1, 6\)"),
+        (lambda d: d.update(schedule={"feature": "payload", "psi_ref_m2": [1] * 6, "s": d["r"]}),
+         r"'schedule' must be null"),
         (lambda d: d.update(format="something-else"), r"'format'"),
         (lambda d: d.update(cycle_s=CYCLE_FAST_S), r"'cycle_s' is 4 ms but the robot runs at 12 ms"),
         (lambda d: d.update(r=d["r"][:-1]), r"'r' has shape \(14, 6\)"),
@@ -243,3 +247,73 @@ def test_load_refuses_non_finite_and_broken_json(tmp_path):
     path.write_text('{"format": "flexpath-controller", "version": 1, "r": [1, 2')
     with pytest.raises(ControllerError, match="not valid JSON"):
         FeedforwardController.load(path)
+
+
+# --------------------------------------------------------- lever-arm schedule
+def test_version_1_files_are_still_read(tmp_path):
+    doc = _trained().to_dict()
+    doc["version"] = 1
+    del doc["schedule"]
+    path = tmp_path / "v1.json"
+    path.write_text(json.dumps(doc))
+    back = FeedforwardController.load(path)
+    assert not back.scheduled
+    np.testing.assert_array_equal(back.r, _trained().r)
+
+
+class _Lever:
+    """Stand-in kinematics whose TCP lever arm about joint j is (1 + 0.5 sin q_j) m."""
+
+    limits = WIDE
+
+    def jacobians(self, Q):
+        Q = np.asarray(Q)
+        J = np.zeros((Q.shape[0], 6, 6))
+        J[:, 0, :] = 1.0 + 0.5 * np.sin(Q)
+        return J
+
+
+def test_scheduled_apply_matches_the_equation_and_needs_kinematics():
+    qd = sine_path(500)
+    psi_ref = np.full(6, 1.1)
+    s_coef = 0.3 * true_r()
+    ctrl = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r(), s=s_coef, psi_ref=psi_ref)
+    psi = (1.0 + 0.5 * np.sin(qd)) ** 2
+    psi_t = (psi - psi_ref) / psi_ref
+    want = np.empty_like(qd)
+    n = len(qd)
+    for k in range(n):
+        for j in range(6):
+            want[k, j] = qd[k, j] + sum((true_r()[i - 1, j] + s_coef[i - 1, j] * psi_t[k, j])
+                                        * (qd[min(k + i, n - 1), j] - qd[k, j]) for i in range(1, N_D + 1))
+    np.testing.assert_allclose(ctrl.apply(qd, limits=WIDE, kinematics=_Lever()), want, rtol=0, atol=1e-12)
+    with pytest.raises(ControllerError, match="kinematics="):
+        ctrl.apply(qd, limits=WIDE)
+
+
+def test_fit_recovers_a_known_schedule_and_eq4_cannot():
+    qd = sine_path(3000, amp=1.2, f_hz=0.25)
+    kin = _Lever()
+    psi = (1.0 + 0.5 * np.sin(qd)) ** 2
+    psi_ref = psi.mean(axis=0)
+    s_true = -0.4 * true_r()
+    truth = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r(), s=s_true, psi_ref=psi_ref)
+    q_opt = truth.apply(qd, limits=WIDE, kinematics=kin)
+    fit = fit_feedforward(qd, q_opt, cycle_s=CYCLE_S, scheduled=True, kinematics=kin,
+                          measurement_noise=1e-7, prior_std=1e3)
+    np.testing.assert_allclose(fit.psi_ref, psi_ref, rtol=1e-12)
+    resid = fit.apply(qd, limits=WIDE, kinematics=kin) - q_opt
+    plain = fit_feedforward(qd, q_opt, cycle_s=CYCLE_S, measurement_noise=1e-7, prior_std=1e3)
+    resid_plain = plain.apply(qd, limits=WIDE) - q_opt
+    assert np.sqrt(np.mean(resid**2)) < 1e-6 * np.sqrt(np.mean((q_opt - qd) ** 2))
+    assert np.sqrt(np.mean(resid_plain**2)) > 1e-2 * np.sqrt(np.mean((q_opt - qd) ** 2))
+
+
+def test_scheduled_file_round_trip(tmp_path):
+    ctrl = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r(), s=0.1 * true_r(),
+                                 psi_ref=np.array([1.1, 0.6, 0.6, 0.04, 0.05, 0.0]))
+    back = FeedforwardController.load(ctrl.save(tmp_path / "s.json"))
+    assert back.scheduled
+    np.testing.assert_array_equal(back.s, ctrl.s)
+    np.testing.assert_array_equal(back.psi_ref, ctrl.psi_ref)
+    np.testing.assert_array_equal(back.theta, np.vstack([ctrl.r, ctrl.s]))

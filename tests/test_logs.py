@@ -166,11 +166,12 @@ def test_messy_tracker_trains_as_well_as_a_clean_one(two_trackers):
     # … and trains the same controller
     out = {name: train_records([r0e, run.record]) for name, run in runs.items()}
     assert abs(out["messy"].error_rms_mm - out["clean"].error_rms_mm) < 0.05 * out["clean"].error_rms_mm
-    path = load_path("reference", TwinPlant("kr6").nominal_model)
+    kin = TwinPlant("kr6").nominal_model
+    path = load_path("reference", kin)
     limits = TwinPlant("kr6").params.limits
     rms = {}
     for name, o in out.items():
-        rec = TwinPlant("kr6", seed=99).run(path, o.controller.apply(path.q, limits=limits))
+        rec = TwinPlant("kr6", seed=99).run(path, o.controller.apply(path.q, limits=limits, kinematics=kin))
         rms[name] = path_metrics(rec).desired_arm.rms_mm
     std = path_metrics(TwinPlant("kr6", seed=99).run(path)).desired_arm.rms_mm
     assert rms["clean"] < 0.5 * std

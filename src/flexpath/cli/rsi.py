@@ -128,7 +128,7 @@ def _serve(args: argparse.Namespace) -> int:
     else:
         limits = SafetyLimits.for_path(path.q, params.limits.max_speed, **bounds, **tol)
     plan = StreamPlan.build(path, controller, joint_limits=params.limits, stream=args.stream, limits=limits,
-                            context=config.context)
+                            context=config.context, kinematics=model)
     if args.bind == "config":
         bind = (config.ip, config.port)
     else:

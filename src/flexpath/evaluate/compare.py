@@ -66,7 +66,8 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
         path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
     std = plant.run(path)
     q_c = controller.apply(path.q, limits=plant.params.limits,
-                           correction_limit_rad=correction_limit_deg * DEG_TO_RAD)
+                           correction_limit_rad=correction_limit_deg * DEG_TO_RAD,
+                           kinematics=plant.nominal_model)
     ctl = plant.run(path, q_c)
     return Comparison(robot=plant.params.name, path=path.name, standard=path_metrics(std),
                       controller=path_metrics(ctl), standard_record=std if keep_records else None,

@@ -6,17 +6,19 @@ and corrections that Eq. 4 cannot express (a joint compensating another
 joint's error) are lost in the fit.  Here the same lifted model of Eq. 3 is
 used with Eq. 4 as its basis: a change ``Δr`` of the coefficients changes the
 commands by ``Δq_c(k, j) = Σ_i Δr(i, j) φ_i,j(k)`` (``φ_i,j(k) = q_d(k+i, j) −
-q_d(k, j)``), and the error terms by ``L Φ Δr``, so::
+q_d(k, j)``; a scheduled controller adds the columns ``φ_i,j ψ̃_j``, see
+:meth:`~flexpath.learn.feedforward.FeedforwardController.basis`), and the
+error terms by ``L Φ Δr``, so::
 
     Δr = argmin Σ_terms ‖W^½ (e − L Φ Δr)‖² + ρ ‖D (Δr)‖²
 
-a least-squares problem with ``6 n_d`` unknowns.  ``D`` scales each joint's
+a least-squares problem with ``6 P`` unknowns (``P`` = n_d, or 2 n_d).  ``D`` scales each joint's
 coefficients by the largest column norm of that joint, so directions the
 training path does not excite stay near the prior (the fitted ``r``).
 
 Cost: ``L φ`` of one column is a per-joint convolution with the taps
 (``O(N n_s)``) times one column of ``A`` (``O(N p)``); the Gram matrix is
-``O(N p (6 n_d)²)``: linear in N.
+``O(N p (6 P)²)``: linear in N.
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..conventions import N_JOINTS
-from .feedforward import preview_regressors
 
 
 def _column_response(A: np.ndarray, h: np.ndarray, phi: np.ndarray, j: int) -> np.ndarray:
@@ -37,19 +38,21 @@ def _column_response(A: np.ndarray, h: np.ndarray, phi: np.ndarray, j: int) -> n
     return A[:, :, j] * dq[:, None]
 
 
-def direct_feedforward(terms, q_desired: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
+def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
                        rho: float = 1e-4) -> np.ndarray:
-    """Coefficients ``r`` (n_d, 6) of Eq. 4 minimising the predicted error terms.
+    """Coefficients (P, 6) of the controller minimising the predicted error terms.
 
     Parameters
     ----------
     terms : list of (A, h, e)
         Error terms as in :func:`flexpath.learn.optimize.solve_terms`, measured
         with the commands of ``r0`` (``e`` may hold NaN: masked).
-    q_desired : (N, 6) ndarray
-        Desired joint angles, rad.
-    r0 : (n_d, 6) ndarray
-        Coefficients that produced the commands of the run.
+    basis : (N, 6, P) ndarray
+        The controller's regressors on the training path
+        (:meth:`~flexpath.learn.feedforward.FeedforwardController.basis`), rad.
+    r0 : (P, 6) ndarray
+        Coefficients that produced the commands of the run
+        (:attr:`~flexpath.learn.feedforward.FeedforwardController.theta`).
     weights : (N,) ndarray
         Sample weights (the motion mask).
     rho : float
@@ -57,11 +60,11 @@ def direct_feedforward(terms, q_desired: np.ndarray, r0: np.ndarray, *, weights:
 
     Returns
     -------
-    (n_d, 6) ndarray
+    (P, 6) ndarray
     """
-    n_d = r0.shape[0]
-    Phi = preview_regressors(q_desired, n_d)  # (N, 6, n_d)
-    npar = N_JOINTS * n_d
+    n_p = r0.shape[0]  # P, the coefficients per joint
+    Phi = basis
+    npar = N_JOINTS * n_p
     G = np.zeros((npar, npar))
     b = np.zeros(npar)
     for A, h, e in terms:
@@ -71,8 +74,8 @@ def direct_feedforward(terms, q_desired: np.ndarray, r0: np.ndarray, *, weights:
         e = np.where(ok[:, None], e, 0.0)
         C = np.empty((npar, e.shape[0], e.shape[1]))
         for j in range(N_JOINTS):
-            for i in range(n_d):
-                C[n_d * j + i] = _column_response(A, h, Phi[:, j, i], j)
+            for i in range(n_p):
+                C[n_p * j + i] = _column_response(A, h, Phi[:, j, i], j)
         Cw = (C * w[None]).reshape(npar, -1)
         Cf = C.reshape(npar, -1)
         # G = Σ Cᵀ W C ;  b = Σ Cᵀ W e
@@ -81,10 +84,10 @@ def direct_feedforward(terms, q_desired: np.ndarray, r0: np.ndarray, *, weights:
     dg = np.sqrt(np.maximum(np.diag(G), 0.0)) + 1e-300
     # per-joint scale, floored: a joint the path does not move (tiny regressors)
     # must stay at its prior instead of being blown up to unit scale
-    per_joint = np.array([dg[n_d * j:n_d * (j + 1)].max() for j in range(N_JOINTS)])
+    per_joint = np.array([dg[n_p * j:n_p * (j + 1)].max() for j in range(N_JOINTS)])
     per_joint = np.maximum(per_joint, 1e-3 * per_joint.max())
-    scale = np.repeat(per_joint, n_d)
+    scale = np.repeat(per_joint, n_p)
     Gs = G / np.outer(scale, scale) + rho * np.eye(npar)
     dr = np.linalg.solve(Gs, b / scale) / scale
-    # parameter index n_d*j + i  →  r[i, j]
-    return r0 + dr.reshape(N_JOINTS, n_d).T
+    # parameter index n_p*j + i  →  r[i, j]
+    return r0 + dr.reshape(N_JOINTS, n_p).T

@@ -10,12 +10,22 @@ motor.
 
 Model (quasi-static, per joint, decoupled — like the joint models of Eq. 1)::
 
-    q_a(k) ≈ q(k) − c ∘ q̈(k),    q̈(k) = (q(k) − 2 q(k−1) + q(k−2)) / T²
+    q_a(k) ≈ q(k) − c ∘ q̈(k),    q̈(k) = (q̄(k) − 2 q̄(k−1) + q̄(k−2)) / T²
     Δx(k)  ≈ −J(k) (c ∘ q̈(k)) + b₀ + b₁ t_k                            (fit, c ≥ 0)
 
 ``c_j`` (s²) is the compliance of joint ``j`` times its effective inertia —
-``M_jj / K_j`` for a single joint.  ``b₀ + b₁ t`` takes the slowly varying
-static part (gravity sag along the path, calibration offsets).
+``M_jj / K_j`` for a single joint; ``c_j = 1/ω_j²`` with ``ω_j`` the joint's
+locked-motor mode, so ``c`` is bounded by a lowest plausible mode (2 Hz).
+``b₀ + b₁ t`` takes the slowly varying static part (gravity sag along the
+path, calibration offsets).  ``q̄`` is the encoder signal low-passed like
+``Δx`` (:func:`smooth_offset`, zero phase): ``Δx`` is reused after that
+filter, and the excitation's fast accelerations, which it removes from
+``Δx``, must not enter the regressors either (they would bias ``c`` towards 0).
+
+The same model predicts how the deformation of a later (encoder-only) run
+differs from the measured one (:meth:`Compliance.offset_for`)::
+
+    Δx_i(k) ≈ Δx(k) − J(q_i(k)) (c ∘ q̈_i(k)) + J(q(k)) (c ∘ q̈(k))
 
 For Level 2 the arm-side response to command changes is then again a per-joint
 FIR (``n_s + 2`` taps)::
@@ -51,9 +61,30 @@ class Compliance:
     c: np.ndarray
     residual_rms_m: float
     explained: float
+    cutoff_hz: float | None = None
 
     def to_dict(self) -> dict:
-        return {"c_s2": self.c.tolist(), "residual_rms_m": self.residual_rms_m, "explained": self.explained}
+        return {"c_s2": self.c.tolist(), "residual_rms_m": self.residual_rms_m, "explained": self.explained,
+                "cutoff_hz": self.cutoff_hz}
+
+    def deformation(self, q_motor: np.ndarray, J_pos: np.ndarray, cycle_s: float) -> np.ndarray:
+        """Dynamic part of the deformation the model predicts, ``−J (c ∘ q̈)`` (N, 3), m."""
+        q = q_motor if self.cutoff_hz is None else smooth_offset(q_motor, cycle_s, cutoff_hz=self.cutoff_hz)
+        return -np.einsum("kij,kj->ki", J_pos, backward_acceleration(q, cycle_s) * self.c)
+
+    def offset_for(self, delta_x: np.ndarray, measured: tuple[np.ndarray, np.ndarray],
+                   run: tuple[np.ndarray, np.ndarray], cycle_s: float) -> np.ndarray:
+        """``Δx`` carried from the measured run to another run (module docstring).
+
+        Parameters
+        ----------
+        delta_x : (N, 3) ndarray
+            The (smoothed) offset of the measured run, m.
+        measured, run : (q_motor (N, 6), J_pos (N, 3, 6))
+            Encoder angles and TCP Jacobians of the measured run and of the run
+            the offset is wanted for.
+        """
+        return delta_x + self.deformation(*run, cycle_s) - self.deformation(*measured, cycle_s)
 
 
 def backward_acceleration(q: np.ndarray, cycle_s: float) -> np.ndarray:
@@ -63,8 +94,13 @@ def backward_acceleration(q: np.ndarray, cycle_s: float) -> np.ndarray:
     return acc
 
 
+#: Lowest plausible locked-motor mode of a joint, Hz: bounds ``c ≤ 1/(2π f)²``.
+LOWEST_MODE_HZ: float = 2.0
+
+
 def fit_compliance(q_motor: np.ndarray, delta_x: np.ndarray, J_pos: np.ndarray, cycle_s: float,
-                   *, mask: np.ndarray | None = None, c_max: float = 1e-2) -> Compliance:
+                   *, mask: np.ndarray | None = None, c_max: float | None = None,
+                   cutoff_hz: float | None = None) -> Compliance:
     """Fit ``c`` (≥ 0) of the quasi-static deflection model to a measured ``Δx``.
 
     Parameters
@@ -79,15 +115,21 @@ def fit_compliance(q_motor: np.ndarray, delta_x: np.ndarray, J_pos: np.ndarray, 
         Cycle, s.
     mask : (N,) ndarray of bool, optional
         Samples to use (default: all finite ones).
-    c_max : float
-        Upper bound on each ``c_j``, s².
+    c_max : float, optional
+        Upper bound on each ``c_j``, s² (default ``1/(2π·2 Hz)²``).
+    cutoff_hz : float, optional
+        Low-pass ``q_motor`` (zero phase) at this frequency before the
+        accelerations are formed — the cut-off ``delta_x`` was smoothed with.
 
     Returns
     -------
     Compliance
     """
+    if c_max is None:
+        c_max = 1.0 / (2 * np.pi * LOWEST_MODE_HZ) ** 2
     n = q_motor.shape[0]
-    acc = backward_acceleration(q_motor, cycle_s)
+    q_fit = q_motor if cutoff_hz is None else smooth_offset(q_motor, cycle_s, cutoff_hz=cutoff_hz)
+    acc = backward_acceleration(q_fit, cycle_s)
     ok = np.all(np.isfinite(delta_x), axis=1)
     if mask is not None:
         ok &= mask
@@ -110,7 +152,7 @@ def fit_compliance(q_motor: np.ndarray, delta_x: np.ndarray, J_pos: np.ndarray, 
     static = yo - Xo[:, N_JOINTS:] @ np.linalg.lstsq(Xo[:, N_JOINTS:], yo, rcond=None)[0]
     explained = 1.0 - float(np.sum(res**2) / max(np.sum(static**2), 1e-300))
     return Compliance(c=theta[:N_JOINTS], residual_rms_m=float(np.sqrt(np.mean(res.reshape(-1, 3) ** 2) * 3)),
-                      explained=explained)
+                      explained=explained, cutoff_hz=cutoff_hz)
 
 
 def arm_taps(h: np.ndarray, c: np.ndarray, cycle_s: float) -> np.ndarray:

@@ -10,6 +10,24 @@ changes of the desired angles::
 ``q_d`` holds its last sample, so the commands settle on the final pose.
 ``r = 0`` is the standard controller ``q_c = q_d``.
 
+Lever-arm schedule (beyond the paper)
+-------------------------------------
+The lag of a joint's servo loop and the deflection of its gear both grow with
+the inertia the joint moves, and the KRC's loop gains are fixed.  That inertia
+changes along the path with the arm's reach, which Eq. 4 with constant ``r``
+cannot follow.  A *scheduled* controller lets the coefficients change with the
+squared lever arm of the TCP about each joint axis, a purely kinematic
+quantity::
+
+    ψ_j(k) = ‖∂x/∂q_j (q_d(k))‖²                       (m², from the nominal TCP Jacobian)
+    ψ̃_j(k) = (ψ_j(k) − ψ̄_j) / max(ψ̄_j, ψ_floor)        (relative change; ψ̄ = training mean)
+    q_c(k, j) = q_d(k, j) + Σ_{i=1}^{n_d} [r(i, j) + s(i, j) ψ̃_j(k)] · (q_d(k+i, j) − q_d(k, j))
+
+``s = 0`` is Eq. 4.  ``ψ̄`` (``psi_ref``) is stored with the controller, so
+the same ``ψ̃`` is computed on any other path; applying a scheduled controller
+needs the robot type's nominal kinematics (``kinematics=``).  The basis of the
+fit is ``[φ_i, φ_i ψ̃]`` per joint (:meth:`FeedforwardController.basis`).
+
 Fitting (:func:`fit_feedforward`)
 ---------------------------------
 The ``r(i, j)`` are fitted to the optimal commands ``q_c*`` of Level 2 with
@@ -46,13 +64,17 @@ File format (:meth:`FeedforwardController.save` / :meth:`~FeedforwardController.
 ---------------------------------------------------------------------------------------
 A small JSON file::
 
-    {"format": "flexpath-controller", "version": 1, "cycle_s": 0.012,
+    {"format": "flexpath-controller", "version": 2, "cycle_s": 0.012,
      "n_d": 15, "joints": 6, "r": [[r(1,1) … r(1,6)], …, [r(n_d,1) … r(n_d,6)]],
+     "schedule": {"feature": "tcp_lever_arm_squared", "psi_ref_m2": [ψ̄_1 … ψ̄_6],
+                  "s": [[s(1,1) … s(1,6)], …]},
      "trained_on": {"robot": …, "path": …, "mode": …, "created": …},
      "model_quality": {…}}
 
-``r`` is stored row ``i`` = preview step ``i``, column = joint, as the
-``(n_d, 6)`` array.  Written atomically (:func:`flexpath.io.atomic_write_text`).
+``r`` (and ``s``) are stored row ``i`` = preview step ``i``, column = joint, as
+``(n_d, 6)`` arrays.  ``schedule`` is absent (or ``null``) for a plain Eq. 4
+controller; version 1 files (no schedule) are still read.  Written atomically
+(:func:`flexpath.io.atomic_write_text`).
 """
 
 from __future__ import annotations
@@ -61,7 +83,7 @@ import json
 import logging
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping
@@ -81,6 +103,7 @@ __all__ = [
     "FeedforwardController",
     "fit_feedforward",
     "preview_regressors",
+    "lever_arms",
     "FORMAT_NAME",
     "FORMAT_VERSION",
 ]
@@ -88,8 +111,17 @@ __all__ = [
 #: ``"format"`` field of a controller file.
 FORMAT_NAME: str = "flexpath-controller"
 
-#: ``"version"`` field of the controller files this code writes and reads.
-FORMAT_VERSION: int = 1
+#: ``"version"`` field of the controller files this code writes (it reads 1 and 2).
+FORMAT_VERSION: int = 2
+
+#: Versions this code reads (1: no lever-arm schedule).
+READ_VERSIONS: tuple[int, ...] = (1, 2)
+
+#: Name of the scheduling feature in the file.
+SCHEDULE_FEATURE: str = "tcp_lever_arm_squared"
+
+#: Floor of ``ψ̄`` in the relative schedule ``ψ̃``, m² (a 0.1 m lever arm).
+PSI_FLOOR_M2: float = 0.01
 
 #: Default preview length (paper: n_d = 15 at 12 ms).
 DEFAULT_N_D: int = 15
@@ -137,6 +169,32 @@ def preview_regressors(q_desired: ArrayLike, n_d: int) -> np.ndarray:
     for i in range(1, n_d + 1):
         phi[:, :, i - 1] = pad[i : i + n] - qd
     return phi
+
+
+def lever_arms(kinematics, q_desired: ArrayLike) -> np.ndarray:
+    """Squared lever arms ``ψ_j(k) = ‖∂x/∂q_j‖²`` of the TCP about each joint axis.
+
+    Parameters
+    ----------
+    kinematics : RobotModel
+        Nominal kinematics of the robot type (``jacobians(Q)``: (N, 6, 6),
+        linear rows first).
+    q_desired : (N, 6) array_like
+        Desired joint angles, rad.
+
+    Returns
+    -------
+    (N, 6) ndarray
+        m² (the squared distance of the TCP from joint ``j``'s axis, for a
+        revolute joint).
+    """
+    J = kinematics.jacobians(np.asarray(q_desired, dtype=float))[:, :3, :]
+    return np.einsum("kij,kij->kj", J, J)
+
+
+def _relative_schedule(psi: np.ndarray, psi_ref: np.ndarray) -> np.ndarray:
+    # ψ̃_j = (ψ_j − ψ̄_j) / max(ψ̄_j, ψ_floor)
+    return (psi - psi_ref) / np.maximum(psi_ref, PSI_FLOOR_M2)
 
 
 def _check_joint_signal(a: ArrayLike, name: str) -> np.ndarray:
@@ -187,6 +245,11 @@ class FeedforwardController:
         :meth:`ModelQuality.to_dict` plus ``fit_rms_rad``).
     format_version : int
         Version of the file format this object corresponds to.
+    s : (n_d, 6) ndarray or None
+        Lever-arm schedule of the coefficients (see the module docstring);
+        None = plain Eq. 4.
+    psi_ref : (6,) ndarray or None
+        ``ψ̄``: the squared lever arms the schedule is relative to, m².
     """
 
     cycle_s: float
@@ -195,6 +258,8 @@ class FeedforwardController:
     trained_on: dict[str, Any] = field(default_factory=dict)
     model_quality: dict[str, Any] = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
+    s: np.ndarray | None = None
+    psi_ref: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
@@ -212,6 +277,22 @@ class FeedforwardController:
             raise ControllerError("FeedforwardController: r contains non-finite values")
         r.flags.writeable = False
         object.__setattr__(self, "r", r)
+        if (self.s is None) != (self.psi_ref is None):
+            raise ControllerError("FeedforwardController: give both s and psi_ref (a schedule) or neither")
+        if self.s is not None:
+            sch = np.array(self.s, dtype=float)
+            pref = np.array(self.psi_ref, dtype=float)
+            if sch.shape != (n_d, N_JOINTS) or pref.shape != (N_JOINTS,):
+                raise ControllerError(
+                    f"FeedforwardController: s has shape {sch.shape} and psi_ref {pref.shape}, "
+                    f"expected ({n_d}, {N_JOINTS}) and ({N_JOINTS},)"
+                )
+            if not (np.all(np.isfinite(sch)) and np.all(np.isfinite(pref)) and np.all(pref >= 0)):
+                raise ControllerError("FeedforwardController: s and psi_ref must be finite, psi_ref >= 0")
+            sch.flags.writeable = False
+            pref.flags.writeable = False
+            object.__setattr__(self, "s", sch)
+            object.__setattr__(self, "psi_ref", pref)
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -230,17 +311,60 @@ class FeedforwardController:
 
     @property
     def is_standard(self) -> bool:
-        """True if all ``r`` are zero."""
-        return not np.any(self.r)
+        """True if all ``r`` (and ``s``) are zero."""
+        return not np.any(self.r) and (self.s is None or not np.any(self.s))
+
+    @property
+    def scheduled(self) -> bool:
+        """True if the coefficients follow the lever-arm schedule."""
+        return self.s is not None
+
+    @property
+    def theta(self) -> np.ndarray:
+        """All coefficients, ``(P, 6)``: ``r`` stacked on ``s`` (P = n_d or 2 n_d)."""
+        return self.r if self.s is None else np.vstack([self.r, self.s])
+
+    def with_theta(self, theta: ArrayLike) -> "FeedforwardController":
+        """The same controller with the coefficients ``theta`` (P, 6) of :attr:`theta`'s layout."""
+        th = np.asarray(theta, dtype=float)
+        if th.shape != self.theta.shape:
+            raise ControllerError(f"theta has shape {th.shape}, expected {self.theta.shape}")
+        if self.s is None:
+            return replace(self, r=th)
+        return replace(self, r=th[: self.n_d], s=th[self.n_d :])
+
+    def schedule(self, q_desired: ArrayLike, kinematics=None) -> np.ndarray | None:
+        """``ψ̃`` (N, 6) of the lever-arm schedule for a desired path, or None if not scheduled."""
+        if self.s is None:
+            return None
+        if kinematics is None:
+            raise ControllerError(
+                "this controller is scheduled on the TCP lever arms: pass kinematics= (the nominal "
+                "RobotModel of the robot type) to compute them for the path"
+            )
+        return _relative_schedule(lever_arms(kinematics, q_desired), self.psi_ref)
+
+    def basis(self, q_desired: ArrayLike, kinematics=None) -> np.ndarray:
+        """Regressors ``(N, 6, P)`` with ``q_c − q_d = Σ_p basis[:, :, p] θ[p]`` per joint.
+
+        ``[φ_1 … φ_n_d]`` for Eq. 4, ``[φ_1 … φ_n_d, φ_1 ψ̃ … φ_n_d ψ̃]`` when scheduled.
+        """
+        qd = np.asarray(q_desired, dtype=float)
+        phi = preview_regressors(qd, self.n_d)
+        psi = self.schedule(qd, kinematics)
+        if psi is None:
+            return phi
+        return np.concatenate([phi, phi * psi[:, :, None]], axis=2)
 
     # ---------------------------------------------------------------- apply
-    def _eq4(self, qd: np.ndarray) -> np.ndarray:
-        # q_c(k) = q_d(k) + Σ_i r(i) (q_d(k+i) − q_d(k)),  O(N·n_d)
+    def _eq4(self, qd: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
+        # q_c(k) = q_d(k) + Σ_i [r(i) + s(i) ψ̃(k)] (q_d(k+i) − q_d(k)),  O(N·n_d)
         n = qd.shape[0]
         pad = np.concatenate([qd, np.repeat(qd[-1:], self.n_d, axis=0)], axis=0)
         qc = qd.copy()
         for i in range(1, self.n_d + 1):
-            qc += self.r[i - 1] * (pad[i : i + n] - qd)
+            coeff = self.r[i - 1] if psi is None else self.r[i - 1] + self.s[i - 1] * psi
+            qc += coeff * (pad[i : i + n] - qd)
         return qc
 
     def apply(
@@ -249,6 +373,7 @@ class FeedforwardController:
         *,
         limits: JointLimits,
         correction_limit_rad: ArrayLike = DEFAULT_CORRECTION_LIMIT_RAD,
+        kinematics=None,
     ) -> np.ndarray:
         """Commands for a desired path (Eq. 4), refused if they are unsafe.
 
@@ -260,6 +385,9 @@ class FeedforwardController:
             Position and speed limits of the robot that will run the commands.
         correction_limit_rad : float or (6,) array_like
             Bound on ``|q_c − q_d|`` per joint, rad (default 5°).
+        kinematics : RobotModel, optional
+            Nominal kinematics of the robot type; needed when the controller
+            is scheduled (:attr:`scheduled`) to compute the lever arms.
 
         Returns
         -------
@@ -287,7 +415,7 @@ class FeedforwardController:
         climit = np.broadcast_to(np.asarray(correction_limit_rad, dtype=float), (N_JOINTS,))
         if not np.all(np.isfinite(climit)) or np.any(climit < 0):
             raise ControllerError(f"correction_limit_rad must be finite and >= 0, got {climit}")
-        qc = self._eq4(qd)
+        qc = self._eq4(qd, self.schedule(qd, kinematics))
         # speed from the rest pose q_d[0] into the first command, then cycle to cycle
         speed = np.abs(np.diff(np.vstack([qd[:1], qc]), axis=0)) / self.cycle_s
         corr = np.abs(qc - qd)
@@ -351,6 +479,11 @@ class FeedforwardController:
             "n_d": self.n_d,
             "joints": N_JOINTS,
             "r": self.r.tolist(),
+            "schedule": None if self.s is None else {
+                "feature": SCHEDULE_FEATURE,
+                "psi_ref_m2": self.psi_ref.tolist(),
+                "s": self.s.tolist(),
+            },
             "trained_on": _finite_or_none(self.trained_on),
             "model_quality": _finite_or_none(self.model_quality),
         }
@@ -388,15 +521,15 @@ class FeedforwardController:
                 "this is not a flexpath controller file"
             )
         version = d.get("version")
-        if isinstance(version, bool) or version != FORMAT_VERSION:
+        if isinstance(version, bool) or version not in READ_VERSIONS:
             hint = (
                 "it was written by a newer flexpath; upgrade flexpath"
                 if isinstance(version, int) and version > FORMAT_VERSION
                 else "retrain the controller or convert the file"
             )
             raise ControllerError(
-                f"{source}: field 'version' is {version!r}, this flexpath reads version "
-                f"{FORMAT_VERSION}; {hint}"
+                f"{source}: field 'version' is {version!r}, this flexpath reads versions "
+                f"{', '.join(map(str, READ_VERSIONS))}; {hint}"
             )
         for key in ("cycle_s", "n_d", "joints", "r"):
             if key not in d:
@@ -437,6 +570,31 @@ class FeedforwardController:
                 f"{source}: field 'r' has a non-finite value at row {i} (preview step {i + 1}), "
                 f"joint {_JOINT_NAMES[j]}; retrain the controller"
             )
+        sched = d.get("schedule") if version >= 2 else None
+        s_arr = psi_ref = None
+        if sched is not None:
+            if not isinstance(sched, Mapping) or sched.get("feature") != SCHEDULE_FEATURE:
+                raise ControllerError(
+                    f"{source}: field 'schedule' must be null or an object with feature "
+                    f"{SCHEDULE_FEATURE!r}, psi_ref_m2 and s; retrain the controller"
+                )
+            try:
+                s_arr = np.array(sched["s"], dtype=float)
+                psi_ref = np.array(sched["psi_ref_m2"], dtype=float)
+            except (KeyError, TypeError, ValueError):
+                raise ControllerError(
+                    f"{source}: field 'schedule' needs numeric 'psi_ref_m2' ({N_JOINTS} numbers) and "
+                    f"'s' ({n_d} rows of {N_JOINTS}); retrain or restore the file"
+                ) from None
+            if s_arr.shape != (n_d, N_JOINTS) or psi_ref.shape != (N_JOINTS,):
+                raise ControllerError(
+                    f"{source}: field 'schedule': s has shape {s_arr.shape} and psi_ref_m2 "
+                    f"{psi_ref.shape}, expected ({n_d}, {N_JOINTS}) and ({N_JOINTS},); retrain or restore it"
+                )
+            if not (np.all(np.isfinite(s_arr)) and np.all(np.isfinite(psi_ref)) and np.all(psi_ref >= 0)):
+                raise ControllerError(
+                    f"{source}: field 'schedule' has non-finite or negative values; retrain the controller"
+                )
         extras = {}
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
@@ -445,7 +603,8 @@ class FeedforwardController:
                     f"{source}: field {key!r} must be a JSON object, got {type(val).__name__}"
                 )
             extras[key] = dict(val)
-        return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, format_version=version, **extras)
+        return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref,
+                   format_version=FORMAT_VERSION, **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.
@@ -524,6 +683,8 @@ def fit_feedforward(
     prior: FeedforwardController | None = None,
     trained_on: Mapping[str, Any] | None = None,
     model_quality: Mapping[str, Any] | None = None,
+    scheduled: bool = False,
+    kinematics=None,
 ) -> FeedforwardController:
     """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
 
@@ -557,6 +718,11 @@ def fit_feedforward(
     model_quality : mapping, optional
         Figures to keep with the controller; ``fit_rms_rad`` (per joint rms of
         ``q_c* −`` Eq. 4 on the training path) and ``fit_n_samples`` are added.
+    scheduled : bool
+        Also fit the lever-arm schedule ``s(i, j)`` (module docstring); its
+        ``ψ̄`` is the mean squared lever arm over the used samples.
+    kinematics : RobotModel, optional
+        Nominal kinematics (needed when ``scheduled``).
 
     Returns
     -------
@@ -564,7 +730,7 @@ def fit_feedforward(
 
     Notes
     -----
-    ``O(N·n_d²)`` for all six joints.
+    ``O(N·n_d²)`` for all six joints (``O(N·(2 n_d)²)`` when scheduled).
     """
     cycle_s = check_cycle(cycle_s)
     qd = _check_joint_signal(q_desired, "q_desired")
@@ -588,9 +754,14 @@ def fit_feedforward(
                 f"prior controller has n_d={prior.n_d} at {prior.cycle_s * 1e3:g} ms; the fit asks "
                 f"for n_d={n_d} at {cycle_s * 1e3:g} ms; pass a matching prior or prior=None"
             )
-        theta0 = prior.r.T
-    else:
-        theta0 = np.zeros((N_JOINTS, n_d))
+    n_par = 2 * n_d if scheduled else n_d
+    theta0 = np.zeros((N_JOINTS, n_par))
+    if prior is not None:
+        theta0[:, :n_d] = prior.r.T
+        if scheduled and prior.scheduled:
+            theta0[:, n_d:] = prior.s.T
+    if scheduled and kinematics is None:
+        raise ControllerError("fit_feedforward: scheduled=True needs kinematics= (the nominal RobotModel)")
 
     if mask is None:
         use = np.ones((n, N_JOINTS), dtype=bool)
@@ -604,12 +775,22 @@ def fit_feedforward(
 
     # y_k = q_c*(k) − q_d(k),  φ_k = [q_d(k+i) − q_d(k)]_{i=1..n_d}
     phi = preview_regressors(qd, n_d)
+    sched: dict[str, np.ndarray] = {}
+    if scheduled:
+        # [φ_i, φ_i ψ̃] with ψ̄ = mean squared lever arm over the samples used
+        psi = lever_arms(kinematics, qd)
+        psi_ref = np.array([psi[use[:, j], j].mean() if use[:, j].any() else psi[:, j].mean()
+                            for j in range(N_JOINTS)])
+        phi = np.concatenate([phi, phi * _relative_schedule(psi, psi_ref)[:, :, None]], axis=2)
+        sched["psi_ref"] = psi_ref
     y = np.where(use, qc_opt - qd, np.nan)
     rls = RecursiveLeastSquares(
-        N_JOINTS, n_d, theta0=theta0, P0=prior_std**2, r=sigma_v**2, Q=process_noise**2
+        N_JOINTS, n_par, theta0=theta0, P0=prior_std**2, r=sigma_v**2, Q=process_noise**2
     )
     rls.fit(phi, y)
-    r = rls.theta.T  # (n_d, 6)
+    r = rls.theta.T[:n_d]  # (n_d, 6)
+    if scheduled:
+        sched["s"] = rls.theta.T[n_d:]
 
     resid = y - np.einsum("kjn,jn->kj", phi, rls.theta)
     cnt = np.isfinite(resid).sum(axis=0)
@@ -625,5 +806,5 @@ def fit_feedforward(
         n_d, n, np.array2string(fit_rms, precision=2),
     )
     return FeedforwardController(
-        cycle_s=cycle_s, n_d=n_d, r=r, trained_on=info, model_quality=_finite_or_none(quality)
+        cycle_s=cycle_s, n_d=n_d, r=r, trained_on=info, model_quality=_finite_or_none(quality), **sched
     )

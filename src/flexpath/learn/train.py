@@ -95,6 +95,18 @@ class TrainSettings:
         (:mod:`flexpath.learn.direct`).
     direct_ridge : float
         Ridge of the direct refinement towards the controller that ran.
+    direct_along_weight, direct_joint_weight : float
+        Weights of the along-track and the joint-space terms in the direct
+        refinement, relative to Level 2's.  Level 3 answers to the metric —
+        the error normal to the motion — and keeps the other two only as a
+        weak regulariser of the directions the training path leaves free; at
+        full weight they make the controller trade normal error for timing
+        and motor tracking (−68 % instead of −84 % on ``reference``).
+    schedule : bool
+        Learn the lever-arm schedule of the coefficients (Eq. 4 with
+        coefficients that follow the squared lever arms of the TCP about the
+        joint axes, :mod:`flexpath.learn.feedforward`); off = the paper's
+        constant ``r``.
     joint_weight : float
         μ of a weak joint-space tracking term ``μ ‖q_d − q − G Δq_c‖²`` added
         to the cartesian error (m²/rad²).  The cartesian rows leave 3–4 of
@@ -124,6 +136,15 @@ class TrainSettings:
         External mode: measure Δx again with the controller of this
         iteration (the paper's check of Eq. 7 with the adapted controller) and
         go on with the new Δx; 0 = only when training has converged.
+    excited_runs : int
+        Runs (from the first) that carry excitation and update the joint
+        model; later runs are clean and only measure the error.  0 = every run.
+    carry_offset : bool
+        External mode with ``compliance``: carry Δx from the measured run to
+        each encoder-only run with the compliance model (the deformation
+        follows the run's own accelerations,
+        :meth:`flexpath.learn.elastic.Compliance.offset_for`); off = the
+        paper's constant Δx.
     """
 
     mode: str = "external"
@@ -142,11 +163,16 @@ class TrainSettings:
     compliance: bool = True
     level3: str = "direct"
     direct_ridge: float = 1e-4
+    direct_along_weight: float = 0.1
+    direct_joint_weight: float = 0.1
+    schedule: bool = True
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
     max_measured_runs: int = 2
     remeasure_after: int = 0
+    carry_offset: bool = True
+    excited_runs: int = 1
     single_first_run: bool = True
     measured_excitation_low_hz: float = 6.0
 
@@ -285,7 +311,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                q_ff: np.ndarray | None = None, excitation_in_record: np.ndarray | None = None,
                model: JointModel | None = None, id_runs: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
                delta_x: np.ndarray | None = None, compliance: Compliance | None = None,
-               trained_on: dict | None = None, r_current: np.ndarray | None = None) -> StepResult:
+               trained_on: dict | None = None,
+               current: FeedforwardController | None = None) -> StepResult:
     """Levels 1–3 once: identify, optimise the commands of ``record``, fit Eq. 4.
 
     The plant-free core of :func:`train` — it also serves offline training
@@ -315,8 +342,9 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         External mode: the deformation offset (Eq. 7).
     compliance : Compliance, optional
         External mode: the compliance model (arm-side taps).
-    r_current : (n_d, 6) ndarray, optional
-        Coefficients of the controller that ran ``record`` (``level3 = "direct"``).
+    current : FeedforwardController, optional
+        The controller that ran ``record`` (prior of ``level3 = "direct"``;
+        default the standard controller).
 
     Returns
     -------
@@ -343,19 +371,23 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     t0 = time.perf_counter()
     e, A = cartesian_error(record, kinematics, mode=s.mode, frame=s.frame,
                            along_track=s.along_track, delta_x=delta_x, T_p=T_p)
-    # error terms, each with the taps of what it measures (motor or arm side)
+    # error terms, each with the taps of what it measures (motor or arm side) and
+    # its weight in the direct refinement of Level 3
     if external:
         h_n = arm_taps(h, compliance.c, cycle) if compliance is not None else h
         terms = [(A[:, :2], h_n, e[:, :2])]
+        w3 = [1.0]
         if s.along_track:
             terms.append((A[:, 2:], h, e[:, 2:]))
+            w3.append(s.direct_along_weight)
     else:
         terms = [(A, h, e)]
+        w3 = [1.0]
     if s.joint_weight > 0:
         # weak joint-space term: pins the directions the cartesian rows leave free
         mu = np.sqrt(s.joint_weight)
         terms.append((np.broadcast_to(mu * np.eye(6), (path.n, 6, 6)), h, mu * (path.q - record.q_motor)))
-    # remove the excitation's predicted effect: the optimum refers to q_ff
+        w3.append(s.direct_joint_weight)
     terms = [(A_t, h_t, e_t + predict_error_change(A_t, h_t, eps_rec)) for A_t, h_t, e_t in terms]
     e_c = terms[0][2]
     w = mask.astype(float)
@@ -369,12 +401,22 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     timer.add("optimise", t0)
     # ---- Level 3: feedforward controller ----
     t0 = time.perf_counter()
-    ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on)
+    ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
+                           scheduled=s.schedule, kinematics=kinematics)
     if s.level3 == "direct":
-        # refine: the coefficients that minimise the predicted error of Eq. 3 directly
-        r0 = r_current if r_current is not None else np.zeros_like(ctrl.r)
-        r = direct_feedforward(terms, path.q, r0, weights=mask.astype(float), rho=s.direct_ridge)
-        ctrl = replace(ctrl, r=r)
+        # refine: the coefficients that minimise the predicted error of Eq. 3 directly,
+        # starting from the controller that ran (same ψ̄, so its θ carries over)
+        theta0 = np.zeros_like(ctrl.theta)
+        if current is not None:
+            theta0[:s.n_d] = current.r
+            if current.scheduled and ctrl.scheduled:
+                ctrl = replace(ctrl, psi_ref=current.psi_ref)
+                theta0[s.n_d:] = current.s
+        # (the metric's own term at full weight, the others only as a weak regulariser)
+        weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
+        theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics), theta0,
+                                   weights=mask.astype(float), rho=s.direct_ridge)
+        ctrl = ctrl.with_theta(theta)
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,
                       error_rms_mm=float(np.sqrt(np.mean(err**2))) * M_TO_MM,
@@ -388,7 +430,7 @@ def measured_offset(record: Record, kinematics, path: Path, settings: TrainSetti
     comp = None
     if settings.compliance:
         comp = fit_compliance(record.q_motor, dx, _tcp_jacobians(kinematics, record.q_motor), cycle,
-                              mask=motion_mask(path.x, cycle))
+                              mask=motion_mask(path.x, cycle), cutoff_hz=settings.offset_cutoff_hz)
         log.info("compliance c = %s s² (explains %.0f %% of Δx)", np.round(comp.c, 7), 100 * comp.explained)
     return dx, comp
 
@@ -442,6 +484,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     model: JointModel | None = None
     delta_x: np.ndarray | None = None
     compliance: Compliance | None = None
+    measured = None  # (q_motor, J) of the run Δx was measured in
     history: list[IterationInfo] = []
     controllers: list[FeedforwardController] = []
     messages: list[str] = []
@@ -456,7 +499,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         # ---- run the robot with the current controller (+ excitation) ----
         t0 = time.perf_counter()
         try:
-            q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
+            q_ff = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr, kinematics=kinematics)
         except ControllerError as exc:
             if not history:
                 raise
@@ -474,6 +517,8 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
+        if s.excited_runs and it >= s.excited_runs:
+            eps = np.zeros_like(eps)  # a clean run: its error is not blurred by the excitation
         q_c = np.clip(q_ff + eps, limits.lower, limits.upper)
         if (external and s.remeasure_after and it == s.remeasure_after
                 and tracker_runs < s.max_measured_runs):
@@ -486,6 +531,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             rec_id = plant.run(path, q_c, external=True)
             tracker_runs += 1
             delta_x, compliance = measured_offset(rec_id, kinematics, path, s)
+            measured = (rec_id.q_motor, _tcp_jacobians(kinematics, rec_id.q_motor))
             need_measure = False
         else:
             rec_id = plant.run(path, q_c)  # encoder run with excitation (identification)
@@ -500,17 +546,24 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                 dx_checks.append(_normal_rms_mm(T_p, mask, dx_new - delta_x))
                 messages.append(f"Δx measured again at iteration {it}: changed by {dx_checks[-1]:.3f} mm rms")
             delta_x = dx_new
+            measured = (rec.q_motor, _tcp_jacobians(kinematics, rec.q_motor))
             need_measure = False
         else:
             rec = rec_id
         timer.add("simulate", t0)
         if rec_id is not None and model is not None:
             quality = model.quality(q_c, rec_id.q_motor)  # held out: the last model predicts this run
+        dx_run = delta_x
+        if (external and s.carry_offset and compliance is not None and measured is not None
+                and rec.q_motor is not measured[0]):
+            # Δx carried to this encoder-only run by the compliance model
+            dx_run = compliance.offset_for(delta_x, measured, (rec.q_motor, _tcp_jacobians(kinematics, rec.q_motor)),
+                                           cycle)
         step = learn_step(path, kinematics, rec, settings=s, q_ff=q_ff,
                           excitation_in_record=eps if rec is rec_id else None, model=model,
-                          id_runs=((q_c, rec_id.q_motor),) if rec_id is not None else (),
-                          delta_x=delta_x, compliance=compliance, trained_on=trained_on,
-                          r_current=ctrl.r)
+                          id_runs=((q_c, rec_id.q_motor),) if rec_id is not None and np.any(eps) else (),
+                          delta_x=dx_run, compliance=compliance, trained_on=trained_on,
+                          current=ctrl)
         for key, val in step.seconds.items():
             timer.totals[key] += val
         if model is None:
@@ -547,7 +600,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                 ctrl = controllers[best]
                 if external and tracker_runs < s.max_measured_runs:
                     # final measured check of Δx with the trained controller
-                    q_fin = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr)
+                    q_fin = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr, kinematics=kinematics)
                     t0 = time.perf_counter()
                     chk = plant.run(path, q_fin, external=True)
                     timer.add("simulate", t0)
@@ -558,6 +611,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                     if rms_change > s.delta_x_tol_mm and tracker_runs < s.max_measured_runs:
                         messages.append(f"Δx changed by {rms_change:.3f} mm rms: continuing with the new Δx")
                         delta_x, compliance = dx_new, comp_new
+                        measured = (chk.q_motor, _tcp_jacobians(kinematics, chk.q_motor))
                         converged = False
                         rises = 0
                         ctrl = new_ctrl

@@ -16,8 +16,9 @@ values written with ``repr`` so that they read back bit for bit.
      "commands_file": "commands.csv", "commands_sha256": "…",
      "units": {"t": "s", "q": "rad"}, "cycle_s": 0.012, "n": 560,
      "robot": "kr6", "path": "reference", "path_name": "reference",
-     "controller": {"file": "ctrl.json", "sha256": "…", "format_version": 1,
-                    "standard": false, "cycle_s": 0.012, "n_d": 15, "r": [[…]], "trained_on": {…}},
+     "controller": {"file": "ctrl.json", "sha256": "…", "format_version": 2, "standard": false,
+                    … the controller file's fields: "format", "version", "cycle_s", "n_d",
+                    "joints", "r", "schedule", "trained_on", "model_quality"},
      "correction_limit_deg": 5.0,
      "excitation": {"seed": 7, "rms_deg": 0.05, "band_hz": [0.5, 25.0], "limit_deg": 0.2,
                     "max_speed_fraction": 0.1, "rms_rad": [...]} | null,
@@ -117,6 +118,10 @@ def controller_from_meta(meta: dict[str, Any] | None):
 
     if not meta:
         return None
+    if "format" in meta:  # the controller file's own document
+        doc = {k: v for k, v in meta.items() if k not in ("file", "sha256", "format_version", "standard")}
+        return FeedforwardController.from_dict(doc, source="the sidecar's controller block")
+    # written before the sidecar held the whole controller (plain Eq. 4)
     return FeedforwardController(cycle_s=float(meta["cycle_s"]), n_d=int(meta["n_d"]),
                                  r=np.asarray(meta["r"], float), trained_on=dict(meta.get("trained_on", {})))
 
@@ -205,14 +210,15 @@ def make_commands(
         raise ControllerError(f"the controller was trained at {ctrl.cycle_s * 1e3:g} ms but the commands are "
                               f"for {cycle_s * 1e3:g} ms; use a controller trained at this cycle")
     limits = model.limits
-    q_ff = ctrl.apply(planned.q, limits=limits, correction_limit_rad=correction_limit_deg * DEG_TO_RAD)
+    q_ff = ctrl.apply(planned.q, limits=limits, correction_limit_rad=correction_limit_deg * DEG_TO_RAD,
+                      kinematics=model)
     eps = None
     exc_meta = None
     q_c = q_ff
     if excite:
         if rng is None:
             if seed is None:
-                seed = _auto_seed(ctrl.r, planned.name, planned.n)
+                seed = _auto_seed(ctrl.theta, planned.name, planned.n)
             rng = np.random.default_rng(seed)
         else:
             seed = None
@@ -239,10 +245,7 @@ def make_commands(
             "sha256": ctrl_sha,
             "format_version": int(ctrl.format_version),
             "standard": bool(ctrl.is_standard),
-            "cycle_s": ctrl.cycle_s,
-            "n_d": ctrl.n_d,
-            "r": ctrl.r.tolist(),
-            "trained_on": json.loads(json.dumps(ctrl.trained_on, default=str)),
+            **json.loads(json.dumps(ctrl.to_dict(), default=str)),
         },
         "correction_limit_deg": float(correction_limit_deg),
         "excitation": exc_meta,

@@ -166,7 +166,7 @@ def _check_commands(cs: CommandSet, planned, model, file: str) -> None:
                            f"{dev * RAD_TO_DEG:.3g}° (more than the {corr * RAD_TO_DEG:g}° correction limit); "
                            "is --path right?")
         return
-    q_ff = ctrl.apply(planned.q, limits=model.limits, correction_limit_rad=corr)
+    q_ff = ctrl.apply(planned.q, limits=model.limits, correction_limit_rad=corr, kinematics=model)
     dev = np.abs(cs.q_feedforward - q_ff).max()
     if dev > COMMAND_CHECK_TOL_RAD:
         k, j = np.unravel_index(int(np.argmax(np.abs(cs.q_feedforward - q_ff))), q_ff.shape)

@@ -53,7 +53,7 @@ def load_records(files: Sequence[str | os.PathLike[str]]) -> list[Record]:
     return [load_h5(f) for f in files]
 
 
-def excitation_of(record: Record, *, limits=None) -> np.ndarray | None:
+def excitation_of(record: Record, *, limits=None, kinematics=None) -> np.ndarray | None:
     """The excitation contained in an imported record's commands, or None.
 
     Recomputed exactly as ``q_c − FF(q_d)`` from the controller stored in
@@ -64,6 +64,9 @@ def excitation_of(record: Record, *, limits=None) -> np.ndarray | None:
     record : Record
     limits : JointLimits, optional
         Of the robot type; default from ``meta["robot"]``.
+    kinematics : RobotModel, optional
+        Nominal kinematics of the robot type (for a scheduled controller);
+        default from ``meta["robot"]``.
 
     Returns
     -------
@@ -77,10 +80,13 @@ def excitation_of(record: Record, *, limits=None) -> np.ndarray | None:
     if ctrl is None:
         raise LogError(f"record of {meta.get('path')!r}: says it has excitation but holds no controller; "
                        "re-import it from the exported commands")
+    if kinematics is None and (limits is None or ctrl.scheduled):
+        kinematics = nominal_model(meta.get("robot", "kr6"))
     if limits is None:
-        limits = nominal_model(meta.get("robot", "kr6")).limits
+        limits = kinematics.limits
     corr = float(meta.get("correction_limit_deg", 5.0)) * DEG_TO_RAD
-    return record.q_command - ctrl.apply(record.q_desired, limits=limits, correction_limit_rad=corr)
+    return record.q_command - ctrl.apply(record.q_desired, limits=limits, correction_limit_rad=corr,
+                                         kinematics=kinematics)
 
 
 def path_from_record(record: Record, kinematics) -> Path:
@@ -203,7 +209,7 @@ def train_records(
                        f"{last.meta.get('path')!r} vs {path.n}); drop --path or give the records' path")
     cycle = path.cycle_s
     messages: list[str] = []
-    eps = [excitation_of(r, limits=kin.limits) for r in records]
+    eps = [excitation_of(r, limits=kin.limits, kinematics=kin) for r in records]
     id_idx = [i for i, e in enumerate(eps) if e is not None]
     if not id_idx:
         id_idx = list(range(len(records)))
@@ -248,7 +254,7 @@ def train_records(
         logger.warning(messages[-1])
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
-                      trained_on=trained_on, r_current=None if ran is None else ran.r)
+                      trained_on=trained_on, current=ran)
     quality = held_out if held_out is not None else step.model.quality(q_last.q_command, q_last.q_motor)
     mq = {("held_out" if held_out is not None else "in_sample"): quality.to_dict(), "n_s": s.n_s}
     ctrl = replace(step.controller, trained_on={**trained_on, "iterations": len(id_idx)}, model_quality=mq)

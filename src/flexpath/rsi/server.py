@@ -284,7 +284,7 @@ class StreamPlan:
               stream: str = "corrections", limits: SafetyLimits | None = None,
               context: RsiContext | None = None,
               correction_limit_rad: float | Sequence[float] = DEFAULT_CORRECTION_LIMIT_RAD,
-              precision: int = 6) -> "StreamPlan":
+              precision: int = 6, kinematics=None) -> "StreamPlan":
         """Plan and check the stream of a learned controller on a path.
 
         Parameters
@@ -307,6 +307,9 @@ class StreamPlan:
             Bound on ``|q_c − q_d|`` passed to the controller (default 5°).
         precision : int
             Decimals of the corrections on the wire.
+        kinematics : RobotModel, optional
+            Nominal kinematics of the robot type; needed for a controller
+            with a lever-arm schedule.
 
         Raises
         ------
@@ -324,7 +327,8 @@ class StreamPlan:
                               f"{path.cycle_s * 1e3:g} ms; use one cycle for both")
         T = path.cycle_s
         qd = path.q
-        qc = controller.apply(qd, limits=joint_limits, correction_limit_rad=correction_limit_rad)
+        qc = controller.apply(qd, limits=joint_limits, correction_limit_rad=correction_limit_rad,
+                              kinematics=kinematics)
         if limits is None:
             limits = (SafetyLimits.for_corrections() if stream == "corrections"
                       else SafetyLimits.for_path(qd, joint_limits.max_speed))
