@@ -18,7 +18,7 @@ import pytest
 from flexpath.cli.main import main
 from flexpath.conventions import CYCLE_S
 from flexpath.learn.feedforward import FeedforwardController
-from flexpath.report.demo import DEMO_FILES, FIGURES, demo_seeds, run_demo, write_outputs
+from flexpath.report.demo import DEMO_FILES, FIGURES, QUICK_ITERATIONS, demo_seeds, run_demo, write_outputs
 from flexpath.report.figures import circle_geometry, circle_lag_s, radial_deviation, synchronous_deviation
 from flexpath.report.html import data_uri, percent
 from flexpath.report.table1 import CASES, PAPER_TABLE1, QUANTITIES, paper_reduction
@@ -87,7 +87,7 @@ def test_results_have_eight_finite_rows_and_the_paper(results):
 
 def test_settings_separate_training_and_evaluation_seeds(results):
     st = results["settings"]
-    assert st["quick"] is True and st["max_iterations"] == 2 and st["repeats"] == 0
+    assert st["quick"] is True and st["max_iterations"] == QUICK_ITERATIONS and st["repeats"] == 0
     assert st["seeds"] == demo_seeds(0)
     train = {st["training"][k]["seed"] for k in ("universal", "explicit", "explicit-circles")}
     assert st["seeds"]["evaluation"] not in train and len(train) == 3

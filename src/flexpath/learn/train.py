@@ -7,16 +7,24 @@ RSI or recorded logs.
 
 One iteration ``i`` (the paper's Levels 1–3, repeated)::
 
-    q_c,i   = FF_i(q_d) + ε_i                 commands of the current controller + excitation
+    q_c,i   = FF_i(q_d) + ε_i                 commands of the current controller (+ excitation)
     run     → q_i (encoders) [x_a,i (tracker)]
     Level 1 : g ← identify(q_c,i, q_i; prior = g)             (recursive Kalman filter)
     error   : e_i(k) = Φ(k) (x_d(k) − x̂_i(k))                  (Eq. 2 / Eq. 6)
               internal: x̂ = f(q_i)             Φ = I₃ (position) or the motion frame
-              external: x̂ = f(q_i) + Δx        Φ = T_p(k) (2 DOF normal to the motion),
-                        Δx = x_a − f(q) recorded once (Eq. 7) and reused
+              external: x̂ = f(q_i) + Δx_i      Φ = T_p(k) (2 DOF normal to the motion),
+                        Δx = x_a − f(q) recorded once (Eq. 7), Δx_i = Δx carried to run i
+                        by the compliance model (the deformation follows the run's accelerations)
     Level 2 : Δq_c = argmin ‖e_i + A ε_i − A G Δq_c‖² + reg.   (A_k = Φ(k) J(q_i(k)), O(N))
               q_c* = FF_i(q_d) + Δq_c
-    Level 3 : FF_{i+1} ← fit of Eq. 4 to (q_d, q_c*)
+    Level 3 : FF_{i+1} ← fit of Eq. 4 (lever-arm scheduled) to (q_d, q_c*), refined on the
+              predicted error normal to the motion (``level3 = "direct"``)
+
+Only the first run carries excitation (``excited_runs``): in external mode it
+is also the measured run, with its excitation above the Δx low-pass.  Later
+runs are clean, so that their error is not blurred by what the joint model
+mispredicts of the excitation (at 0.05° the excitation moves the TCP by
+≈1 mm, five times the error left after training).
 
 The excitation's predicted effect ``A G ε`` is added back to the error so the
 optimum refers to the commands without excitation.  Training stops when the
@@ -312,7 +320,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                model: JointModel | None = None, id_runs: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
                delta_x: np.ndarray | None = None, compliance: Compliance | None = None,
                trained_on: dict | None = None,
-               current: FeedforwardController | None = None) -> StepResult:
+               current: FeedforwardController | None = None,
+               delta_x_q: np.ndarray | None = None) -> StepResult:
     """Levels 1–3 once: identify, optimise the commands of ``record``, fit Eq. 4.
 
     The plant-free core of :func:`train` — it also serves offline training
@@ -342,6 +351,10 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         External mode: the deformation offset (Eq. 7).
     compliance : Compliance, optional
         External mode: the compliance model (arm-side taps).
+    delta_x_q : (N, 6) ndarray, optional
+        Encoder angles of the run ``delta_x`` was measured in.  When ``record``
+        is another run, ``delta_x`` is carried to it with the compliance model
+        (``settings.carry_offset``).
     current : FeedforwardController, optional
         The controller that ran ``record`` (prior of ``level3 = "direct"``;
         default the standard controller).
@@ -369,6 +382,11 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     h = model.fir_taps()
     # ---- error of this run (Eq. 2 / Eq. 6) ----
     t0 = time.perf_counter()
+    if (external and s.carry_offset and compliance is not None and delta_x_q is not None
+            and delta_x is not None and not np.array_equal(delta_x_q, record.q_motor)):
+        # Δx carried from the measured run to this one: the deformation follows its accelerations
+        delta_x = compliance.offset_for(delta_x, (delta_x_q, _tcp_jacobians(kinematics, delta_x_q)),
+                                        (record.q_motor, _tcp_jacobians(kinematics, record.q_motor)), cycle)
     e, A = cartesian_error(record, kinematics, mode=s.mode, frame=s.frame,
                            along_track=s.along_track, delta_x=delta_x, T_p=T_p)
     # error terms, each with the taps of what it measures (motor or arm side) and
@@ -484,7 +502,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     model: JointModel | None = None
     delta_x: np.ndarray | None = None
     compliance: Compliance | None = None
-    measured = None  # (q_motor, J) of the run Δx was measured in
+    measured = None  # encoder angles of the run Δx was measured in
     history: list[IterationInfo] = []
     controllers: list[FeedforwardController] = []
     messages: list[str] = []
@@ -531,7 +549,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             rec_id = plant.run(path, q_c, external=True)
             tracker_runs += 1
             delta_x, compliance = measured_offset(rec_id, kinematics, path, s)
-            measured = (rec_id.q_motor, _tcp_jacobians(kinematics, rec_id.q_motor))
+            measured = rec_id.q_motor
             need_measure = False
         else:
             rec_id = plant.run(path, q_c)  # encoder run with excitation (identification)
@@ -546,23 +564,18 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                 dx_checks.append(_normal_rms_mm(T_p, mask, dx_new - delta_x))
                 messages.append(f"Δx measured again at iteration {it}: changed by {dx_checks[-1]:.3f} mm rms")
             delta_x = dx_new
-            measured = (rec.q_motor, _tcp_jacobians(kinematics, rec.q_motor))
+            measured = rec.q_motor
             need_measure = False
         else:
             rec = rec_id
         timer.add("simulate", t0)
         if rec_id is not None and model is not None:
             quality = model.quality(q_c, rec_id.q_motor)  # held out: the last model predicts this run
-        dx_run = delta_x
-        if (external and s.carry_offset and compliance is not None and measured is not None
-                and rec.q_motor is not measured[0]):
-            # Δx carried to this encoder-only run by the compliance model
-            dx_run = compliance.offset_for(delta_x, measured, (rec.q_motor, _tcp_jacobians(kinematics, rec.q_motor)),
-                                           cycle)
         step = learn_step(path, kinematics, rec, settings=s, q_ff=q_ff,
                           excitation_in_record=eps if rec is rec_id else None, model=model,
                           id_runs=((q_c, rec_id.q_motor),) if rec_id is not None and np.any(eps) else (),
-                          delta_x=dx_run, compliance=compliance, trained_on=trained_on,
+                          delta_x=delta_x, compliance=compliance, trained_on=trained_on,
+                          delta_x_q=measured,
                           current=ctrl)
         for key, val in step.seconds.items():
             timer.totals[key] += val
@@ -611,7 +624,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                     if rms_change > s.delta_x_tol_mm and tracker_runs < s.max_measured_runs:
                         messages.append(f"Δx changed by {rms_change:.3f} mm rms: continuing with the new Δx")
                         delta_x, compliance = dx_new, comp_new
-                        measured = (chk.q_motor, _tcp_jacobians(kinematics, chk.q_motor))
+                        measured = chk.q_motor
                         converged = False
                         rises = 0
                         ctrl = new_ctrl

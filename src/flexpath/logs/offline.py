@@ -254,7 +254,8 @@ def train_records(
         logger.warning(messages[-1])
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
-                      trained_on=trained_on, current=ran)
+                      trained_on=trained_on, current=ran,
+                      delta_x_q=None if dx_idx is None else records[dx_idx].q_motor)
     quality = held_out if held_out is not None else step.model.quality(q_last.q_command, q_last.q_motor)
     mq = {("held_out" if held_out is not None else "in_sample"): quality.to_dict(), "n_s": s.n_s}
     ctrl = replace(step.controller, trained_on={**trained_on, "iterations": len(id_idx)}, model_quality=mq)

@@ -88,7 +88,7 @@ __all__ = [
 VARIANT_SEED: int = 3
 
 #: Training iterations (robot runs after the first) per controller with ``quick=True``.
-QUICK_ITERATIONS: int = 2
+QUICK_ITERATIONS: int = 4
 
 #: Bound on |q_c − q_d| during evaluation, deg (the default of ``flexpath evaluate``).
 CORRECTION_LIMIT_DEG: float = 5.0
