@@ -31,14 +31,14 @@ def test_external_mode_uses_at_most_two_tracker_runs_and_beats_standard(external
     result, path = external_result
     assert result.tracker_runs <= 2
     cmp_ = compare(result.controller, "kr6", path, seed=99)
-    assert cmp_.reduction["desired_arm"] > 0.5
+    assert cmp_.reduction["desired_arm"] > 0.75
     assert cmp_.controller.desired_arm.rms_mm < cmp_.standard.desired_arm.rms_mm
 
 
 def test_external_controller_generalises_to_other_path_and_robot(external_result):
     result, _ = external_result
-    assert compare(result.controller, "kr6", "circles", seed=5).reduction["desired_arm"] > 0.5
-    assert compare(result.controller, "kr6:variant=3", "reference", seed=5).reduction["desired_arm"] > 0.4
+    assert compare(result.controller, "kr6", "circles", seed=5).reduction["desired_arm"] > 0.65
+    assert compare(result.controller, "kr6:variant=3", "reference", seed=5).reduction["desired_arm"] > 0.6
 
 
 def test_rollback_on_a_wrong_model(monkeypatch):
@@ -71,3 +71,35 @@ def test_controller_file_round_trip(external_result, tmp_path):
     assert back.trained_on["mode"] == "external"
     with pytest.raises(ControllerError):
         FeedforwardController.load(f, expect_cycle_s=0.004)
+
+
+class _Spy:
+    """A plant that remembers the commands and the external flag of every run."""
+
+    def __init__(self, plant):
+        self.plant = plant
+        self.runs = []
+
+    def run(self, path, q_command=None, *, external=False):
+        self.runs.append((np.array(q_command), external))
+        return self.plant.run(path, q_command, external=external)
+
+
+def test_only_the_first_run_is_excited_and_the_controller_is_scheduled():
+    spy = _Spy(TwinPlant("kr6", seed=3))
+    kin = spy.plant.nominal_model
+    path = load_path("reference", kin)
+    res = train(spy, path, kin, settings=TrainSettings(max_iterations=3), rng=np.random.default_rng(0))
+    assert res.controller.scheduled and res.controller.psi_ref is not None
+    (q0, ext0), later = spy.runs[0], spy.runs[1:]
+    assert ext0 and np.abs(q0 - path.q).max() > 1e-4  # measured and excited
+    assert later and res.tracker_runs == sum(ext for _, ext in spy.runs) <= 2
+    def rough(q_c):  # rms of the third difference of the correction: the excitation's fingerprint
+        return np.sqrt(np.mean(np.diff(q_c - path.q, 3, axis=0) ** 2))
+
+    for q_c, _ in later:
+        # a clean run: a smooth Eq. 4 correction, no excitation left in it
+        assert rough(q_c) < 0.02 * rough(q0)
+    plain = train(_Spy(TwinPlant("kr6", seed=3)), path, kin,
+                  settings=TrainSettings(max_iterations=2, schedule=False), rng=np.random.default_rng(0))
+    assert not plain.controller.scheduled

@@ -4,13 +4,14 @@
 * :mod:`.excitation` — the stochastic excitation that makes identification converge;
 * :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
 * :mod:`.elastic` — a compliance model identified from the measured run (extends Eq. 7);
-* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 and its JSON file;
+* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 (optionally lever-arm
+  scheduled) and its JSON file;
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
 * :mod:`.train` — the training driver (internal / external mode) over any plant;
 * :mod:`.ilc` — the textbook P-type ILC, the baseline of ``benchmarks``.
 """
 
-from .feedforward import ControllerError, FeedforwardController, fit_feedforward
+from .feedforward import ControllerError, FeedforwardController, fit_feedforward, lever_arms
 from .identify import JointModel, identify
 from .ilc import IlcResult, p_type_ilc
 from .optimize import dense_solve, solve_commands, solve_terms
@@ -28,6 +29,7 @@ __all__ = [
     "fit_feedforward",
     "identify",
     "learn_step",
+    "lever_arms",
     "p_type_ilc",
     "solve_commands",
     "solve_terms",

@@ -16,9 +16,16 @@ a least-squares problem with ``6 P`` unknowns (``P`` = n_d, or 2 n_d).  ``D`` sc
 coefficients by the largest column norm of that joint, so directions the
 training path does not excite stay near the prior (the fitted ``r``).
 
-Cost: ``L φ`` of one column is a per-joint convolution with the taps
-(``O(N n_s)``) times one column of ``A`` (``O(N p)``); the Gram matrix is
-``O(N p (6 P)²)``: linear in N.
+Cost: the response of joint ``j``'s command to basis column ``i`` is the
+joint's FIR taps convolved with it, ``u_ji = h_j ∗ φ_ji`` (``O(N n_s)``); the
+error rows see it through the Jacobian, ``A[k, :, j] u_ji(k)``.  So the Gram
+matrix is built per joint pair from the weighted Jacobian products
+``W_jl(k) = w_k Σ_p A[k, p, j] A[k, p, l]``::
+
+    G_(j,i),(l,m) = Σ_k W_jl(k) u_ji(k) u_lm(k)        b_(j,i) = Σ_k w_k u_ji(k) Σ_p A[k, p, j] e[k, p]
+
+``O(N P²)`` per pair (21 pairs, 6 when ``A`` is diagonal, as in the joint
+term), never forming the ``(6P, N p)`` response matrix: linear in N.
 """
 
 from __future__ import annotations
@@ -28,14 +35,13 @@ import numpy as np
 from ..conventions import N_JOINTS
 
 
-def _column_response(A: np.ndarray, h: np.ndarray, phi: np.ndarray, j: int) -> np.ndarray:
-    """``L`` applied to a command change in joint ``j`` only: (N, p)."""
-    n = phi.shape[0]
-    # δq_j(k) = Σ_i h_i[j] φ(k − i)
-    dq = np.zeros(n)
-    for i in range(1, min(h.shape[0], n - 1) + 1):
-        dq[i:] += h[i - 1, j] * phi[:-i]
-    return A[:, :, j] * dq[:, None]
+def _responses(h: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """``u[k, j, i] = Σ_t h[t−1, j] basis[k−t, j, i]`` (t = 1..n_s): (N, 6, P)."""
+    n = basis.shape[0]
+    u = np.zeros_like(basis)
+    for t in range(1, min(h.shape[0], n - 1) + 1):
+        u[t:] += h[t - 1][None, :, None] * basis[:-t]
+    return u
 
 
 def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
@@ -63,24 +69,32 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     (P, 6) ndarray
     """
     n_p = r0.shape[0]  # P, the coefficients per joint
-    Phi = basis
     npar = N_JOINTS * n_p
     G = np.zeros((npar, npar))
     b = np.zeros(npar)
+    cache: list[tuple[np.ndarray, np.ndarray]] = []  # responses per distinct taps
     for A, h, e in terms:
         e = np.asarray(e, dtype=float)
         ok = np.all(np.isfinite(e), axis=1) & (weights > 0)
-        w = np.where(ok, weights, 0.0)[:, None]
+        w = np.where(ok, weights, 0.0)
         e = np.where(ok[:, None], e, 0.0)
-        C = np.empty((npar, e.shape[0], e.shape[1]))
+        u = next((u_ for h_, u_ in cache if h_ is h or np.array_equal(h_, h)), None)
+        if u is None:
+            u = _responses(h, basis)
+            cache.append((h, u))
+        Aw = A * w[:, None, None]
+        # b_(j,i) = Σ_k u_ji(k) Σ_p w_k A[k,p,j] e[k,p]
+        g = np.einsum("kpj,kp->kj", Aw, e)
+        b += np.einsum("kji,kj->ji", u, g).reshape(-1)
         for j in range(N_JOINTS):
-            for i in range(n_p):
-                C[n_p * j + i] = _column_response(A, h, Phi[:, j, i], j)
-        Cw = (C * w[None]).reshape(npar, -1)
-        Cf = C.reshape(npar, -1)
-        # G = Σ Cᵀ W C ;  b = Σ Cᵀ W e
-        G += Cw @ Cf.T
-        b += Cw @ e.reshape(-1)
+            for l in range(j, N_JOINTS):
+                W = np.einsum("kp,kp->k", Aw[:, :, j], A[:, :, l])
+                if not np.any(W):
+                    continue  # e.g. the joint term: A diagonal
+                blk = (u[:, j, :] * W[:, None]).T @ u[:, l, :]
+                G[n_p * j:n_p * (j + 1), n_p * l:n_p * (l + 1)] += blk
+                if l != j:
+                    G[n_p * l:n_p * (l + 1), n_p * j:n_p * (j + 1)] += blk.T
     dg = np.sqrt(np.maximum(np.diag(G), 0.0)) + 1e-300
     # per-joint scale, floored: a joint the path does not move (tiny regressors)
     # must stay at its prior instead of being blown up to unit scale

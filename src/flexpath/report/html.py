@@ -199,6 +199,11 @@ deformation Δx = x<sub>a</sub> − x (arm minus encoder TCP, Eq. 7) is measured
 the following iterations; a final measurement with the adapted controller checks that x + Δx still represents the
 arm. <b>Universal</b> controller = trained with the encoders only; <b>explicitly learned</b> = trained with the
 external measurements.</li>
+<li><b>Beyond the paper.</b> The weights of Eq. 4 follow the squared lever arm of the TCP about each joint axis
+(from the nominal Jacobian): the servo lag and the gear deflection grow with the inertia a joint moves, and that
+changes with the arm's reach. Level 3 is refined directly on the error Level 2 predicts normal to the motion.
+A compliance model identified from the measured run carries Δx to each later encoder-only run, and only the
+first run carries excitation, so later errors are not blurred by what the model mispredicts of it.</li>
 </ol>
 <p>Table 1 reports, for each case, the rms and the maximum of the length of the 2-DOF difference normal to the desired
 motion (Eq. 6) for the three pairs of signals. Here they are computed sample by sample over the motion (plus 0.25 s

@@ -1,0 +1,66 @@
+"""The compliance model of the measured run: its fit and how it carries Δx to other runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexpath.conventions import CYCLE_S
+from flexpath.learn.elastic import backward_acceleration, fit_compliance, smooth_offset
+from flexpath.learn.excitation import excitation
+
+C_TRUE = np.array([1.6e-4, 1.2e-4, 4e-5, 2e-5, 1e-5, 5e-6])  # s², locked-motor modes 12–70 Hz
+
+
+def _run(seed: int, n: int = 1500, excite: bool = True):
+    """A smooth joint motion (+ 6–25 Hz excitation) and a constant TCP Jacobian."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * CYCLE_S
+    q = np.column_stack([0.4 * np.sin(2 * np.pi * (0.4 + 0.1 * j) * t + j) for j in range(6)])
+    if excite:
+        q = q + excitation(n, CYCLE_S, rng=rng, rms_rad=np.radians(0.05), band_hz=(6.0, 25.0),
+                           correction_limit_rad=np.radians(0.2))
+    J = np.broadcast_to(np.random.default_rng(99).standard_normal((3, 6)) * 0.8, (n, 3, 6))
+    return q, J
+
+
+def _deformation(q, J, c=C_TRUE):
+    return -np.einsum("kij,kj->ki", J, backward_acceleration(q, CYCLE_S) * c)
+
+
+def test_fit_on_low_passed_encoders_is_unbiased_by_the_excitation():
+    q, J = _run(0)
+    static = np.array([1e-4, -2e-4, 5e-5])
+    # the tracker sees all of the deformation; Δx is reused after the 4 Hz low-pass
+    dx = smooth_offset(_deformation(q, J) + static, CYCLE_S, cutoff_hz=4.0)
+    good = fit_compliance(q, dx, J, CYCLE_S, cutoff_hz=4.0)
+    raw = fit_compliance(q, dx, J, CYCLE_S)  # accelerations with the excitation in them
+    main = slice(0, 3)
+    np.testing.assert_allclose(good.c[main], C_TRUE[main], rtol=0.05)
+    assert good.explained > 0.99
+    # the excitation's accelerations are noise in the regressors: c is pulled towards 0
+    assert raw.explained < 0.9
+    assert np.all(raw.c[main] < 0.8 * C_TRUE[main])
+
+
+def test_offset_is_carried_to_another_run_by_its_accelerations():
+    q0, J = _run(1)
+    q1, _ = _run(2, excite=False)
+    q1 = 1.3 * q1  # another run: larger accelerations
+    static = np.array([3e-4, 1e-4, -1e-4])
+    dx0 = smooth_offset(_deformation(q0, J) + static, CYCLE_S, cutoff_hz=4.0)
+    dx1 = smooth_offset(_deformation(q1, J) + static, CYCLE_S, cutoff_hz=4.0)
+    comp = fit_compliance(q0, dx0, J, CYCLE_S, cutoff_hz=4.0)
+    carried = comp.offset_for(dx0, (q0, J), (q1, J), CYCLE_S)
+    inner = slice(50, -50)  # away from the filter's end effects
+    err_carried = np.sqrt(np.mean((carried - dx1)[inner] ** 2))
+    err_constant = np.sqrt(np.mean((dx0 - dx1)[inner] ** 2))
+    assert err_carried < 0.05 * err_constant
+
+
+def test_compliance_is_bounded_by_the_lowest_plausible_mode():
+    q, J = _run(3)
+    J = J.copy()
+    J[:, :, 5] = 1e-9  # joint 6 does not move the TCP: its c is not observable
+    dx = smooth_offset(_deformation(q, J), CYCLE_S, cutoff_hz=4.0)
+    comp = fit_compliance(q, dx, J, CYCLE_S, cutoff_hz=4.0)
+    assert np.all(comp.c <= 1.0 / (2 * np.pi * 2.0) ** 2 + 1e-12)
