@@ -155,7 +155,7 @@ def print_table(result: dict) -> None:
               f"{s['fit']:>6.2f} {r['other_s']:>6.2f} {r['learning_per_iteration_s']:>9.2f} "
               f"{_fmt(r['learning_over_simulate'], '9.3f'):>9} "
               f"{r['learning_per_iteration_over_path_duration']:>10.4f}")
-    print("runs: e = encoder runs (with excitation), t = tracker runs; learn = identify + optimise + fit + other; "
+    print("runs: e = encoder runs, t = tracker runs; learn = identify + optimise + fit + other; "
           "T = path duration")
     print("CPU s of this process / wall s (below 1: the machine was busy with other work): "
           + ", ".join(f"{r['path']} {r['cpu_s'] / r['wall_s']:.2f}" for r in result["rows"]))

@@ -21,7 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="kr6", help="robot type whose nominal kinematics plan the path (default kr6)")
     p.add_argument("--cycle-ms", type=float, default=12.0, choices=[4.0, 12.0], help="command cycle in ms (default 12)")
     p.add_argument("--excitation", action="store_true",
-                   help="add the training excitation (for identification); it is recorded in the sidecar")
+                   help="add the training excitation (for identification; 6–25 Hz, above the Δx low-pass, so the "
+                        "run may also be measured with the tracker); it is recorded in the sidecar")
     p.add_argument("--seed", type=int, help="seed of the excitation (default: derived from controller and path)")
     p.add_argument("--correction-limit-deg", type=float, default=5.0,
                    help="refuse commands that correct any axis by more than this (default 5°)")

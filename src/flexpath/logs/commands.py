@@ -20,7 +20,7 @@ values written with ``repr`` so that they read back bit for bit.
                     … the controller file's fields: "format", "version", "cycle_s", "n_d",
                     "joints", "r", "schedule", "trained_on", "model_quality"},
      "correction_limit_deg": 5.0,
-     "excitation": {"seed": 7, "rms_deg": 0.05, "band_hz": [0.5, 25.0], "limit_deg": 0.2,
+     "excitation": {"seed": 7, "rms_deg": 0.05, "band_hz": [6.0, 25.0], "limit_deg": 0.2,
                     "max_speed_fraction": 0.1, "rms_rad": [...]} | null,
      "excitation_rad": [[…], …] | null,
      "flexpath_version": "…", "created": "2025-…Z"}
@@ -179,9 +179,11 @@ def make_commands(
     Notes
     -----
     ``q_c = clip(FF(q_d) + ε, lower, upper)`` with ``ε`` from
-    :func:`flexpath.learn.excitation.excitation` at the driver's settings
-    (rms, band capped at 60 % of Nyquist, bound, 10 % of the speed limits);
-    the stored excitation is ``q_c − FF(q_d)``.
+    :func:`flexpath.learn.excitation.excitation` at the settings of the
+    driver's first run (rms, bound, 10 % of the speed limits; band from
+    ``measured_excitation_low_hz`` — above the Δx low-pass, so the run can be
+    measured with the tracker too — to the upper edge, capped at 60 % of
+    Nyquist); the stored excitation is ``q_c − FF(q_d)``.
     """
     from ..learn.excitation import excitation
     from ..learn.feedforward import FeedforwardController
@@ -222,7 +224,9 @@ def make_commands(
             rng = np.random.default_rng(seed)
         else:
             seed = None
-        band = (s.excitation_band_hz[0], min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle_s))
+        # the driver's first run: measured and excited, the excitation above the Δx low-pass
+        lo = s.measured_excitation_low_hz if s.single_first_run else s.excitation_band_hz[0]
+        band = (lo, min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle_s))
         raw = excitation(planned.n, cycle_s, rng=rng,
                          rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
