@@ -7,7 +7,7 @@ Both learners start from the standard controller (``q_c = q_d``) on a twin
 flexpath's external mode gets: the encoders of every run and the tracker (after
 the same static calibration).
 
-* **flexpath** — :func:`flexpath.learn.train.train` in external mode with the
+* **flexpath** — :func:`flexpath.learn.driver.train` in external mode with the
   default :class:`TrainSettings` (exactly what ``flexpath train`` runs, seeded
   like :func:`train_twin`).  It measures with the tracker once (plus once for
   the final Δx check) and otherwise uses encoder runs with excitation.
@@ -35,7 +35,7 @@ every evaluation, so every candidate sees the same scatter); ``desired − arm``
 rms (Table-1 metric, the twin's true arm), relative to the standard
 controller on the same evaluation twin.  Evaluation runs are not counted as
 learning runs.  flexpath's per-iteration controllers are taken from the
-driver as it fits them (the benchmark wraps ``flexpath.learn.train.learn_step``
+driver as it fits them (the benchmark wraps ``flexpath.learn.driver.learn_step``
 for the duration of the call and records the controller of every step it
 returns); the driver's final choice (``TrainResult.controller``) is evaluated
 too.
@@ -125,15 +125,12 @@ def _reaching_for_good(curve: list[dict]) -> int | None:
 
 
 def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
-    import importlib
-
-    from flexpath.learn.train import TrainSettings
+    from flexpath.learn import driver as train_mod
+    from flexpath.learn.driver import TrainSettings
     from flexpath.robot.twin import TwinPlant
 
-    # the module, not the function ``flexpath.learn.train`` that the package exports under the same name
-    train_mod = importlib.import_module("flexpath.learn.train")
     if not hasattr(train_mod, "learn_step"):
-        raise RuntimeError("flexpath.learn.train has no learn_step any more; update benchmarks/learning.py "
+        raise RuntimeError("flexpath.learn.driver has no learn_step any more; update benchmarks/learning.py "
                            "to record the controller of each iteration another way")
     plant = TwinPlant("kr6", cycle_s=path.cycle_s, seed=seed)
     settings = TrainSettings(mode="external")

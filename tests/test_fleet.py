@@ -224,9 +224,7 @@ def test_a_task_is_retried_once(files, monkeypatch):
 
 
 def test_train_per_robot_evaluates_the_robots_own_controller(files, monkeypatch):
-    import importlib
-
-    train_mod = importlib.import_module("flexpath.learn.train")  # the package's name `train` is the function
+    from flexpath.learn import driver as train_mod
 
     seen = []
 

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from flexpath.cli.main import main
 from flexpath.conventions import DEG_TO_RAD
 from flexpath.evaluate import path_metrics
-from flexpath.learn.train import TrainSettings
+from flexpath.learn.driver import TrainSettings
 from flexpath.logs import (
     LogError,
     MissingRunError,

@@ -6,10 +6,7 @@ import numpy as np
 import pytest
 
 from flexpath.evaluate import compare
-from flexpath.learn import TrainSettings, train, train_twin
-import importlib
-
-train_module = importlib.import_module("flexpath.learn.train")
+from flexpath.learn import TrainSettings, driver as train_module, train, train_twin
 from flexpath.paths import load_path
 from flexpath.robot.twin import TwinPlant
 

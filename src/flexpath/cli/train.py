@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..io import refuse_existing
-    from ..learn.train import TrainSettings, train_twin
+    from ..learn.driver import TrainSettings, train_twin
 
     refuse_existing(args.out, overwrite=args.force)  # fail before minutes of training
     if args.records:
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_records(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..learn.train import TrainSettings
+    from ..learn.driver import TrainSettings
     from ..logs import load_records, nominal_model, train_records
 
     records = load_records(args.records)

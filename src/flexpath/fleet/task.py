@@ -183,7 +183,7 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
     out.update(_flat("controller", cmp_.controller))
     out.update(_reductions("", cmp_))
     if options.get("train_per_robot"):
-        from ..learn.train import TrainSettings, train_twin
+        from ..learn.driver import TrainSettings, train_twin
 
         settings = TrainSettings(mode=options["train_mode"], max_iterations=int(options["train_max_iterations"]),
                                  correction_limit_deg=limit)

@@ -7,7 +7,7 @@
 * :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 (optionally lever-arm
   scheduled) and its JSON file;
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
-* :mod:`.train` — the training driver (internal / external mode) over any plant;
+* :mod:`.driver` — the training driver (internal / external mode) over any plant;
 * :mod:`.ilc` — the textbook P-type ILC, the baseline of ``benchmarks``.
 """
 
@@ -15,7 +15,7 @@ from .feedforward import ControllerError, FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
 from .ilc import IlcResult, p_type_ilc
 from .optimize import dense_solve, solve_commands, solve_terms
-from .train import TrainResult, TrainSettings, cartesian_error, learn_step, train, train_twin
+from .driver import TrainResult, TrainSettings, cartesian_error, learn_step, train, train_twin
 
 __all__ = [
     "ControllerError",

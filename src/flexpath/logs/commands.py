@@ -187,7 +187,7 @@ def make_commands(
     """
     from ..learn.excitation import excitation
     from ..learn.feedforward import FeedforwardController
-    from ..learn.train import TrainSettings
+    from ..learn.driver import TrainSettings
     from ..paths import load_path
     from ..robot.model import RobotModel
     from ..robot.params import load_robot

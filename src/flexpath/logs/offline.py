@@ -1,7 +1,7 @@
 """Offline training from recorded runs, and a plant that replays them.
 
 :func:`train_records` is one pass of the training driver's Levels 1–3
-(:func:`flexpath.learn.train.learn_step`) over records — imported from a
+(:func:`flexpath.learn.driver.learn_step`) over records — imported from a
 real cell, or saved from the twin — in the order given::
 
     Level 1   identify on the records with excitation, in order
@@ -187,7 +187,7 @@ def train_records(
     """
     from ..evaluate.metrics import motion_frame, motion_mask
     from ..learn.identify import identify
-    from ..learn.train import TrainSettings, learn_step, measured_offset
+    from ..learn.driver import TrainSettings, learn_step, measured_offset
 
     s = settings or TrainSettings()
     if not records:

@@ -476,7 +476,7 @@ def _error_share(rec, geometry) -> dict[str, float]:
 def _train_all(paths: Mapping[str, Any], seeds: Mapping[str, int], max_it: int,
                report: Callable[[int, float, float], None] | None) -> dict[str, Any]:
     """The three trainings of the demo; ``report(i, done, total)`` per training ``i`` (0-based)."""
-    from ..learn.train import TrainSettings, train_twin
+    from ..learn.driver import TrainSettings, train_twin
 
     trained: dict[str, Any] = {}
     for i, (name, (path_name, mode, _)) in enumerate(TRAININGS.items()):
@@ -621,7 +621,7 @@ def run_demo(out_dir: str | os.PathLike[str] = "flexpath-demo", *, seed: int = 0
     0.666…
     """
     from ..robot.twin import TwinPlant
-    from ..learn.train import TrainSettings
+    from ..learn.driver import TrainSettings
     from ..paths import load_path
 
     t_start = time.perf_counter()

@@ -460,7 +460,7 @@ def learning_figure(histories: dict[str, Sequence], colors: dict[str, str], *,
     Parameters
     ----------
     histories : dict
-        Controller label → sequence of :class:`flexpath.learn.train.IterationInfo`.
+        Controller label → sequence of :class:`flexpath.learn.driver.IterationInfo`.
     colors : dict
         Controller label → colour.
     evaluated : dict
