@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path as FsPath
 from typing import Any
@@ -89,12 +89,18 @@ class RobotParams:
         The merged TOML content (SI units, see ``robot/data/kr6.toml``).
     source : str
         Where it came from (for error messages and records).
+    urdf_path : str or None
+        URDF file of the kinematics and inertias, if any.
+    nominal_params : RobotParams or None
+        For another robot of the type (:func:`variant`): the nominal robot it
+        was drawn from; None for a nominal robot.
     """
 
     name: str
     data: dict[str, Any]
     source: str = "builtin"
     urdf_path: str | None = None
+    nominal_params: "RobotParams | None" = field(default=None, repr=False, compare=False)
 
     # --- typed accessors ------------------------------------------------
     def section(self, name: str) -> dict[str, Any]:
@@ -122,18 +128,14 @@ class RobotParams:
 
     def nominal(self) -> "RobotParams":
         """The nominal robot of the same type (variant scatter removed)."""
-        if "variant_seed" not in self.data:
-            return self
-        return self._nominal_ref  # type: ignore[attr-defined]
+        return self if self.nominal_params is None else self.nominal_params
 
     def updated(self, changes: dict[str, dict[str, Any]], *, name: str | None = None) -> "RobotParams":
         """A copy with some keys replaced, e.g. ``{"noise": {"encoder_noise_counts": 0}}``; validated."""
         data = _merge(self.data, changes, f"changes to {self.name}")
         _validate(data, f"changes to {self.name}")
-        out = RobotParams(name=name or self.name, data=data, source=self.source, urdf_path=self.urdf_path)
-        if hasattr(self, "_nominal_ref"):
-            object.__setattr__(out, "_nominal_ref", self._nominal_ref)
-        return out
+        return RobotParams(name=name or self.name, data=data, source=self.source, urdf_path=self.urdf_path,
+                           nominal_params=self.nominal_params)
 
     def to_toml(self) -> str:
         """The full parameter set as TOML text (what ``flexpath robot show`` prints)."""
@@ -275,9 +277,8 @@ def draw_variant(params: RobotParams, seed: int) -> RobotParams:
     data["variant_seed"] = int(seed)
     name = f"{params.name}:variant={seed}"
     data["name"] = name
-    out = RobotParams(name=name, data=data, source=params.source, urdf_path=params.urdf_path)
-    object.__setattr__(out, "_nominal_ref", params)
-    return out
+    return RobotParams(name=name, data=data, source=params.source, urdf_path=params.urdf_path,
+                       nominal_params=params.nominal())
 
 
 def load_robot(spec: str | RobotParams) -> RobotParams:
