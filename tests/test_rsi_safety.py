@@ -127,3 +127,17 @@ def test_plan_refuses_unsafe_streams():
         StreamPlan.build(path, wild, joint_limits=params.limits)
     with pytest.raises(SafetyError, match="trained at"):
         StreamPlan.build(make_path(0.004), ctrl, joint_limits=params.limits)
+
+
+def test_plan_of_a_scheduled_controller_needs_the_kinematics():
+    params, model = robot()
+    path = make_path(CYCLE_S)
+    plain = learned_controller(CYCLE_S)
+    sched = FeedforwardController(cycle_s=CYCLE_S, n_d=plain.n_d, r=plain.r, s=0.5 * plain.r,
+                                  psi_ref=np.array([1.0, 0.6, 0.6, 0.04, 0.05, 0.0]))
+    with pytest.raises(ControllerError, match="kinematics="):
+        StreamPlan.build(path, sched, joint_limits=params.limits)
+    plan = StreamPlan.build(path, sched, joint_limits=params.limits, kinematics=model)
+    want = sched.apply(path.q, limits=params.limits, kinematics=model)
+    np.testing.assert_array_equal(plan.q_command, want)
+    assert np.abs(plan.q_command - StreamPlan.build(path, plain, joint_limits=params.limits).q_command).max() > 1e-6
