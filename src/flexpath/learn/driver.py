@@ -109,7 +109,7 @@ class TrainSettings:
         the error normal to the motion — and keeps the other two only as a
         weak regulariser of the directions the training path leaves free; at
         full weight they make the controller trade normal error for timing
-        and motor tracking (−68 % instead of −84 % on ``reference``).
+        and motor tracking (−76 % instead of −84 % on ``reference``, seed 0).
     schedule : bool
         Learn the lever-arm schedule of the coefficients (Eq. 4 with
         coefficients that follow the squared lever arms of the TCP about the
@@ -191,6 +191,12 @@ class TrainSettings:
             raise ValueError(f"level3 {self.level3!r} is unknown; use 'direct' or 'fit'")
         if self.frame not in ("position", "motion"):
             raise ValueError(f"frame {self.frame!r} is unknown; use 'position' or 'motion'")
+        for name in ("excited_runs", "remeasure_after", "max_measured_runs"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
