@@ -36,9 +36,10 @@ def test_path_show_writes_csv(tmp_path, capsys):
 
 def test_train_then_evaluate(tmp_path, capsys):
     ctrl = tmp_path / "ctrl.json"
-    out = _json(capsys, ["train", "--robot", "kr6", "--path", "reference", "--mode", "internal",
+    out = _json(capsys, ["train", "--robot", "kr6", "--path", "reference", "--mode", "internal", "--frame", "pose",
                          "--max-iterations", "2", "--out", str(ctrl), "--json", "-"])
     assert out["tracker_runs"] == 0 and out["encoder_runs"] >= 2
+    assert out["settings"]["frame"] == "pose"
     ev = _json(capsys, ["evaluate", "--controller", str(ctrl), "--robot", "kr6", "--path", "reference",
                         "--json", "-"])
     assert set(ev) >= {"standard", "controller", "reduction"}
@@ -52,6 +53,7 @@ def test_train_then_evaluate(tmp_path, capsys):
     (["simulate", "--robot", "kr9", "--path", "reference"], "unknown robot"),
     (["simulate", "--path", "nowhere"], "nowhere"),
     (["evaluate", "--controller", "missing.json", "--path", "reference"], "missing.json"),
+    (["train", "--path", "reference", "--frame", "pose", "--out", "never.json"], "--frame applies to --mode internal"),
 ])
 def test_bad_input_gives_a_clear_error(capsys, argv, needle):
     assert main(argv) == 2

@@ -100,3 +100,26 @@ def test_only_the_first_run_is_excited_and_the_controller_is_scheduled():
     plain = train(_Spy(TwinPlant("kr6", seed=3)), path, kin,
                   settings=TrainSettings(max_iterations=2, schedule=False), rng=np.random.default_rng(0))
     assert not plain.controller.scheduled
+
+
+def test_pose_rows_are_the_first_order_change_of_the_pose_error():
+    """frame="pose": e = [x_d − x; L log(R_d Rᵀ)] and A = [J_v; L J_ω], so e(q + δ) ≈ e(q) − A δ."""
+    from dataclasses import replace as dc_replace
+
+    from flexpath.learn import cartesian_error
+
+    plant = TwinPlant("kr6", seed=0)
+    kin = plant.nominal_model
+    path = load_path("reference", kin)
+    rec = plant.run(path)
+    delta = np.random.default_rng(4).standard_normal((path.n, 6)) * 1e-4  # rad
+    q2 = rec.q_motor + delta
+    rec2 = dc_replace(rec, q_motor=q2, x_motor=kin.fk_many(q2))
+    e1, A = cartesian_error(rec, kin, mode="internal", frame="pose", pose_length_m=0.5)
+    e2, _ = cartesian_error(rec2, kin, mode="internal", frame="pose", pose_length_m=0.5)
+    assert e1.shape == (path.n, 6) and A.shape == (path.n, 6, 6)
+    pred = e1 - np.einsum("kpj,kj->kp", A, delta)
+    change = np.abs(e2 - e1).max()
+    assert np.abs(e2 - pred).max() < 1e-2 * change  # second-order remainder only
+    with pytest.raises(ValueError, match="orientation"):
+        TrainSettings(mode="external", frame="pose")

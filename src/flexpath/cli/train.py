@@ -17,6 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["external", "internal"], default="external",
                    help="external: tracker measurements (explicitly learned); internal: encoders only "
                         "(universal controller). Default external")
+    p.add_argument("--frame", choices=["position", "motion", "pose"], default="position",
+                   help="internal mode: the error the optimum minimises — TCP position (3 DOF, default), "
+                        "the 2 DOF normal to the motion, or the pose (position and orientation, 6 DOF)")
     p.add_argument("--out", required=True, metavar="CTRL.json", help="controller file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--max-iterations", type=int, default=8, help="robot runs at most (default 8)")
@@ -44,7 +47,10 @@ def run(args: argparse.Namespace) -> int:
                           f"max {info.error_max_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
                           f"{info.encoder_runs} encoder")
 
-    settings = TrainSettings(mode=args.mode, max_iterations=args.max_iterations)
+    if args.frame != "position" and args.mode == "external":
+        raise ValueError("--frame applies to --mode internal; external mode uses the 2 DOF normal to the motion "
+                         "that the tracker measures")
+    settings = TrainSettings(mode=args.mode, frame=args.frame, max_iterations=args.max_iterations)
     result, path = train_twin(args.robot, args.path, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
                               settings=settings, on_iteration=line)
     result.controller.save(args.out, overwrite=args.force)
@@ -76,7 +82,7 @@ def _run_records(args: argparse.Namespace) -> int:
         from ..paths import load_path
 
         path = load_path(args.path, nominal_model(robot), cycle_s=records[-1].cycle_s)
-    result = train_records(records, settings=TrainSettings(mode=args.mode), robot=robot, path=path,
+    result = train_records(records, settings=TrainSettings(mode=args.mode, frame=args.frame), robot=robot, path=path,
                            names=[Path(f).name for f in args.records])
     result.controller.save(args.out, overwrite=args.force)
     if args.json != "-":

@@ -59,6 +59,7 @@ from .optimize import predict_error_change, solve_terms
 log = logging.getLogger(__name__)
 
 MODES = ("internal", "external")
+FRAMES = ("position", "motion", "pose")
 
 
 @dataclass(frozen=True)
@@ -70,10 +71,15 @@ class TrainSettings:
     mode : {"internal", "external"}
         ``internal``: encoders only (the paper's universal controller);
         ``external``: tracker measurements, motion-frame error, Δx of Eq. 7.
-    frame : {"position", "motion"}
-        Error selection Φ in internal mode: 3-DOF position or the 2-DOF
-        motion frame.  External mode always uses the motion frame for the
-        measured part.
+    frame : {"position", "motion", "pose"}
+        Error selection Φ in internal mode: 3-DOF position, the 2-DOF
+        motion frame, or the 6-DOF pose (position and orientation, the
+        orientation error weighted by ``pose_length_m``).  External mode
+        always uses the motion frame for the measured part (the tracker
+        measures 3 DOF).
+    pose_length_m : float
+        ``frame = "pose"``: a rotation of 1 rad counts as this TCP
+        displacement, m (the tool length at which orientation matters).
     along_track : bool
         External mode: also use the along-track error from the encoders (the
         tracker only contributes what is normal to the motion).  Off = the
@@ -157,6 +163,7 @@ class TrainSettings:
 
     mode: str = "external"
     frame: str = "position"
+    pose_length_m: float = 0.1
     along_track: bool = True
     n_s: int = 10
     n_d: int = 15
@@ -189,8 +196,13 @@ class TrainSettings:
             raise ValueError(f"mode {self.mode!r} is unknown; use 'internal' or 'external'")
         if self.level3 not in ("direct", "fit"):
             raise ValueError(f"level3 {self.level3!r} is unknown; use 'direct' or 'fit'")
-        if self.frame not in ("position", "motion"):
-            raise ValueError(f"frame {self.frame!r} is unknown; use 'position' or 'motion'")
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame {self.frame!r} is unknown; use 'position', 'motion' or 'pose'")
+        if self.frame == "pose" and self.mode == "external":
+            raise ValueError("frame 'pose' needs the orientation, which the tracker does not measure; "
+                             "use mode 'internal' or frame 'motion'")
+        if not self.pose_length_m > 0:
+            raise ValueError(f"pose_length_m must be > 0 m, got {self.pose_length_m!r}")
         for name in ("excited_runs", "remeasure_after", "max_measured_runs"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -263,9 +275,22 @@ def _tcp_jacobians(kinematics, q: np.ndarray) -> np.ndarray:
     return kinematics.jacobians(q)[:, :3, :]
 
 
+def orientation_error(kinematics, q_desired: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``log(R_d Rᵀ)`` (N, 3) from the TCP orientation at ``q`` to that at ``q_desired``, rad.
+
+    Expressed in the base frame, like the angular rows of the TCP Jacobian
+    (``LOCAL_WORLD_ALIGNED``): to first order ``e_R ≈ J_ω (q_d − q)``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    _, R_d = kinematics.fk_many(q_desired, rotations=True)
+    _, R = kinematics.fk_many(q, rotations=True)
+    return Rotation.from_matrix(np.einsum("kij,klj->kil", R_d, R)).as_rotvec()
+
+
 def cartesian_error(record: Record, kinematics, *, mode: str, frame: str = "position",
                     along_track: bool = True, delta_x: np.ndarray | None = None,
-                    T_p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    T_p: np.ndarray | None = None, pose_length_m: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """Error ``e`` (N, p) and ``A = Φ J`` (N, p, 6) of Eq. 2 / Eq. 6 for one run.
 
     Parameters
@@ -275,14 +300,17 @@ def cartesian_error(record: Record, kinematics, *, mode: str, frame: str = "posi
     kinematics : RobotModel
         Nominal kinematics of the robot type (TCP Jacobians).
     mode : {"internal", "external"}
-    frame : {"position", "motion"}
-        Internal mode's selection Φ.
+    frame : {"position", "motion", "pose"}
+        Internal mode's selection Φ (``pose``: 3 position rows, then 3
+        orientation rows scaled by ``pose_length_m``).
     along_track : bool
         External mode: add the encoder along-track error as a third row.
     delta_x : (N, 3) ndarray, optional
         External mode: the deformation offset Δx = x_a − f(q) (Eq. 7); NaN = missing.
     T_p : (N, 2, 3) ndarray, optional
         The motion frame of the desired path (computed if not given).
+    pose_length_m : float
+        Length that turns orientation errors (rad) into TCP displacements (m).
 
     Returns
     -------
@@ -291,6 +319,12 @@ def cartesian_error(record: Record, kinematics, *, mode: str, frame: str = "posi
     """
     if T_p is None:
         T_p = motion_frame(record.x_desired, record.cycle_s)
+    if mode == "internal" and frame == "pose":
+        # Φ = I₆: [x_d − x; L log(R_d Rᵀ)] and A = [J_v; L J_ω]
+        J = kinematics.jacobians(record.q_motor)
+        e_R = orientation_error(kinematics, record.q_desired, record.q_motor)
+        e = np.concatenate([record.x_desired - record.x_motor, pose_length_m * e_R], axis=1)
+        return e, np.concatenate([J[:, :3], pose_length_m * J[:, 3:]], axis=1)
     Jp = _tcp_jacobians(kinematics, record.q_motor)
     diff = record.x_desired - record.x_motor
     if mode == "internal":
@@ -394,7 +428,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         delta_x = compliance.offset_for(delta_x, (delta_x_q, _tcp_jacobians(kinematics, delta_x_q)),
                                         (record.q_motor, _tcp_jacobians(kinematics, record.q_motor)), cycle)
     e, A = cartesian_error(record, kinematics, mode=s.mode, frame=s.frame,
-                           along_track=s.along_track, delta_x=delta_x, T_p=T_p)
+                           along_track=s.along_track, delta_x=delta_x, T_p=T_p, pose_length_m=s.pose_length_m)
     # error terms, each with the taps of what it measures (motor or arm side) and
     # its weight in the direct refinement of Level 3
     if external:
@@ -416,7 +450,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     e_c = terms[0][2]
     w = mask.astype(float)
     w[~np.all(np.isfinite(e_c), axis=1)] = 0.0
-    e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c)
+    # reported error: the TCP position normal to the motion, whatever Φ the optimum uses
+    e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c[:, :3])
     err = np.linalg.norm(e_norm[w > 0], axis=1)
     # ---- Level 2: optimal commands for this path ----
     dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), w) for A_t, h_t, e_t in terms],
