@@ -1,0 +1,39 @@
+"""The scripts in examples/ run as the README says and reach the figures they print."""
+
+from __future__ import annotations
+
+import json
+import os
+import runpy
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_train_on_twin_example(tmp_path, capsys):
+    mod = runpy.run_path(str(EXAMPLES / "train_on_twin.py"))
+    mod["main"](str(tmp_path / "out"))
+    out = capsys.readouterr().out
+    assert (tmp_path / "out" / "ctrl.json").exists()
+    rows = {tuple(ln.split()[:2]): float(ln.split()[-2]) for ln in out.splitlines() if ln.endswith("%")}
+    assert set(rows) == {("kr6", "reference"), ("kr6", "circles"), ("kr6:variant=3", "reference")}
+    assert all(v < -50 for v in rows.values())  # every case much better than the standard controller
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+def test_file_loop_example(tmp_path):
+    env = {**os.environ, "FLEXPATH": f"{sys.executable} -m flexpath", "COLUMNS": "100"}
+    res = subprocess.run(["bash", str(EXAMPLES / "file_loop.sh"), str(tmp_path / "cell"), "1"],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    cell = tmp_path / "cell"
+    assert (cell / "ctrl2.json").exists() and (cell / "run1.h5").exists() and (cell / "tracker.toml").exists()
+    ev = subprocess.run([sys.executable, "-m", "flexpath", "evaluate", "--controller", str(cell / "ctrl2.json"),
+                         "--robot", "kr6", "--path", "reference", "--seed", "5", "--json", "-"],
+                        capture_output=True, text=True, timeout=300)
+    assert json.loads(ev.stdout)["reduction"]["desired_arm"] > 0.6
