@@ -129,6 +129,18 @@ class ElasticTwin:
         Override the controller table (step-convergence test).
     fine_rate_hz : float, optional
         Also keep the arm angles at this rate (for the external device).
+
+    Attributes
+    ----------
+    q : (6,) ndarray
+        Arm-side (link) angles now, rad — the truth the encoders cannot see.
+    theta : (6,) ndarray
+        Motor-side angles now (joint units), rad, before encoder offset and
+        quantisation.
+    tau : (6,) ndarray
+        Motor torque commanded in the last servo tick, N·m (after the limit).
+    tau_max : (6,) ndarray
+        Motor torque limits, N·m (``[joints] torque_limit``).
     """
 
     def __init__(self, params: RobotParams, model: RobotModel, cycle_s: float, *,
