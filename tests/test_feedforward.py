@@ -220,6 +220,8 @@ def test_save_never_overwrites(tmp_path):
          r"'schedule': s has shape \(1, 6\)"),
         (lambda d: d.update(schedule={"feature": "payload", "psi_ref_m2": [1] * 6, "s": d["r"]}),
          r"'schedule' must be null"),
+        (lambda d: d.update(schedule={"feature": "tcp_lever_arm_squared", "psi_ref_m2": [1] * 6, "s": d["r"],
+                                      "bounds": [[0.1] * 6, [-0.1] * 6]}), r"'schedule.bounds'"),
         (lambda d: d.update(format="something-else"), r"'format'"),
         (lambda d: d.update(cycle_s=CYCLE_FAST_S), r"'cycle_s' is 4 ms but the robot runs at 12 ms"),
         (lambda d: d.update(r=d["r"][:-1]), r"'r' has shape \(14, 6\)"),
@@ -309,11 +311,28 @@ def test_fit_recovers_a_known_schedule_and_eq4_cannot():
     assert np.sqrt(np.mean(resid_plain**2)) > 1e-2 * np.sqrt(np.mean((q_opt - qd) ** 2))
 
 
+def test_schedule_is_not_extrapolated_beyond_the_training_range():
+    kin = _Lever()
+    train_q = sine_path(2000, amp=0.3, f_hz=0.25)  # small lever-arm changes
+    wide_q = sine_path(2000, amp=1.2, f_hz=0.25)  # far larger ones
+    q_opt = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r()).apply(train_q, limits=WIDE)
+    fit = fit_feedforward(train_q, q_opt + 1e-4 * np.sin(train_q), cycle_s=CYCLE_S, scheduled=True,
+                          kinematics=kin)
+    psi_train = fit.schedule(train_q, kin)
+    np.testing.assert_allclose(fit.psi_bounds, [psi_train.min(axis=0), psi_train.max(axis=0)], atol=1e-12)
+    psi_wide = fit.schedule(wide_q, kin)
+    assert np.all(psi_wide >= fit.psi_bounds[0] - 1e-12) and np.all(psi_wide <= fit.psi_bounds[1] + 1e-12)
+    raw = (lambda p: (p - fit.psi_ref) / np.maximum(fit.psi_ref, 0.01))((1.0 + 0.5 * np.sin(wide_q)) ** 2)
+    assert raw.max() > fit.psi_bounds[1].max() + 0.1  # the wide path does leave the range
+
+
 def test_scheduled_file_round_trip(tmp_path):
     ctrl = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r(), s=0.1 * true_r(),
-                                 psi_ref=np.array([1.1, 0.6, 0.6, 0.04, 0.05, 0.0]))
+                                 psi_ref=np.array([1.1, 0.6, 0.6, 0.04, 0.05, 0.0]),
+                                 psi_bounds=np.array([[-0.5] * 6, [0.4] * 6]))
     back = FeedforwardController.load(ctrl.save(tmp_path / "s.json"))
     assert back.scheduled
+    np.testing.assert_array_equal(back.psi_bounds, ctrl.psi_bounds)
     np.testing.assert_array_equal(back.s, ctrl.s)
     np.testing.assert_array_equal(back.psi_ref, ctrl.psi_ref)
     np.testing.assert_array_equal(back.theta, np.vstack([ctrl.r, ctrl.s]))

@@ -469,7 +469,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         if current is not None:
             theta0[:s.n_d] = current.r
             if current.scheduled and ctrl.scheduled:
-                ctrl = replace(ctrl, psi_ref=current.psi_ref)
+                ctrl = replace(ctrl, psi_ref=current.psi_ref, psi_bounds=current.psi_bounds)
                 theta0[s.n_d:] = current.s
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]

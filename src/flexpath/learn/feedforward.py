@@ -21,11 +21,15 @@ quantity::
 
     ψ_j(k) = ‖∂x/∂q_j (q_d(k))‖²                       (m², from the nominal TCP Jacobian)
     ψ̃_j(k) = (ψ_j(k) − ψ̄_j) / max(ψ̄_j, ψ_floor)        (relative change; ψ̄ = training mean)
+    ψ̃_j(k) ← clip(ψ̃_j(k), ψ̃_j,min, ψ̃_j,max)          (the range of the training path)
     q_c(k, j) = q_d(k, j) + Σ_{i=1}^{n_d} [r(i, j) + s(i, j) ψ̃_j(k)] · (q_d(k+i, j) − q_d(k, j))
 
-``s = 0`` is Eq. 4.  ``ψ̄`` (``psi_ref``) is stored with the controller, so
-the same ``ψ̃`` is computed on any other path; applying a scheduled controller
-needs the robot type's nominal kinematics (``kinematics=``).  The basis of the
+``s = 0`` is Eq. 4.  ``ψ̄`` (``psi_ref``) and the range (``psi_bounds``) are
+stored with the controller, so the same ``ψ̃`` is computed on any other path,
+and the schedule is never extrapolated beyond the reach the training path
+covered (on ``circles``, A3's lever arm spans 8× the range of ``reference``);
+applying a scheduled controller needs the robot type's nominal kinematics
+(``kinematics=``).  The basis of the
 fit is ``[φ_i, φ_i ψ̃]`` per joint (:meth:`FeedforwardController.basis`).
 
 Fitting (:func:`fit_feedforward`)
@@ -67,7 +71,7 @@ A small JSON file::
     {"format": "flexpath-controller", "version": 2, "cycle_s": 0.012,
      "n_d": 15, "joints": 6, "r": [[r(1,1) … r(1,6)], …, [r(n_d,1) … r(n_d,6)]],
      "schedule": {"feature": "tcp_lever_arm_squared", "psi_ref_m2": [ψ̄_1 … ψ̄_6],
-                  "s": [[s(1,1) … s(1,6)], …]},
+                  "s": [[s(1,1) … s(1,6)], …], "bounds": [[ψ̃_min …], [ψ̃_max …]] | null},
      "trained_on": {"robot": …, "path": …, "mode": …, "created": …},
      "model_quality": {…}}
 
@@ -250,6 +254,9 @@ class FeedforwardController:
         None = plain Eq. 4.
     psi_ref : (6,) ndarray or None
         ``ψ̄``: the squared lever arms the schedule is relative to, m².
+    psi_bounds : (2, 6) ndarray or None
+        Lower and upper bound of ``ψ̃`` (the training path's range); None =
+        not clipped.
     """
 
     cycle_s: float
@@ -260,6 +267,7 @@ class FeedforwardController:
     format_version: int = FORMAT_VERSION
     s: np.ndarray | None = None
     psi_ref: np.ndarray | None = None
+    psi_bounds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
@@ -293,6 +301,16 @@ class FeedforwardController:
             pref.flags.writeable = False
             object.__setattr__(self, "s", sch)
             object.__setattr__(self, "psi_ref", pref)
+        if self.psi_bounds is not None:
+            bnd = np.array(self.psi_bounds, dtype=float)
+            if (self.s is None or bnd.shape != (2, N_JOINTS) or not np.all(np.isfinite(bnd))
+                    or np.any(bnd[0] > bnd[1])):
+                raise ControllerError(
+                    f"FeedforwardController: psi_bounds must be finite (2, {N_JOINTS}) [lower; upper] with "
+                    f"lower <= upper, and needs a schedule (s, psi_ref); got shape {bnd.shape}"
+                )
+            bnd.flags.writeable = False
+            object.__setattr__(self, "psi_bounds", bnd)
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -342,7 +360,10 @@ class FeedforwardController:
                 "this controller is scheduled on the TCP lever arms: pass kinematics= (the nominal "
                 "RobotModel of the robot type) to compute them for the path"
             )
-        return _relative_schedule(lever_arms(kinematics, q_desired), self.psi_ref)
+        psi = _relative_schedule(lever_arms(kinematics, q_desired), self.psi_ref)
+        if self.psi_bounds is not None:
+            psi = np.clip(psi, self.psi_bounds[0], self.psi_bounds[1])
+        return psi
 
     def basis(self, q_desired: ArrayLike, kinematics=None) -> np.ndarray:
         """Regressors ``(N, 6, P)`` with ``q_c − q_d = Σ_p basis[:, :, p] θ[p]`` per joint.
@@ -483,6 +504,7 @@ class FeedforwardController:
                 "feature": SCHEDULE_FEATURE,
                 "psi_ref_m2": self.psi_ref.tolist(),
                 "s": self.s.tolist(),
+                "bounds": None if self.psi_bounds is None else self.psi_bounds.tolist(),
             },
             "trained_on": _finite_or_none(self.trained_on),
             "model_quality": _finite_or_none(self.model_quality),
@@ -571,7 +593,7 @@ class FeedforwardController:
                 f"joint {_JOINT_NAMES[j]}; retrain the controller"
             )
         sched = d.get("schedule") if version >= 2 else None
-        s_arr = psi_ref = None
+        s_arr = psi_ref = bounds = None
         if sched is not None:
             if not isinstance(sched, Mapping) or sched.get("feature") != SCHEDULE_FEATURE:
                 raise ControllerError(
@@ -595,6 +617,16 @@ class FeedforwardController:
                 raise ControllerError(
                     f"{source}: field 'schedule' has non-finite or negative values; retrain the controller"
                 )
+            if sched.get("bounds") is not None:
+                try:
+                    bounds = np.array(sched["bounds"], dtype=float)
+                except (TypeError, ValueError):
+                    bounds = np.full(1, np.nan)
+                if bounds.shape != (2, N_JOINTS) or not np.all(np.isfinite(bounds)) or np.any(bounds[0] > bounds[1]):
+                    raise ControllerError(
+                        f"{source}: field 'schedule.bounds' must be null or [[{N_JOINTS} lower], "
+                        f"[{N_JOINTS} upper]] finite numbers with lower <= upper; retrain or restore the file"
+                    )
         extras = {}
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
@@ -603,7 +635,7 @@ class FeedforwardController:
                     f"{source}: field {key!r} must be a JSON object, got {type(val).__name__}"
                 )
             extras[key] = dict(val)
-        return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref,
+        return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
                    format_version=FORMAT_VERSION, **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
@@ -720,7 +752,8 @@ def fit_feedforward(
         ``q_c* −`` Eq. 4 on the training path) and ``fit_n_samples`` are added.
     scheduled : bool
         Also fit the lever-arm schedule ``s(i, j)`` (module docstring); its
-        ``ψ̄`` is the mean squared lever arm over the used samples.
+        ``ψ̄`` is the mean squared lever arm over the used samples, its
+        bounds the range of ``ψ̃`` over them.
     kinematics : RobotModel, optional
         Nominal kinematics (needed when ``scheduled``).
 
@@ -781,8 +814,12 @@ def fit_feedforward(
         psi = lever_arms(kinematics, qd)
         psi_ref = np.array([psi[use[:, j], j].mean() if use[:, j].any() else psi[:, j].mean()
                             for j in range(N_JOINTS)])
-        phi = np.concatenate([phi, phi * _relative_schedule(psi, psi_ref)[:, :, None]], axis=2)
+        psi_t = _relative_schedule(psi, psi_ref)
+        phi = np.concatenate([phi, phi * psi_t[:, :, None]], axis=2)
         sched["psi_ref"] = psi_ref
+        sched["psi_bounds"] = np.array([[psi_t[use[:, j], j].min() if use[:, j].any() else 0.0,
+                                         psi_t[use[:, j], j].max() if use[:, j].any() else 0.0]
+                                        for j in range(N_JOINTS)]).T
     y = np.where(use, qc_opt - qd, np.nan)
     rls = RecursiveLeastSquares(
         N_JOINTS, n_par, theta0=theta0, P0=prior_std**2, r=sigma_v**2, Q=process_noise**2
