@@ -10,7 +10,8 @@ the same static calibration).
 * **flexpath** — :func:`flexpath.learn.driver.train` in external mode with the
   default :class:`TrainSettings` (exactly what ``flexpath train`` runs, seeded
   like :func:`train_twin`).  It measures with the tracker once (plus once for
-  the final Δx check) and otherwise uses encoder runs with excitation.
+  the final Δx check) and otherwise uses clean encoder runs (only the first,
+  measured run carries excitation).
 * **P-type ILC** — :func:`flexpath.learn.ilc.p_type_ilc`, external
   measurement: the tracker on **every** run (normal to the motion) plus the
   encoders (along the motion and in the joint directions the tracker does not

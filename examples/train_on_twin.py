@@ -1,6 +1,6 @@
 """Train an explicitly learned controller on the digital twin and check how it generalises.
 
-Run it from anywhere (about 10 s on one core)::
+Run it from anywhere (about 7 s on one core)::
 
     python examples/train_on_twin.py [OUT_DIR]
 

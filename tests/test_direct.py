@@ -59,3 +59,37 @@ def test_direct_recovers_a_scheduled_controller():
     r = direct_feedforward([(A, h, e)], phi, np.zeros((15, 6)), weights=np.ones(n), rho=1e-12)
     resid_plain = e - predict_error_change(A, h, np.einsum("kjp,pj->kj", phi, r))
     assert np.sqrt(np.mean(resid_plain**2)) > 0.05 * np.sqrt(np.mean(e**2))
+
+
+def test_pairwise_gram_equals_the_full_response_matrix():
+    """The Gram matrix built per joint pair equals ``Cᵀ W C`` of the explicit response matrix."""
+    q_d, A, h = _problem(n=300)
+    rng = np.random.default_rng(7)
+    phi = preview_regressors(q_d, 15)
+    basis = np.concatenate([phi, phi * rng.uniform(-0.3, 0.3, (len(q_d), 6, 1))], axis=2)
+    e = rng.standard_normal((len(q_d), 2)) * 1e-3
+    e[::17] = np.nan  # masked samples
+    w = np.where(np.arange(len(q_d)) % 5 == 0, 0.0, 1.0)
+    joint = (np.broadcast_to(0.3 * np.eye(6), (len(q_d), 6, 6)), h, rng.standard_normal((len(q_d), 6)) * 1e-3)
+    terms = [(A, h, e), joint]
+    theta = direct_feedforward(terms, basis, np.zeros((30, 6)), weights=w, rho=1e-2)  # well conditioned
+    # reference: every column's response written out, the normal equations formed densely
+    n, n_p = len(q_d), 30
+    G = np.zeros((6 * n_p, 6 * n_p))
+    b = np.zeros(6 * n_p)
+    for A_t, h_t, e_t in terms:
+        ok = np.all(np.isfinite(e_t), axis=1) & (w > 0)
+        C = np.zeros((6 * n_p, n, A_t.shape[1]))
+        for j in range(6):
+            for i in range(n_p):
+                dq = np.zeros((n, 6))
+                dq[:, j] = basis[:, j, i]
+                C[n_p * j + i] = predict_error_change(A_t, h_t, dq)
+        Cw = C * np.where(ok, w, 0.0)[None, :, None]
+        G += Cw.reshape(6 * n_p, -1) @ C.reshape(6 * n_p, -1).T
+        b += Cw.reshape(6 * n_p, -1) @ np.where(ok[:, None], e_t, 0.0).reshape(-1)
+    d = np.sqrt(np.diag(G))
+    per_joint = np.maximum([d[n_p * j:n_p * (j + 1)].max() for j in range(6)], 1e-3 * d.max())
+    scale = np.repeat(per_joint, n_p)
+    ref = np.linalg.solve(G / np.outer(scale, scale) + 1e-2 * np.eye(6 * n_p), b / scale) / scale
+    np.testing.assert_allclose(theta, ref.reshape(6, n_p).T, rtol=1e-8, atol=1e-12 * np.abs(ref).max())

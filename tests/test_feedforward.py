@@ -216,6 +216,8 @@ def test_save_never_overwrites(tmp_path):
     ("edit", "match"),
     [
         (lambda d: d.update(version=3), r"'version' is 3.*upgrade"),
+        (lambda d: d.update(version=1, schedule={"feature": "tcp_lever_arm_squared", "psi_ref_m2": [1] * 6,
+                                                 "s": d["r"]}), r"version 1 files have no schedule"),
         (lambda d: d.update(schedule={"feature": "tcp_lever_arm_squared", "psi_ref_m2": [1] * 6, "s": [[0] * 6]}),
          r"'schedule': s has shape \(1, 6\)"),
         (lambda d: d.update(schedule={"feature": "payload", "psi_ref_m2": [1] * 6, "s": d["r"]}),
@@ -318,9 +320,9 @@ def test_schedule_is_not_extrapolated_beyond_the_training_range():
     q_opt = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r()).apply(train_q, limits=WIDE)
     fit = fit_feedforward(train_q, q_opt + 1e-4 * np.sin(train_q), cycle_s=CYCLE_S, scheduled=True,
                           kinematics=kin)
-    psi_train = fit.schedule(train_q, kin)
+    psi_train = fit.schedule(train_q, kinematics=kin)
     np.testing.assert_allclose(fit.psi_bounds, [psi_train.min(axis=0), psi_train.max(axis=0)], atol=1e-12)
-    psi_wide = fit.schedule(wide_q, kin)
+    psi_wide = fit.schedule(wide_q, kinematics=kin)
     assert np.all(psi_wide >= fit.psi_bounds[0] - 1e-12) and np.all(psi_wide <= fit.psi_bounds[1] + 1e-12)
     raw = (lambda p: (p - fit.psi_ref) / np.maximum(fit.psi_ref, 0.01))((1.0 + 0.5 * np.sin(wide_q)) ** 2)
     assert raw.max() > fit.psi_bounds[1].max() + 0.1  # the wide path does leave the range
@@ -336,3 +338,19 @@ def test_scheduled_file_round_trip(tmp_path):
     np.testing.assert_array_equal(back.s, ctrl.s)
     np.testing.assert_array_equal(back.psi_ref, ctrl.psi_ref)
     np.testing.assert_array_equal(back.theta, np.vstack([ctrl.r, ctrl.s]))
+
+
+def test_a_scheduled_prior_keeps_its_reference_and_range():
+    kin = _Lever()
+    qd = sine_path(2000, amp=0.8, f_hz=0.25)
+    prior = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r(), s=-0.3 * true_r(),
+                                  psi_ref=np.full(6, 2.0), psi_bounds=np.array([[-0.2] * 6, [0.3] * 6]))
+    q_prior = prior.apply(qd, limits=WIDE, kinematics=kin)
+    # a fit to the prior's own commands with a tight prior is the prior itself
+    fit = fit_feedforward(qd, q_prior, cycle_s=CYCLE_S, scheduled=True, kinematics=kin, prior=prior,
+                          prior_std=1e-6)
+    np.testing.assert_array_equal(fit.psi_ref, prior.psi_ref)
+    np.testing.assert_array_equal(fit.psi_bounds, prior.psi_bounds)
+    np.testing.assert_allclose(fit.apply(qd, limits=WIDE, kinematics=kin), q_prior, atol=1e-9)
+    with pytest.raises(ControllerError, match="scheduled=True"):
+        fit_feedforward(qd, q_prior, cycle_s=CYCLE_S, prior=prior)

@@ -98,7 +98,7 @@ def test_only_the_first_run_is_excited_and_the_controller_is_scheduled():
         # a clean run: a smooth Eq. 4 correction, no excitation left in it
         assert rough(q_c) < 0.02 * rough(q0)
     plain = train(_Spy(TwinPlant("kr6", seed=3)), path, kin,
-                  settings=TrainSettings(max_iterations=2, schedule=False), rng=np.random.default_rng(0))
+                  settings=TrainSettings(max_iterations=1, schedule=False), rng=np.random.default_rng(0))
     assert not plain.controller.scheduled
 
 
@@ -123,3 +123,23 @@ def test_pose_rows_are_the_first_order_change_of_the_pose_error():
     assert np.abs(e2 - pred).max() < 1e-2 * change  # second-order remainder only
     with pytest.raises(ValueError, match="orientation"):
         TrainSettings(mode="external", frame="pose")
+
+
+def test_learn_step_starts_from_the_scheduled_controller_that_ran(external_result):
+    from flexpath.learn import ControllerError, learn_step
+
+    result, path = external_result
+    ctrl = result.controller
+    plant = TwinPlant("kr6", seed=8)
+    kin = plant.nominal_model
+    rec = plant.run(path, ctrl.apply(path.q, limits=kin.limits, kinematics=kin))
+    # an enormous ridge keeps the refinement at its starting point: the controller that ran
+    step = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", direct_ridge=1e12),
+                      model=result.model, current=ctrl)
+    out = step.controller
+    np.testing.assert_array_equal(out.psi_ref, ctrl.psi_ref)
+    np.testing.assert_array_equal(out.psi_bounds, ctrl.psi_bounds)
+    np.testing.assert_allclose(out.theta, ctrl.theta, atol=1e-6 * np.abs(ctrl.theta).max())
+    with pytest.raises(ControllerError, match="schedule = True"):
+        learn_step(path, kin, rec, settings=TrainSettings(mode="internal", schedule=False),
+                   model=result.model, current=ctrl)

@@ -3,7 +3,10 @@
 The learning code (:mod:`flexpath.learn`) only ever calls ``plant.run``.  The
 digital twin (:class:`flexpath.robot.twin.TwinPlant`), a real robot over RSI
 and a log importer all implement it, so the same training driver learns on
-any of them.
+any of them.  Besides the plant, the learning code uses the *nominal*
+kinematics of the robot type (:class:`Kinematics`, e.g.
+:class:`flexpath.robot.RobotModel`): TCP Jacobians for Eq. 2 and the lever
+arms of a scheduled controller.
 """
 
 from __future__ import annotations
@@ -14,6 +17,19 @@ import numpy as np
 
 from .paths.path import Path
 from .records import Record
+
+
+@runtime_checkable
+class Kinematics(Protocol):
+    """The nominal kinematics of a robot type, as the learning code uses them."""
+
+    def jacobians(self, Q: np.ndarray) -> np.ndarray:
+        """TCP Jacobians ``(N, 6, 6)`` (rows ``[v; ω]``, base-aligned) for joint angles ``(N, 6)`` rad."""
+        ...
+
+    def fk_many(self, Q: np.ndarray, *, rotations: bool = False):
+        """TCP positions ``(N, 3)`` m [and rotations ``(N, 3, 3)``] for joint angles ``(N, 6)`` rad."""
+        ...
 
 
 @runtime_checkable

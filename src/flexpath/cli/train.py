@@ -34,6 +34,9 @@ def run(args: argparse.Namespace) -> int:
     from ..learn.driver import TrainSettings, train_twin
 
     refuse_existing(args.out, overwrite=args.force)  # fail before minutes of training
+    if args.frame != "position" and args.mode == "external":
+        raise ValueError("--frame applies to --mode internal; external mode uses the 2 DOF normal to the motion "
+                         "that the tracker measures")
     if args.records:
         return _run_records(args)
     if not args.path:
@@ -47,9 +50,6 @@ def run(args: argparse.Namespace) -> int:
                           f"max {info.error_max_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
                           f"{info.encoder_runs} encoder")
 
-    if args.frame != "position" and args.mode == "external":
-        raise ValueError("--frame applies to --mode internal; external mode uses the 2 DOF normal to the motion "
-                         "that the tracker measures")
     settings = TrainSettings(mode=args.mode, frame=args.frame, max_iterations=args.max_iterations)
     result, path = train_twin(args.robot, args.path, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
                               settings=settings, on_iteration=line)

@@ -87,14 +87,14 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
         g = np.einsum("kpj,kp->kj", Aw, e)
         b += np.einsum("kji,kj->ji", u, g).reshape(-1)
         for j in range(N_JOINTS):
-            for l in range(j, N_JOINTS):
-                W = np.einsum("kp,kp->k", Aw[:, :, j], A[:, :, l])
+            for m in range(j, N_JOINTS):
+                W = np.einsum("kp,kp->k", Aw[:, :, j], A[:, :, m])
                 if not np.any(W):
                     continue  # e.g. the joint term: A diagonal
-                blk = (u[:, j, :] * W[:, None]).T @ u[:, l, :]
-                G[n_p * j:n_p * (j + 1), n_p * l:n_p * (l + 1)] += blk
-                if l != j:
-                    G[n_p * l:n_p * (l + 1), n_p * j:n_p * (j + 1)] += blk.T
+                blk = (u[:, j, :] * W[:, None]).T @ u[:, m, :]
+                G[n_p * j:n_p * (j + 1), n_p * m:n_p * (m + 1)] += blk
+                if m != j:
+                    G[n_p * m:n_p * (m + 1), n_p * j:n_p * (j + 1)] += blk.T
     dg = np.sqrt(np.maximum(np.diag(G), 0.0)) + 1e-300
     # per-joint scale, floored: a joint the path does not move (tiny regressors)
     # must stay at its prior instead of being blown up to unit scale

@@ -11,14 +11,15 @@ One iteration ``i`` (the paper's Levels 1–3, repeated)::
     run     → q_i (encoders) [x_a,i (tracker)]
     Level 1 : g ← identify(q_c,i, q_i; prior = g)             (recursive Kalman filter)
     error   : e_i(k) = Φ(k) (x_d(k) − x̂_i(k))                  (Eq. 2 / Eq. 6)
-              internal: x̂ = f(q_i)             Φ = I₃ (position) or the motion frame
+              internal: x̂ = f(q_i)             Φ = I₃ (position), the motion frame, or I₆ (pose)
               external: x̂ = f(q_i) + Δx_i      Φ = T_p(k) (2 DOF normal to the motion),
                         Δx = x_a − f(q) recorded once (Eq. 7), Δx_i = Δx carried to run i
                         by the compliance model (the deformation follows the run's accelerations)
     Level 2 : Δq_c = argmin ‖e_i + A ε_i − A G Δq_c‖² + reg.   (A_k = Φ(k) J(q_i(k)), O(N))
               q_c* = FF_i(q_d) + Δq_c
     Level 3 : FF_{i+1} ← fit of Eq. 4 (lever-arm scheduled) to (q_d, q_c*), refined on the
-              predicted error normal to the motion (``level3 = "direct"``)
+              predicted error of the metric (``level3 = "direct"``: external mode's normal
+              error; the other terms only as a weak regulariser)
 
 Only the first run carries excitation (``excited_runs``): in external mode it
 is also the measured run, with its excitation above the Δx low-pass.  Later
@@ -112,7 +113,8 @@ class TrainSettings:
     direct_along_weight, direct_joint_weight : float
         Weights of the along-track and the joint-space terms in the direct
         refinement, relative to Level 2's.  Level 3 answers to the metric —
-        the error normal to the motion — and keeps the other two only as a
+        in external mode the error normal to the motion (in internal mode the
+        selected cartesian error, which keeps full weight) — and keeps these as a
         weak regulariser of the directions the training path leaves free; at
         full weight they make the controller trade normal error for timing
         and motor tracking (−76 % instead of −84 % on ``reference``, seed 0).
@@ -296,7 +298,8 @@ def cartesian_error(record: Record, kinematics, *, mode: str, frame: str = "posi
     Parameters
     ----------
     record : Record
-        The run (uses ``x_desired``, ``x_motor``, ``q_motor``).
+        The run (uses ``x_desired``, ``x_motor``, ``q_motor``; ``q_desired`` for
+        ``frame = "pose"``).
     kinematics : RobotModel
         Nominal kinematics of the robot type (TCP Jacobians).
     mode : {"internal", "external"}
@@ -467,13 +470,19 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         # starting from the controller that ran (same ψ̄, so its θ carries over)
         theta0 = np.zeros_like(ctrl.theta)
         if current is not None:
+            if current.n_d != s.n_d or (current.scheduled and not s.schedule):
+                raise ControllerError(
+                    f"the run was made with a controller of n_d = {current.n_d}"
+                    f"{' with a lever-arm schedule' if current.scheduled else ''}; the refinement starts from "
+                    f"its commands and needs settings with n_d = {current.n_d}"
+                    f"{' and schedule = True' if current.scheduled else ''} (or level3 = 'fit')")
             theta0[:s.n_d] = current.r
             if current.scheduled and ctrl.scheduled:
                 ctrl = replace(ctrl, psi_ref=current.psi_ref, psi_bounds=current.psi_bounds)
                 theta0[s.n_d:] = current.s
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
-        theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics), theta0,
+        theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta0,
                                    weights=mask.astype(float), rho=s.direct_ridge)
         ctrl = ctrl.with_theta(theta)
     timer.add("fit", t0)
@@ -593,7 +602,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             measured = rec_id.q_motor
             need_measure = False
         else:
-            rec_id = plant.run(path, q_c)  # encoder run with excitation (identification)
+            rec_id = plant.run(path, q_c)  # encoder run (with excitation while identifying)
             encoder_runs += 1
         if need_measure:
             # measured run without excitation: the excitation would shake the arm and

@@ -56,6 +56,9 @@ class Compliance:
         rms of the 3-D misfit of Δx, m.
     explained : float
         Share of the variance of Δx (after the static part) the model explains.
+    cutoff_hz : float or None
+        The encoder angles are low-passed at this frequency before the
+        accelerations are formed (the cut-off of Δx); None = raw.
     """
 
     c: np.ndarray
@@ -68,7 +71,22 @@ class Compliance:
                 "cutoff_hz": self.cutoff_hz}
 
     def deformation(self, q_motor: np.ndarray, J_pos: np.ndarray, cycle_s: float) -> np.ndarray:
-        """Dynamic part of the deformation the model predicts, ``−J (c ∘ q̈)`` (N, 3), m."""
+        """Dynamic part of the deformation the model predicts, ``−J (c ∘ q̈)``.
+
+        Parameters
+        ----------
+        q_motor : (N, 6) ndarray
+            Encoder angles of a run, rad.
+        J_pos : (N, 3, 6) ndarray
+            Position rows of the TCP Jacobian at ``q_motor``, m/rad.
+        cycle_s : float
+            Cycle, s.
+
+        Returns
+        -------
+        (N, 3) ndarray
+            m.
+        """
         q = q_motor if self.cutoff_hz is None else smooth_offset(q_motor, cycle_s, cutoff_hz=self.cutoff_hz)
         return -np.einsum("kij,kj->ki", J_pos, backward_acceleration(q, cycle_s) * self.c)
 
@@ -83,6 +101,13 @@ class Compliance:
         measured, run : (q_motor (N, 6), J_pos (N, 3, 6))
             Encoder angles and TCP Jacobians of the measured run and of the run
             the offset is wanted for.
+        cycle_s : float
+            Cycle, s.
+
+        Returns
+        -------
+        (N, 3) ndarray
+            ``Δx`` for ``run``, m (NaN where ``delta_x`` is NaN).
         """
         return delta_x + self.deformation(*run, cycle_s) - self.deformation(*measured, cycle_s)
 
@@ -168,7 +193,7 @@ def arm_taps(h: np.ndarray, c: np.ndarray, cycle_s: float) -> np.ndarray:
 
 
 def smooth_offset(delta_x: np.ndarray, cycle_s: float, *, cutoff_hz: float = 4.0) -> np.ndarray:
-    """Zero-phase low-pass of a measured offset ``Δx`` (N, 3); NaN gaps stay NaN.
+    """Zero-phase low-pass of a signal (N, d) — a measured offset ``Δx`` or encoder angles; NaN gaps stay NaN.
 
     The deformation is driven by the path's accelerations (a few Hz), the
     device noise is white: filtering ``Δx`` before it is reused in every

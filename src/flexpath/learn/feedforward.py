@@ -90,7 +90,7 @@ import os
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -99,6 +99,9 @@ from ..conventions import CYCLE_S, DEG_TO_RAD, N_JOINTS, RAD_TO_DEG, check_cycle
 from ..io import atomic_write_text
 from ..robot.limits import JointLimits
 from .rls import RecursiveLeastSquares
+
+if TYPE_CHECKING:
+    from ..plant import Kinematics
 
 logger = logging.getLogger(__name__)
 
@@ -175,7 +178,7 @@ def preview_regressors(q_desired: ArrayLike, n_d: int) -> np.ndarray:
     return phi
 
 
-def lever_arms(kinematics, q_desired: ArrayLike) -> np.ndarray:
+def lever_arms(kinematics: "Kinematics", q_desired: ArrayLike) -> np.ndarray:
     """Squared lever arms ``ψ_j(k) = ‖∂x/∂q_j‖²`` of the TCP about each joint axis.
 
     Parameters
@@ -285,6 +288,9 @@ class FeedforwardController:
             raise ControllerError("FeedforwardController: r contains non-finite values")
         r.flags.writeable = False
         object.__setattr__(self, "r", r)
+        if self.format_version not in READ_VERSIONS:
+            raise ControllerError(f"FeedforwardController: format_version {self.format_version!r} is unknown; "
+                                  f"use one of {READ_VERSIONS}")
         if (self.s is None) != (self.psi_ref is None):
             raise ControllerError("FeedforwardController: give both s and psi_ref (a schedule) or neither")
         if self.s is not None:
@@ -343,7 +349,17 @@ class FeedforwardController:
         return self.r if self.s is None else np.vstack([self.r, self.s])
 
     def with_theta(self, theta: ArrayLike) -> "FeedforwardController":
-        """The same controller with the coefficients ``theta`` (P, 6) of :attr:`theta`'s layout."""
+        """The same controller with other coefficients.
+
+        Parameters
+        ----------
+        theta : (P, 6) array_like
+            Coefficients in the layout of :attr:`theta` (``r`` rows, then ``s``).
+
+        Returns
+        -------
+        FeedforwardController
+        """
         th = np.asarray(theta, dtype=float)
         if th.shape != self.theta.shape:
             raise ControllerError(f"theta has shape {th.shape}, expected {self.theta.shape}")
@@ -351,8 +367,22 @@ class FeedforwardController:
             return replace(self, r=th)
         return replace(self, r=th[: self.n_d], s=th[self.n_d :])
 
-    def schedule(self, q_desired: ArrayLike, kinematics=None) -> np.ndarray | None:
-        """``ψ̃`` (N, 6) of the lever-arm schedule for a desired path, or None if not scheduled."""
+    def schedule(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray | None:
+        """The relative lever arms ``ψ̃`` of the schedule along a desired path.
+
+        Parameters
+        ----------
+        q_desired : (N, 6) array_like
+            Desired joint angles, rad.
+        kinematics : Kinematics, optional
+            Nominal kinematics of the robot type (required when scheduled).
+
+        Returns
+        -------
+        (N, 6) ndarray or None
+            ``ψ̃`` clipped to :attr:`psi_bounds` (dimensionless); None for a
+            plain Eq. 4 controller.
+        """
         if self.s is None:
             return None
         if kinematics is None:
@@ -365,14 +395,25 @@ class FeedforwardController:
             psi = np.clip(psi, self.psi_bounds[0], self.psi_bounds[1])
         return psi
 
-    def basis(self, q_desired: ArrayLike, kinematics=None) -> np.ndarray:
-        """Regressors ``(N, 6, P)`` with ``q_c − q_d = Σ_p basis[:, :, p] θ[p]`` per joint.
+    def basis(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray:
+        """Regressors of the controller: ``q_c − q_d = Σ_p basis[:, :, p] · theta[p]`` per joint.
 
-        ``[φ_1 … φ_n_d]`` for Eq. 4, ``[φ_1 … φ_n_d, φ_1 ψ̃ … φ_n_d ψ̃]`` when scheduled.
+        Parameters
+        ----------
+        q_desired : (N, 6) array_like
+            Desired joint angles, rad.
+        kinematics : Kinematics, optional
+            Nominal kinematics (required when scheduled).
+
+        Returns
+        -------
+        (N, 6, P) ndarray
+            rad: ``[φ_1 … φ_n_d]`` for Eq. 4, ``[φ_1 … φ_n_d, φ_1 ψ̃ … φ_n_d ψ̃]``
+            when scheduled (the layout of :attr:`theta`).
         """
         qd = np.asarray(q_desired, dtype=float)
         phi = preview_regressors(qd, self.n_d)
-        psi = self.schedule(qd, kinematics)
+        psi = self.schedule(qd, kinematics=kinematics)
         if psi is None:
             return phi
         return np.concatenate([phi, phi * psi[:, :, None]], axis=2)
@@ -394,7 +435,7 @@ class FeedforwardController:
         *,
         limits: JointLimits,
         correction_limit_rad: ArrayLike = DEFAULT_CORRECTION_LIMIT_RAD,
-        kinematics=None,
+        kinematics: "Kinematics | None" = None,
     ) -> np.ndarray:
         """Commands for a desired path (Eq. 4), refused if they are unsafe.
 
@@ -426,7 +467,8 @@ class FeedforwardController:
 
         Notes
         -----
-        ``O(N·n_d)``, vectorised over samples and joints.
+        ``O(N·n_d)``, vectorised over samples and joints; a scheduled
+        controller adds one TCP Jacobian per sample (``O(N)``, ≈10 µs each).
         """
         qd = _check_joint_signal(q_desired, "q_desired")
         lower, upper, vmax = (
@@ -436,7 +478,7 @@ class FeedforwardController:
         climit = np.broadcast_to(np.asarray(correction_limit_rad, dtype=float), (N_JOINTS,))
         if not np.all(np.isfinite(climit)) or np.any(climit < 0):
             raise ControllerError(f"correction_limit_rad must be finite and >= 0, got {climit}")
-        qc = self._eq4(qd, self.schedule(qd, kinematics))
+        qc = self._eq4(qd, self.schedule(qd, kinematics=kinematics))
         # speed from the rest pose q_d[0] into the first command, then cycle to cycle
         speed = np.abs(np.diff(np.vstack([qd[:1], qc]), axis=0)) / self.cycle_s
         corr = np.abs(qc - qd)
@@ -495,7 +537,7 @@ class FeedforwardController:
         """The JSON document of the file format (see the module docstring)."""
         return {
             "format": FORMAT_NAME,
-            "version": self.format_version,
+            "version": FORMAT_VERSION,
             "cycle_s": self.cycle_s,
             "n_d": self.n_d,
             "joints": N_JOINTS,
@@ -592,7 +634,12 @@ class FeedforwardController:
                 f"{source}: field 'r' has a non-finite value at row {i} (preview step {i + 1}), "
                 f"joint {_JOINT_NAMES[j]}; retrain the controller"
             )
-        sched = d.get("schedule") if version >= 2 else None
+        sched = d.get("schedule")
+        if version < 2 and sched is not None:
+            raise ControllerError(
+                f"{source}: field 'schedule' is set but version {version} files have no schedule; "
+                "the file was edited — set version 2 or restore it"
+            )
         s_arr = psi_ref = bounds = None
         if sched is not None:
             if not isinstance(sched, Mapping) or sched.get("feature") != SCHEDULE_FEATURE:
@@ -716,7 +763,7 @@ def fit_feedforward(
     trained_on: Mapping[str, Any] | None = None,
     model_quality: Mapping[str, Any] | None = None,
     scheduled: bool = False,
-    kinematics=None,
+    kinematics: "Kinematics | None" = None,
 ) -> FeedforwardController:
     """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
 
@@ -743,8 +790,9 @@ def fit_feedforward(
         ``σ_r``: prior standard deviation of each ``r(i, j)`` around the prior
         mean; the ridge ``λ = (σ_v/σ_r)²`` (see the module docstring).
     prior : FeedforwardController, optional
-        Previous controller: its ``r`` is the prior mean (default 0, the
-        standard controller).  Must have the same ``n_d`` and cycle.
+        Previous controller: its ``r`` (and ``s``) are the prior mean (default
+        0, the standard controller).  Must have the same ``n_d`` and cycle; a
+        scheduled prior keeps its ``ψ̄`` and range, and needs ``scheduled``.
     trained_on : mapping, optional
         ``robot``, ``path``, ``mode`` …; ``created`` (UTC now) is added if absent.
     model_quality : mapping, optional
@@ -790,6 +838,11 @@ def fit_feedforward(
     n_par = 2 * n_d if scheduled else n_d
     theta0 = np.zeros((N_JOINTS, n_par))
     if prior is not None:
+        if prior.scheduled and not scheduled:
+            raise ControllerError(
+                "fit_feedforward: the prior controller is scheduled but scheduled=False; its s would be "
+                "dropped — fit with scheduled=True (and kinematics=) or pass prior=None"
+            )
         theta0[:, :n_d] = prior.r.T
         if scheduled and prior.scheduled:
             theta0[:, n_d:] = prior.s.T
@@ -812,14 +865,22 @@ def fit_feedforward(
     if scheduled:
         # [φ_i, φ_i ψ̃] with ψ̄ = mean squared lever arm over the samples used
         psi = lever_arms(kinematics, qd)
-        psi_ref = np.array([psi[use[:, j], j].mean() if use[:, j].any() else psi[:, j].mean()
-                            for j in range(N_JOINTS)])
-        psi_t = _relative_schedule(psi, psi_ref)
+        if prior is not None and prior.scheduled:
+            # the prior's (r, s) only mean the same controller with its own ψ̄ and range
+            psi_ref, bounds = prior.psi_ref, prior.psi_bounds
+            psi_t = _relative_schedule(psi, psi_ref)
+            if bounds is not None:
+                psi_t = np.clip(psi_t, bounds[0], bounds[1])
+        else:
+            psi_ref = np.array([psi[use[:, j], j].mean() if use[:, j].any() else psi[:, j].mean()
+                                for j in range(N_JOINTS)])
+            psi_t = _relative_schedule(psi, psi_ref)
+            bounds = np.array([[psi_t[use[:, j], j].min() if use[:, j].any() else 0.0,
+                                psi_t[use[:, j], j].max() if use[:, j].any() else 0.0]
+                               for j in range(N_JOINTS)]).T
         phi = np.concatenate([phi, phi * psi_t[:, :, None]], axis=2)
         sched["psi_ref"] = psi_ref
-        sched["psi_bounds"] = np.array([[psi_t[use[:, j], j].min() if use[:, j].any() else 0.0,
-                                         psi_t[use[:, j], j].max() if use[:, j].any() else 0.0]
-                                        for j in range(N_JOINTS)]).T
+        sched["psi_bounds"] = bounds
     y = np.where(use, qc_opt - qd, np.nan)
     rls = RecursiveLeastSquares(
         N_JOINTS, n_par, theta0=theta0, P0=prior_std**2, r=sigma_v**2, Q=process_noise**2

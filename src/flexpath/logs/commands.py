@@ -12,7 +12,7 @@ values written with ``repr`` so that they read back bit for bit.
 
 ``commands.meta.json`` — the sidecar a later import needs::
 
-    {"format": "flexpath-commands", "version": 1,
+    {"format": "flexpath-commands", "version": 2,
      "commands_file": "commands.csv", "commands_sha256": "…",
      "units": {"t": "s", "q": "rad"}, "cycle_s": 0.012, "n": 560,
      "robot": "kr6", "path": "reference", "path_name": "reference",
@@ -56,7 +56,10 @@ __all__ = ["CommandSet", "make_commands", "write_commands", "read_commands", "si
            "controller_from_meta", "COMMANDS_FORMAT", "COMMANDS_VERSION"]
 
 COMMANDS_FORMAT: str = "flexpath-commands"
-COMMANDS_VERSION: int = 1
+COMMANDS_VERSION: int = 2
+
+#: Sidecar versions this code reads (1: the controller block held only cycle_s, n_d, r, trained_on).
+COMMANDS_READ_VERSIONS: tuple[int, ...] = (1, 2)
 _COLUMNS = ("t", "q1", "q2", "q3", "q4", "q5", "q6")
 
 
@@ -345,8 +348,9 @@ def read_commands(file: str | os.PathLike[str], *, path: str | None = None, robo
         if not isinstance(meta, dict) or meta.get("format") != COMMANDS_FORMAT:
             raise LogError(f"{meta_path}: not a flexpath commands sidecar (format {meta.get('format')!r} "
                            f"≠ {COMMANDS_FORMAT!r})" if isinstance(meta, dict) else f"{meta_path}: not a JSON object")
-        if meta.get("version") != COMMANDS_VERSION:
-            raise LogError(f"{meta_path}: version {meta.get('version')!r}; this flexpath reads {COMMANDS_VERSION}")
+        if meta.get("version") not in COMMANDS_READ_VERSIONS:
+            raise LogError(f"{meta_path}: version {meta.get('version')!r}; this flexpath reads versions "
+                           f"{', '.join(map(str, COMMANDS_READ_VERSIONS))} — upgrade flexpath or re-export")
         if meta.get("commands_sha256") != _sha256(raw):
             raise LogError(f"{csv_path}: changed after export (its sha256 differs from the one in {meta_path.name}); "
                            "the importer must know exactly what the robot was sent — re-export with flexpath export")

@@ -31,7 +31,7 @@ only the configured address (loopback by default, never a wildcard).
 Example (both sides on loopback)
 --------------------------------
 >>> cfg = load_config("RSI_EthernetConfig.xml")                          # doctest: +SKIP
->>> plan = StreamPlan.build(path, controller, joint_limits=params.limits)  # doctest: +SKIP
+>>> plan = StreamPlan.build(path, controller, joint_limits=params.limits, kinematics=model)  # doctest: +SKIP
 >>> server = RsiServer(cfg, plan, correction="absolute", bind=("127.0.0.1", 0))  # doctest: +SKIP
 >>> # thread: result = server.run(); robot side:
 >>> RsiRobot("kr6", cfg, cycle_s=plan.cycle_s, rng=rng, path=path).run(server.address)  # doctest: +SKIP
