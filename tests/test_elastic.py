@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from flexpath.conventions import CYCLE_S
-from flexpath.learn.elastic import backward_acceleration, fit_compliance, smooth_offset
+from flexpath.learn.elastic import fit_compliance, smooth_offset
 from flexpath.learn.excitation import excitation
 
 C_TRUE = np.array([1.6e-4, 1.2e-4, 4e-5, 2e-5, 1e-5, 5e-6])  # s², locked-motor modes 12–70 Hz
@@ -24,7 +24,10 @@ def _run(seed: int, n: int = 1500, excite: bool = True):
 
 
 def _deformation(q, J, c=C_TRUE):
-    return -np.einsum("kij,kj->ki", J, backward_acceleration(q, CYCLE_S) * c)
+    # q̈(k) = (q(k) − 2 q(k−1) + q(k−2)) / T², written out here, not taken from the module
+    acc = np.zeros_like(q)
+    acc[2:] = (q[2:] - 2 * q[1:-1] + q[:-2]) / CYCLE_S**2
+    return -np.einsum("kij,kj->ki", J, acc * c)
 
 
 def test_fit_on_low_passed_encoders_is_unbiased_by_the_excitation():

@@ -354,3 +354,16 @@ def test_a_scheduled_prior_keeps_its_reference_and_range():
     np.testing.assert_allclose(fit.apply(qd, limits=WIDE, kinematics=kin), q_prior, atol=1e-9)
     with pytest.raises(ControllerError, match="scheduled=True"):
         fit_feedforward(qd, q_prior, cycle_s=CYCLE_S, prior=prior)
+
+
+def test_lever_arm_of_a1_is_the_tcp_distance_from_the_vertical_axis():
+    from flexpath.learn import lever_arms
+    from flexpath.robot.model import RobotModel
+    from flexpath.robot.params import load_robot
+
+    model = RobotModel.from_params(load_robot("kr6"))
+    Q = np.deg2rad([[10, -80, 95, 20, 60, 30], [-40, -60, 70, -50, 45, 100], [90, -100, 120, 0, 30, -45]])
+    X = model.fk_many(Q)
+    psi = lever_arms(model, Q)
+    np.testing.assert_allclose(psi[:, 0], X[:, 0] ** 2 + X[:, 1] ** 2, rtol=1e-12)  # A1 = the base z axis
+    np.testing.assert_allclose(psi[:, 5], 0.0, atol=1e-20)  # the TCP lies on the A6 axis

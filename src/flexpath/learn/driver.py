@@ -205,11 +205,9 @@ class TrainSettings:
                              "use mode 'internal' or frame 'motion'")
         if not self.pose_length_m > 0:
             raise ValueError(f"pose_length_m must be > 0 m, got {self.pose_length_m!r}")
-        for name in ("excited_runs", "remeasure_after", "max_measured_runs"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge"):
-            if not getattr(self, name) >= 0:
+        for name in ("excited_runs", "remeasure_after", "max_measured_runs",
+                     "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge"):
+            if not getattr(self, name) >= 0:  # NaN fails too
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
