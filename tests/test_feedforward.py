@@ -367,3 +367,13 @@ def test_lever_arm_of_a1_is_the_tcp_distance_from_the_vertical_axis():
     psi = lever_arms(model, Q)
     np.testing.assert_allclose(psi[:, 0], X[:, 0] ** 2 + X[:, 1] ** 2, rtol=1e-12)  # A1 = the base z axis
     np.testing.assert_allclose(psi[:, 5], 0.0, atol=1e-20)  # the TCP lies on the A6 axis
+
+
+def test_basis_times_theta_is_the_correction_of_apply():
+    kin = _Lever()
+    qd = sine_path(600, amp=1.0)
+    for ctrl in (FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r()),
+                 FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=true_r(), s=-0.4 * true_r(),
+                                       psi_ref=np.full(6, 1.2), psi_bounds=np.array([[-0.3] * 6, [0.5] * 6]))):
+        corr = np.einsum("kjp,pj->kj", ctrl.basis(qd, kinematics=kin), ctrl.theta)
+        np.testing.assert_allclose(qd + corr, ctrl.apply(qd, limits=WIDE, kinematics=kin), atol=1e-13)
