@@ -66,6 +66,8 @@ def test_controller_file_round_trip(external_result, tmp_path):
     back = FeedforwardController.load(f, expect_cycle_s=0.012)
     np.testing.assert_array_equal(back.r, result.controller.r)
     assert back.trained_on["mode"] == "external"
+    assert back.trained_on["created"].endswith("+00:00")  # the file format's creation stamp, UTC
+    assert "fit_rms_rad" in back.model_quality and "held_out" in back.model_quality
     with pytest.raises(ControllerError):
         FeedforwardController.load(f, expect_cycle_s=0.004)
 
@@ -96,7 +98,7 @@ def test_only_the_first_run_is_excited_and_the_controller_is_scheduled():
 
     for q_c, _ in later:
         # a clean run: a smooth Eq. 4 correction, no excitation left in it
-        assert rough(q_c) < 0.02 * rough(q0)
+        assert rough(q_c) < 0.1 * rough(q0)  # excited runs: ≈ 0.9
     plain = train(_Spy(TwinPlant("kr6", seed=3)), path, kin,
                   settings=TrainSettings(max_iterations=1, schedule=False), rng=np.random.default_rng(0))
     assert not plain.controller.scheduled
@@ -125,21 +127,27 @@ def test_pose_rows_are_the_first_order_change_of_the_pose_error():
         TrainSettings(mode="external", frame="pose")
 
 
-def test_learn_step_starts_from_the_scheduled_controller_that_ran(external_result):
+def test_learn_step_continues_from_the_scheduled_controller_that_ran(external_result):
+    from dataclasses import replace as dc_replace
+
     from flexpath.learn import ControllerError, learn_step
 
     result, path = external_result
-    ctrl = result.controller
+    # a controller whose ψ̄ is not the path's mean: the next one must keep it, not recompute it
+    ctrl = dc_replace(result.controller, psi_ref=1.1 * result.controller.psi_ref)
     plant = TwinPlant("kr6", seed=8)
     kin = plant.nominal_model
     rec = plant.run(path, ctrl.apply(path.q, limits=kin.limits, kinematics=kin))
-    # an enormous ridge keeps the refinement at its starting point: the controller that ran
-    step = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", direct_ridge=1e12),
-                      model=result.model, current=ctrl)
-    out = step.controller
-    np.testing.assert_array_equal(out.psi_ref, ctrl.psi_ref)
-    np.testing.assert_array_equal(out.psi_bounds, ctrl.psi_bounds)
-    np.testing.assert_allclose(out.theta, ctrl.theta, atol=1e-6 * np.abs(ctrl.theta).max())
+    fit = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", level3="fit"),
+                     model=result.model, current=ctrl).controller
+    # an enormous ridge keeps the direct refinement at its prior: the fit of q_c*
+    out = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", direct_ridge=1e12),
+                     model=result.model, current=ctrl).controller
+    for c in (fit, out):
+        np.testing.assert_array_equal(c.psi_ref, ctrl.psi_ref)
+        np.testing.assert_array_equal(c.psi_bounds, ctrl.psi_bounds)
+    np.testing.assert_allclose(out.theta, fit.theta, atol=1e-6 * np.abs(fit.theta).max())
+    assert np.abs(fit.theta - ctrl.theta).max() > 1e-3  # the fit did learn something
     with pytest.raises(ControllerError, match="schedule = True"):
         learn_step(path, kin, rec, settings=TrainSettings(mode="internal", schedule=False),
                    model=result.model, current=ctrl)

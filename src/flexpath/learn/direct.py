@@ -10,11 +10,14 @@ q_d(k, j)``; a scheduled controller adds the columns ``φ_i,j ψ̃_j``, see
 :meth:`~flexpath.learn.feedforward.FeedforwardController.basis`), and the
 error terms by ``L Φ Δr``, so::
 
-    Δr = argmin Σ_terms ‖W^½ (e − L Φ Δr)‖² + ρ ‖D (Δr)‖²
+    Δr = argmin Σ_terms ‖W^½ (e − L Φ Δr)‖² + ρ ‖D (r0 + Δr − r_p)‖²
 
-a least-squares problem with ``6 P`` unknowns (``P`` = n_d, or 2 n_d).  ``D`` scales each joint's
-coefficients by the largest column norm of that joint, so directions the
-training path does not excite stay near the prior (the fitted ``r``).
+a least-squares problem with ``6 P`` unknowns (``P`` = n_d, or 2 n_d).  ``r0``
+are the coefficients of the run (its commands produced ``e``), ``r_p`` the
+prior: the paper's Level 3, Eq. 4 fitted to Level 2's optimal commands
+``q_c*``.  ``D`` scales each joint's coefficients by the largest column norm
+of that joint, so directions the training path does not excite stay at the
+fit of ``q_c*``.
 
 Cost: the response of joint ``j``'s command to basis column ``i`` is the
 joint's FIR taps convolved with it, ``u_ji = h_j ∗ φ_ji`` (``O(N n_s)``); the
@@ -45,7 +48,7 @@ def _responses(h: np.ndarray, basis: np.ndarray) -> np.ndarray:
 
 
 def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
-                       rho: float = 1e-4) -> np.ndarray:
+                       rho: float = 1e-4, prior: np.ndarray | None = None) -> np.ndarray:
     """Coefficients (P, 6) of the controller minimising the predicted error terms.
 
     Parameters
@@ -62,7 +65,10 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     weights : (N,) ndarray
         Sample weights (the motion mask).
     rho : float
-        Ridge towards ``r0`` (relative to each joint's largest column norm).
+        Ridge towards ``prior`` (relative to each joint's largest column norm).
+    prior : (P, 6) ndarray, optional
+        Centre of the ridge (e.g. the fit of Eq. 4 to Level 2's ``q_c*``);
+        default ``r0``.  The error change is always linearised about ``r0``.
 
     Returns
     -------
@@ -101,7 +107,9 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     per_joint = np.array([dg[n_p * j:n_p * (j + 1)].max() for j in range(N_JOINTS)])
     per_joint = np.maximum(per_joint, 1e-3 * per_joint.max())
     scale = np.repeat(per_joint, n_p)
+    # in y = D (θ − r0):  (G/D² + ρ I) y = b/D + ρ D (prior − r0)
+    pull = np.zeros(npar) if prior is None else (np.asarray(prior, float) - r0).T.reshape(-1) * scale
     Gs = G / np.outer(scale, scale) + rho * np.eye(npar)
-    dr = np.linalg.solve(Gs, b / scale) / scale
+    dr = np.linalg.solve(Gs, b / scale + rho * pull) / scale
     # parameter index n_p*j + i  →  r[i, j]
     return r0 + dr.reshape(N_JOINTS, n_p).T

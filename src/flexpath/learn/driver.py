@@ -105,11 +105,12 @@ class TrainSettings:
         corrections change the deformation; off = the paper's constant Δx.
     level3 : {"direct", "fit"}
         ``fit``: the paper's Level 3 — Eq. 4 fitted to ``q_c*`` by the
-        recursive Kalman filter.  ``direct``: that fit refined by the
-        coefficients that minimise the predicted error of Eq. 3 directly
+        recursive Kalman filter (continuing from the controller that ran).
+        ``direct``: that fit refined by the coefficients that minimise the
+        predicted error of Eq. 3 directly, with a ridge towards the fit
         (:mod:`flexpath.learn.direct`).
     direct_ridge : float
-        Ridge of the direct refinement towards the controller that ran.
+        Ridge of the direct refinement towards the fit of ``q_c*`` (relative).
     direct_along_weight, direct_joint_weight : float
         Weights of the along-track and the joint-space terms in the direct
         refinement, relative to Level 2's.  Level 3 answers to the metric —
@@ -461,27 +462,27 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     timer.add("optimise", t0)
     # ---- Level 3: feedforward controller ----
     t0 = time.perf_counter()
+    if current is not None and (current.n_d != s.n_d or (current.scheduled and not s.schedule)):
+        raise ControllerError(
+            f"the run was made with a controller of n_d = {current.n_d}"
+            f"{' with a lever-arm schedule' if current.scheduled else ''}; learning from it needs settings "
+            f"with n_d = {current.n_d}{' and schedule = True' if current.scheduled else ''}")
+    # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
+    prior = current if current is not None and current.scheduled == s.schedule else None
     ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
-                           scheduled=s.schedule, kinematics=kinematics)
+                           scheduled=s.schedule, kinematics=kinematics, prior=prior)
     if s.level3 == "direct":
-        # refine: the coefficients that minimise the predicted error of Eq. 3 directly,
-        # starting from the controller that ran (same ψ̄, so its θ carries over)
-        theta0 = np.zeros_like(ctrl.theta)
+        # refine the fit on the predicted error of Eq. 3: linearised about the controller that
+        # ran (its commands produced e), ridge towards the fit of q_c*
+        theta_run = np.zeros_like(ctrl.theta)
         if current is not None:
-            if current.n_d != s.n_d or (current.scheduled and not s.schedule):
-                raise ControllerError(
-                    f"the run was made with a controller of n_d = {current.n_d}"
-                    f"{' with a lever-arm schedule' if current.scheduled else ''}; the refinement starts from "
-                    f"its commands and needs settings with n_d = {current.n_d}"
-                    f"{' and schedule = True' if current.scheduled else ''} (or level3 = 'fit')")
-            theta0[:s.n_d] = current.r
-            if current.scheduled and ctrl.scheduled:
-                ctrl = replace(ctrl, psi_ref=current.psi_ref, psi_bounds=current.psi_bounds)
-                theta0[s.n_d:] = current.s
+            theta_run[:s.n_d] = current.r
+            if current.scheduled:
+                theta_run[s.n_d:] = current.s
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
-        theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta0,
-                                   weights=mask.astype(float), rho=s.direct_ridge)
+        theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
+                                   weights=mask.astype(float), rho=s.direct_ridge, prior=ctrl.theta)
         ctrl = ctrl.with_theta(theta)
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,
@@ -686,8 +687,8 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             break
         ctrl = new_ctrl
         it += 1
-    ctrl = replace(ctrl, trained_on={**trained_on, "iterations": len(history)},
-                   model_quality={"held_out": quality.to_dict(), "n_s": s.n_s})
+    ctrl = replace(ctrl, trained_on={**ctrl.trained_on, **trained_on, "iterations": len(history)},
+                   model_quality={**ctrl.model_quality, "held_out": quality.to_dict(), "n_s": s.n_s})
     return TrainResult(controller=ctrl, model=model, history=tuple(history), tracker_runs=tracker_runs,
                        encoder_runs=encoder_runs, converged=converged, rolled_back=rolled_back,
                        delta_x_checks=tuple(dx_checks), settings=s, seconds=dict(timer.totals),

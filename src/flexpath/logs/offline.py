@@ -258,7 +258,8 @@ def train_records(
                       delta_x_q=None if dx_idx is None else records[dx_idx].q_motor)
     quality = held_out if held_out is not None else step.model.quality(q_last.q_command, q_last.q_motor)
     mq = {("held_out" if held_out is not None else "in_sample"): quality.to_dict(), "n_s": s.n_s}
-    ctrl = replace(step.controller, trained_on={**trained_on, "iterations": len(id_idx)}, model_quality=mq)
+    ctrl = replace(step.controller, trained_on={**step.controller.trained_on, **trained_on, "iterations": len(id_idx)},
+                   model_quality={**step.controller.model_quality, **mq})
     logger.info("trained on %d records: error of the last %.3f mm rms", len(records), step.error_rms_mm)
     return OfflineResult(controller=ctrl, error_rms_mm=step.error_rms_mm, error_max_mm=step.error_max_mm,
                          id_records=tuple(id_idx), delta_x_record=dx_idx, delta_x_change_mm=dx_change,
