@@ -21,9 +21,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 from types import ModuleType
 
@@ -70,17 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
+    from flexpath.io import atomic_write_text
+
     path = path.resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n", overwrite=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,8 +39,7 @@ def run(args: argparse.Namespace) -> int:
     result = calibrate_logs(args.joints, args.tracker, robot=args.robot, columns=args.map, commands=args.commands,
                             min_extent_m=args.min_extent_mm / 1e3)
     cal = result.calibration
-    refuse_existing(args.out, overwrite=args.force)
-    cal.to_toml(args.out)
+    cal.to_toml(args.out, overwrite=args.force)
     windows = cal.meta.get("windows_robot_s", [])
     if args.json != "-":
         print_reports(result.reports)

@@ -37,6 +37,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path as FsPath
 from typing import Any
 
+from ..io import atomic_write_bytes
+
 __all__ = ["FleetTask", "QUANTITIES", "run_task", "worker_probe", "metric_columns"]
 
 #: The Table 1 quantities a fleet study reports.
@@ -120,9 +122,8 @@ def _local_path_file(spec: str, source: dict[str, Any] | None) -> str:
     target = base / "flexpath-fleet-paths" / source["sha256"][:16] / source["name"]
     if not target.is_file():
         target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(source["data"])
-        os.replace(tmp, target)  # atomic: two tasks of one worker never see half a file
+        # atomic, with its own temporary file: tasks running in threads of one worker never see half a file
+        atomic_write_bytes(target, source["data"], overwrite=True)
     return str(target)
 
 

@@ -502,7 +502,7 @@ def measured_offset(record: Record, kinematics, path: Path, settings: TrainSetti
     return dx, comp
 
 
-def _normal_rms_mm(T_p: np.ndarray, mask: np.ndarray, d: np.ndarray) -> float:
+def normal_rms_mm(T_p: np.ndarray, mask: np.ndarray, d: np.ndarray) -> float:
     """rms of the part of ``d`` (N, 3) normal to the motion over the masked, finite samples, mm."""
     dn = np.einsum("kpi,ki->kp", T_p, d)
     good = mask & np.all(np.isfinite(dn), axis=1)
@@ -581,11 +581,12 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         one_run = need_measure and model is None and s.single_first_run
         lo = s.measured_excitation_low_hz if one_run else s.excitation_band_hz[0]
         band = (lo, min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
-        eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
-                         correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
-                         max_speed_rad_s=0.1 * limits.max_speed)
         if s.excited_runs and it >= s.excited_runs:
-            eps = np.zeros_like(eps)  # a clean run: its error is not blurred by the excitation
+            eps = np.zeros_like(path.q)  # a clean run: its error is not blurred by the excitation
+        else:
+            eps = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
+                             correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
+                             max_speed_rad_s=0.1 * limits.max_speed)
         q_c = np.clip(q_ff + eps, limits.lower, limits.upper)
         if (external and s.remeasure_after and it == s.remeasure_after
                 and tracker_runs < s.max_measured_runs):
@@ -610,7 +611,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
             tracker_runs += 1
             dx_new, compliance = measured_offset(rec, kinematics, path, s)
             if delta_x is not None:
-                dx_checks.append(_normal_rms_mm(T_p, mask, dx_new - delta_x))
+                dx_checks.append(normal_rms_mm(T_p, mask, dx_new - delta_x))
                 messages.append(f"Δx measured again at iteration {it}: changed by {dx_checks[-1]:.3f} mm rms")
             delta_x = dx_new
             measured = rec.q_motor
@@ -668,7 +669,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
                     timer.add("simulate", t0)
                     tracker_runs += 1
                     dx_new, comp_new = measured_offset(chk, kinematics, path, s)
-                    rms_change = _normal_rms_mm(T_p, mask, dx_new - delta_x)
+                    rms_change = normal_rms_mm(T_p, mask, dx_new - delta_x)
                     dx_checks.append(rms_change)
                     if rms_change > s.delta_x_tol_mm and tracker_runs < s.max_measured_runs:
                         messages.append(f"Δx changed by {rms_change:.3f} mm rms: continuing with the new Δx")

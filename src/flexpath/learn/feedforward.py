@@ -250,8 +250,6 @@ class FeedforwardController:
     model_quality : dict
         Figures of the models and fit it came from (e.g.
         :meth:`ModelQuality.to_dict` plus ``fit_rms_rad``).
-    format_version : int
-        Version of the file format this object corresponds to.
     s : (n_d, 6) ndarray or None
         Lever-arm schedule of the coefficients (see the module docstring);
         None = plain Eq. 4.
@@ -267,7 +265,6 @@ class FeedforwardController:
     r: np.ndarray
     trained_on: dict[str, Any] = field(default_factory=dict)
     model_quality: dict[str, Any] = field(default_factory=dict)
-    format_version: int = FORMAT_VERSION
     s: np.ndarray | None = None
     psi_ref: np.ndarray | None = None
     psi_bounds: np.ndarray | None = None
@@ -288,9 +285,6 @@ class FeedforwardController:
             raise ControllerError("FeedforwardController: r contains non-finite values")
         r.flags.writeable = False
         object.__setattr__(self, "r", r)
-        if self.format_version not in READ_VERSIONS:
-            raise ControllerError(f"FeedforwardController: format_version {self.format_version!r} is unknown; "
-                                  f"use one of {READ_VERSIONS}")
         if (self.s is None) != (self.psi_ref is None):
             raise ControllerError("FeedforwardController: give both s and psi_ref (a schedule) or neither")
         if self.s is not None:
@@ -683,7 +677,7 @@ class FeedforwardController:
                 )
             extras[key] = dict(val)
         return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
-                   format_version=FORMAT_VERSION, **extras)
+                   **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.
@@ -864,14 +858,12 @@ def fit_feedforward(
     sched: dict[str, np.ndarray] = {}
     if scheduled:
         # [φ_i, φ_i ψ̃] with ψ̄ = mean squared lever arm over the samples used
-        psi = lever_arms(kinematics, qd)
         if prior is not None and prior.scheduled:
             # the prior's (r, s) only mean the same controller with its own ψ̄ and range
             psi_ref, bounds = prior.psi_ref, prior.psi_bounds
-            psi_t = _relative_schedule(psi, psi_ref)
-            if bounds is not None:
-                psi_t = np.clip(psi_t, bounds[0], bounds[1])
+            psi_t = prior.schedule(qd, kinematics=kinematics)
         else:
+            psi = lever_arms(kinematics, qd)
             psi_ref = np.array([psi[use[:, j], j].mean() if use[:, j].any() else psi[:, j].mean()
                                 for j in range(N_JOINTS)])
             psi_t = _relative_schedule(psi, psi_ref)

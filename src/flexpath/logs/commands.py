@@ -189,7 +189,7 @@ def make_commands(
     Nyquist); the stored excitation is ``q_c − FF(q_d)``.
     """
     from ..learn.excitation import excitation
-    from ..learn.feedforward import FeedforwardController
+    from ..learn.feedforward import FORMAT_VERSION, FeedforwardController
     from ..learn.driver import TrainSettings
     from ..paths import load_path
     from ..robot.model import RobotModel
@@ -250,7 +250,7 @@ def make_commands(
         "controller": {
             "file": ctrl_file.name if ctrl_file else None,
             "sha256": ctrl_sha,
-            "format_version": int(ctrl.format_version),
+            "format_version": FORMAT_VERSION,
             "standard": bool(ctrl.is_standard),
             **json.loads(json.dumps(ctrl.to_dict(), default=str)),
         },

@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD, M_TO_MM
+from ..conventions import DEG_TO_RAD
 from ..paths.path import Path
 from ..records import Record, load_h5
 from .commands import controller_from_meta
@@ -187,7 +187,7 @@ def train_records(
     """
     from ..evaluate.metrics import motion_frame, motion_mask
     from ..learn.identify import identify
-    from ..learn.driver import TrainSettings, learn_step, measured_offset
+    from ..learn.driver import TrainSettings, learn_step, measured_offset, normal_rms_mm
 
     s = settings or TrainSettings()
     if not records:
@@ -231,10 +231,7 @@ def train_records(
         delta_x, compliance = measured_offset(records[dx_idx], kin, path, s)
         if len(measured) >= 2:
             prev, _ = measured_offset(records[measured[-2]], kin, path, s)
-            T_p = motion_frame(path.x, cycle)
-            change = np.einsum("kpi,ki->kp", T_p, delta_x - prev)
-            good = motion_mask(path.x, cycle) & np.all(np.isfinite(change), axis=1)
-            dx_change = float(np.sqrt(np.mean(np.sum(change[good] ** 2, axis=1)))) * M_TO_MM
+            dx_change = normal_rms_mm(motion_frame(path.x, cycle), motion_mask(path.x, cycle), delta_x - prev)
             verdict = ("still represents the tracker: training with measurements is done"
                        if dx_change <= s.delta_x_tol_mm else "changed: training goes on with the new Δx")
             messages.append(f"Δx changed by {dx_change:.3f} mm rms between {_name(records[measured[-2]], measured[-2], names)} "

@@ -49,7 +49,6 @@ import dataclasses
 import logging
 import math
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
@@ -59,6 +58,7 @@ import numpy as np
 import tomli_w
 from scipy.interpolate import CubicSpline
 
+from ..io import atomic_write_text
 from ..records import TrackerData
 
 _log = logging.getLogger(__name__)
@@ -194,33 +194,24 @@ class Calibration:
             "meta": _toml_safe(self.meta, "meta"),
         }
 
-    def to_toml(self, path: str | os.PathLike[str]) -> None:
-        """Write the calibration to a TOML file, atomically.
+    def to_toml(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> None:
+        """Write the calibration to a TOML file, atomically (:func:`flexpath.io.atomic_write_text`).
 
-        A temporary file in the same directory is written, flushed and
-        renamed over ``path`` (``os.replace``), so an existing file is never
-        left half-written.
+        Parameters
+        ----------
+        path : str or PathLike
+            The file to write.
+        overwrite : bool
+            Replace an existing file; without it an existing file is refused and kept.
 
         Raises
         ------
         CalibrationError
-            If ``meta`` holds values TOML cannot represent.
+            If ``meta`` holds values TOML cannot represent (nothing is written).
+        FileExistsError
+            ``path`` exists and ``overwrite`` is False.
         """
-        path = FilePath(path)
-        text = tomli_w.dumps(self.to_dict())
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
+        atomic_write_text(path, tomli_w.dumps(self.to_dict()), overwrite=overwrite)
         _log.info("calibration written to %s", path)
 
     @classmethod
