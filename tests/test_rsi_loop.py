@@ -14,6 +14,7 @@ from flexpath.evaluate import path_metrics
 from flexpath.learn.feedforward import FeedforwardController
 from flexpath.records import Record, load_h5
 from flexpath.robot.simulate import simulate
+from flexpath.robot.twin import static_arm_registration
 from flexpath.rsi import RsiRobot, RsiServer, StreamPlan
 
 from test_rsi_config import EXAMPLE
@@ -53,8 +54,9 @@ def direct(plan: StreamPlan, seed=SEED) -> Record:
     params, model = robot()
     path = plan.path
     sim = simulate(params, model, plan.q_command, plan.cycle_s, rng=np.random.default_rng(seed))
+    R, p = static_arm_registration(params, model, model, plan.cycle_s)  # the frame every twin plant records in
     return Record(t=path.t, q_desired=path.q, q_command=plan.q_command, q_motor=sim.q_motor, x_desired=path.x,
-                  x_motor=model.fk_many(sim.q_motor), q_arm=sim.q_arm, x_arm=model.fk_many(sim.q_arm),
+                  x_motor=model.fk_many(sim.q_motor), q_arm=sim.q_arm, x_arm=model.fk_many(sim.q_arm) @ R.T + p,
                   meta={"cycle_s": plan.cycle_s})
 
 

@@ -127,26 +127,10 @@ class TwinPlant:
         left is path error, not absolute-accuracy error.
         """
         if self._arm_registration is None:
-            self._arm_registration = self._static_registration()
+            self._arm_registration = static_arm_registration(self.params, self.model, self.nominal_model,
+                                                             self.cycle_s)
         R, p = self._arm_registration
         return x @ R.T + p
-
-    def _static_registration(self):
-        from ..measure import register_frames
-        from ..paths import load_path
-        from .simulate import mastering_offset, static_equilibrium
-
-        path = load_path("calibration", self.nominal_model, cycle_s=self.cycle_s)
-        holds = path.meta["holds"]
-        offset = self.params.encoder_offset + mastering_offset(self.model, self.params)
-        x_true, x_enc = [], []
-        for start, end in holds:
-            q_cmd = path.q[int(round(0.5 * (start + end) / self.cycle_s))]
-            q_link = static_equilibrium(self.model, self.params, q_cmd - offset)
-            x_true.append(self.model.fk(q_link)[0])
-            x_enc.append(self.nominal_model.fk(q_cmd)[0])
-        cal = register_frames(np.array(x_true), np.array(x_enc))
-        return cal.R, cal.p
 
     # --- external device ------------------------------------------------
     @property
@@ -206,6 +190,30 @@ class TwinPlant:
             log.info("tracker calibrated: %d poses, residual rms %.3f mm", len(self._calibration.residuals_m),
                      self._calibration.rms_residual_m * 1e3)
         return self._calibration
+
+
+def static_arm_registration(params: RobotParams, model: RobotModel, nominal_model: RobotModel,
+                            cycle_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid transform ``(R, p)`` that registers the true static TCP to the encoder TCP.
+
+    Over the held poses of the ``calibration`` path: the frame a static
+    calibration of the measuring device gives (see :meth:`TwinPlant.arm_frame`).
+    Every plant of the twin (batch, RSI endpoint) expresses its ``x_arm`` in it.
+    """
+    from ..measure import register_frames
+    from ..paths import load_path
+    from .simulate import mastering_offset, static_equilibrium
+
+    path = load_path("calibration", nominal_model, cycle_s=cycle_s)
+    offset = params.encoder_offset + mastering_offset(model, params)
+    x_true, x_enc = [], []
+    for start, end in path.meta["holds"]:
+        q_cmd = path.q[int(round(0.5 * (start + end) / cycle_s))]
+        q_link = static_equilibrium(model, params, q_cmd - offset)
+        x_true.append(model.fk(q_link)[0])
+        x_enc.append(nominal_model.fk(q_cmd)[0])
+    cal = register_frames(np.array(x_true), np.array(x_enc))
+    return cal.R, cal.p
 
 
 def simulate_path(robot: str | RobotParams = "kr6", path: str | Path = "reference", *,

@@ -72,6 +72,7 @@ from ..records import Record
 from ..robot.model import RobotModel
 from ..robot.params import RobotParams, load_robot
 from ..robot.simulate import ElasticTwin
+from ..robot.twin import static_arm_registration
 from .config import AXES, RsiConfig, RsiConfigError
 from .protocol import RECV_BUFFER_BYTES, TelegramParser, build_telegram, rob_layout, sen_layout
 from .server import CORRECTIONS
@@ -513,8 +514,12 @@ class RsiRobot:
             logger.warning("twin robot: %s", message)
         m = k
         x_motor = self.nominal_model.fk_many(qm_log[:m]) if m else np.zeros((0, 3))
-        x_arm = self.model.fk_many(qa_log[:m]) if m else np.zeros((0, 3))
+        x_arm = np.zeros((0, 3))
+        if m:  # the true TCP in the registered frame, as TwinPlant records it
+            R, p = static_arm_registration(self.params, self.model, self.nominal_model, self.cycle_s)
+            x_arm = self.model.fk_many(qa_log[:m]) @ R.T + p
         meta = {"source": "twin-rsi", "robot": self.params.name, "correction": self.correction,
+                "x_arm_frame": "true TCP registered to the encoder frame over static poses",
                 "program": self.program, "realtime": self.realtime, "timeout_budget": self.budget,
                 "counters": dict(counters), "flexpath_version": __version__}
         return RobotRunResult(status=status, message=message, cycles=m, counters=counters,
