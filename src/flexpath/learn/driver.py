@@ -118,7 +118,7 @@ class TrainSettings:
         selected cartesian error, which keeps full weight) — and keeps these as a
         weak regulariser of the directions the training path leaves free; at
         full weight they make the controller trade normal error for timing
-        and motor tracking (−76 % instead of −84 % on ``reference``, seed 0).
+        and motor tracking (−74 % instead of −83 % on ``reference``, seed 0).
     schedule : bool
         Learn the lever-arm schedule of the coefficients (Eq. 4 with
         coefficients that follow the squared lever arms of the TCP about the
