@@ -69,7 +69,9 @@ def test_kr6_learning_units_are_the_identity():
         assert learning_scales(spec) == LearningScales()
     s, t = TrainSettings(), TrainSettings().for_robot(learning_scales("kr6"))
     assert {**t.to_dict(), "robot_units": True} == s.to_dict()
-    assert learning_scales("kr6").correction_limit_deg == 5.0
+    lim = learning_scales("kr6").correction_limit_deg
+    assert lim.shape == (6,) and np.all(lim == 5.0)  # exactly the KR6's 5° on every joint
+    assert t.correction_limit_deg == 5.0 and np.all(learning_scales("kr6").correction_rate_deg_s == 50.0)
 
 
 def test_the_rules_give_back_the_kr6():

@@ -123,7 +123,13 @@ def test_placed_paths_keep_the_tcp_above_the_base_plane(ur5_file):
     low = bi._plan("calibration", place_program(builtin_program("calibration"), geo, shrink=shrink,
                                                 q_seed_deg=home), model, path.cycle_s, "x", {})
     assert low.x[:, 2].min() < 0.0  # the rule alone goes below the base plane
-    np.testing.assert_allclose(path.x - low.x, np.broadcast_to([0.0, 0.0, lift], low.x.shape), atol=1e-9)
+    # the 14 static poses, shifted up by the lift (the timing between them may differ: the joint
+    # speed reserve of a placed path binds at other places on the lifted moves)
+    def poses(p):
+        return np.array([p.x[int(round(0.5 * (a + b) / p.cycle_s))] for a, b in p.meta["holds"]])
+
+    assert len(path.meta["holds"]) == len(low.meta["holds"]) == 14
+    np.testing.assert_allclose(poses(path) - poses(low), np.broadcast_to([0.0, 0.0, lift], (14, 3)), atol=1e-9)
     ref = bi.builtin_path("reference", model)  # high enough already: not moved
     assert "lift_m" not in ref.meta["placement"] and ref.x[:, 2].min() > BASE_CLEARANCE_M
 

@@ -14,8 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--path", required=True, help=PATH_SPEC_HELP)
     p.add_argument("--seed", type=int, default=0, help="seed of the twin's scatter (default 0)")
     p.add_argument("--correction-limit-deg", type=float, default=None,
-                   help="refuse commands that correct any axis by more than this (default: the robot's, "
-                        "5° on the KR6, scaled with its joint speeds)")
+                   help="refuse commands that correct any axis by more than this, deg, on every joint (default: "
+                        "the robot's own per joint, 5° on the KR6; see flexpath robot check)")
     add_json_arg(p)
 
 

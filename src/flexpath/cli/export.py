@@ -26,8 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "run may also be measured with the tracker); it is recorded in the sidecar")
     p.add_argument("--seed", type=int, help="seed of the excitation (default: derived from controller and path)")
     p.add_argument("--correction-limit-deg", type=float, default=None,
-                   help="refuse commands that correct any axis by more than this (default: the robot's, "
-                        "5° on the KR6, scaled with its joint speeds)")
+                   help="refuse commands that correct any axis by more than this, deg, on every joint (default: "
+                        "the robot's own per joint, 5° on the KR6; see flexpath robot check)")
     p.add_argument("--deg", action="store_true", help="write the joint commands in degrees (default radians)")
     p.add_argument("--out", required=True, metavar="COMMANDS.csv", help="command file to write (+ .meta.json sidecar)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")

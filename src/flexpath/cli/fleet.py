@@ -40,8 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start over if DIR holds a study with other settings (discards its results)")
     p.add_argument("--seed", type=int, default=0, help="study seed of the twins' run-to-run scatter (default 0)")
     p.add_argument("--correction-limit-deg", type=float, default=None,
-                   help="refuse commands that correct any axis by more than this (default: the robot's, "
-                        "5° on the KR6, scaled with its joint speeds)")
+                   help="refuse commands that correct any axis by more than this, deg, on every joint (default: "
+                        "the robot's own per joint, 5° on the KR6; see flexpath robot check)")
     add_json_arg(p)
 
 
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     if limit is None:
         from ..robot.derive import learning_scales
 
-        limit = learning_scales(args.robot).correction_limit_deg
+        limit = learning_scales(args.robot).correction_limit_deg.tolist()
     with progress_bar("fleet", enabled=not quiet) as update:
         df = fleet.run(args.controller, robots=args.robots, paths=args.paths,
                        variant_seed_start=args.variant_seed_start, train_per_robot=args.train_per_robot,

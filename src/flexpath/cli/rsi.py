@@ -44,11 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--force", action="store_true", help="overwrite an existing --record file")
     s.add_argument("--max-cycles", type=int, help="stop after answering N telegrams")
     s.add_argument("--max-correction-deg", type=float,
-                   help="bound on |total correction| per axis (default the robot's: 5° on the KR6, "
-                   "scaled with its joint speeds; "
-                   "path stream: the path's range + 5°), clamped to the context's limits")
-    s.add_argument("--max-rate-deg-s", type=float, help="bound on the correction rate per axis (default the robot's: "
-                   "50 °/s on the KR6, scaled likewise; "
+                   help="bound on |total correction|, deg, on every axis (default the robot's own per axis: 5° on "
+                   "the KR6, see flexpath robot check; "
+                   "path stream: the path's range + that), clamped to the context's limits")
+    s.add_argument("--max-rate-deg-s", type=float, help="bound on the correction rate, deg/s, on every axis "
+                   "(default the robot's own per axis: 50 °/s on the KR6, its correction limit per 0.1 s; "
                    "path stream: the joint's maximum speed)")
     s.add_argument("--ramp-s", type=float, default=0.25, help="ramp-in/out time of the modification (default 0.25 s)")
     s.add_argument("--fade-s", type=float, default=0.25, help="fade time after a fault (default 0.25 s)")
@@ -166,12 +166,13 @@ def _serve(args: argparse.Namespace) -> int:
     bounds = {k: v for k, v in (("max_correction_deg", args.max_correction_deg),
                                 ("max_rate_deg_s", args.max_rate_deg_s)) if v is not None}
     if args.stream == "corrections":
-        # the robot's own bounds (the KR6's 5° and 50 °/s scaled with its joint speeds)
+        # the robot's own bounds per axis (5° and 50 °/s on the KR6: flexpath.robot.derive.correction_limits_deg)
         bounds.setdefault("max_correction_deg", scales.correction_limit_deg)
         bounds.setdefault("max_rate_deg_s", scales.correction_rate_deg_s)
         limits = SafetyLimits.for_corrections(**bounds, **tol)
     else:
-        limits = SafetyLimits.for_path(path.q, params.limits.max_speed, **bounds, **tol)
+        limits = SafetyLimits.for_path(path.q, params.limits.max_speed, margin_deg=scales.correction_limit_deg,
+                                       **bounds, **tol)
     if path is None:
         plan = StreamPlan.record_only(cycle_s, limits=limits, context=config.context)
     else:

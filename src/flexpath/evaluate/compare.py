@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 
 from ..conventions import CYCLE_S, DEG_TO_RAD
 from .metrics import PathMetrics, path_metrics, reduction
@@ -35,7 +36,7 @@ class Comparison:
 
 
 def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
-            cycle_s: float | None = None, correction_limit_deg: float | None = None,
+            cycle_s: float | None = None, correction_limit_deg: float | np.ndarray | None = None,
             keep_records: bool = False) -> Comparison:
     """Run ``path`` on the twin ``robot`` with the standard and the given controller.
 
@@ -49,10 +50,10 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
         Path spec or planned path.
     seed : int
         Seed of the twin's scatter (both runs draw from one generator).
-    correction_limit_deg : float, optional
-        Bound on |q_c − q_d| that ``controller.apply`` enforces, deg; default
-        the robot type's (5° on the KR6, scaled with its joint speeds:
-        :func:`flexpath.robot.derive.learning_scales`).
+    correction_limit_deg : float or (6,) array_like, optional
+        Bound on |q_c − q_d| that ``controller.apply`` enforces, deg, one for
+        all joints or one per joint; default the robot type's own per joint
+        (5° on the KR6: :func:`flexpath.robot.derive.correction_limits_deg`).
 
     Returns
     -------
@@ -72,7 +73,7 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
         correction_limit_deg = learning_scales(plant.params).correction_limit_deg
     std = plant.run(path)
     q_c = controller.apply(path.q, limits=plant.params.limits,
-                           correction_limit_rad=correction_limit_deg * DEG_TO_RAD,
+                           correction_limit_rad=np.asarray(correction_limit_deg, float) * DEG_TO_RAD,
                            kinematics=plant.nominal_model)
     ctl = plant.run(path, q_c)
     return Comparison(robot=plant.params.name, path=path.name, standard=path_metrics(std),

@@ -151,7 +151,7 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
     controller_doc : dict
         The fleet controller's JSON document (:meth:`FeedforwardController.to_dict`).
     options : dict
-        ``correction_limit_deg`` (float), ``train_per_robot`` (bool),
+        ``correction_limit_deg`` (float, or six per joint), ``train_per_robot`` (bool),
         ``train_mode`` (``"external"`` / ``"internal"``), ``train_max_iterations`` (int).
     path_source : dict, optional
         The path file's bytes (see :func:`_local_path_file`); None for built-in paths.
@@ -171,23 +171,28 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
     from ..evaluate.compare import compare
     from ..learn.feedforward import FeedforwardController
     from ..robot.model import RobotModel
+    from ..robot.limits import per_joint_limit
     from ..robot.params import load_robot
 
     t0 = time.perf_counter()
     ctrl = FeedforwardController.from_dict(controller_doc, source="fleet controller")
     params = load_robot(task.robot)
     path = _load_task_path(task.path, path_source, RobotModel.from_params(params.nominal()), ctrl.cycle_s)
-    limit = float(options["correction_limit_deg"])
+    limit = per_joint_limit(options["correction_limit_deg"], "fleet option 'correction_limit_deg'")
     cmp_ = compare(ctrl, task.robot, path, seed=task.run_seed, correction_limit_deg=limit)
     out: dict[str, Any] = {"path_name": path.name}
     out.update(_flat("standard", cmp_.standard))
     out.update(_flat("controller", cmp_.controller))
     out.update(_reductions("", cmp_))
     if options.get("train_per_robot"):
-        from ..learn.driver import TrainSettings, train_twin
+        from dataclasses import replace
 
-        settings = TrainSettings(mode=options["train_mode"], max_iterations=int(options["train_max_iterations"]),
-                                 correction_limit_deg=limit)
+        from ..learn.driver import TrainSettings, train_twin
+        from ..robot.derive import learning_scales
+
+        # the robot's own units first; the study's limit (already in degrees of this robot) replaces the scaled one
+        settings = TrainSettings(mode=options["train_mode"], max_iterations=int(options["train_max_iterations"]))
+        settings = replace(settings.for_robot(learning_scales(params)), correction_limit_deg=tuple(limit.tolist()))
         result, _ = train_twin(task.robot, path, seed=task.run_seed, settings=settings)
         cmp_t = compare(result.controller, task.robot, path, seed=task.run_seed, correction_limit_deg=limit)
         out.update(_flat("trained", cmp_t.controller))

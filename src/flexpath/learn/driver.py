@@ -50,6 +50,7 @@ from ..evaluate.metrics import motion_frame, motion_mask
 from ..paths.path import Path
 from ..plant import Plant
 from ..records import Record
+from ..robot.limits import limit_value, per_joint_limit
 from .excitation import excitation
 from .feedforward import ControllerError, FeedforwardController, fit_feedforward
 from .identify import JointModel, identify
@@ -139,8 +140,8 @@ class TrainSettings:
         the 6 joint directions free; without this term the minimum-norm
         solution spreads the correction over joints whose own motion does
         not explain it, and the decoupled controller of Eq. 4 cannot learn it.
-    correction_limit_deg : float
-        Bound on |q_c − q_d| per joint, deg.
+    correction_limit_deg : float or tuple of 6 float
+        Bound on |q_c − q_d|, deg: one for all joints or one per joint.
     delta_x_tol_mm : float
         External mode: the final check passes when the rms change of the
         (smoothed) Δx normal to the motion is below this, mm.
@@ -199,7 +200,7 @@ class TrainSettings:
     direct_along_weight: float = 0.1
     direct_joint_weight: float = 0.1
     schedule: bool = True
-    correction_limit_deg: float = 5.0
+    correction_limit_deg: float | tuple[float, ...] = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
     max_measured_runs: int = 2
@@ -216,22 +217,32 @@ class TrainSettings:
         With the robot's :class:`~flexpath.robot.derive.LearningScales`
         (lever ``L = R/R_KR6``, speed, mode and encoder ratios): ``lam0``,
         ``lam1`` and ``joint_weight`` (m²/rad²) × L², ``delta_x_tol_mm`` × L,
-        ``correction_limit_deg`` × speed, the upper band edge of the
+        ``correction_limit_deg`` × the robot's per-joint limit over the KR6's 5°
+        (:func:`~flexpath.robot.derive.correction_limits_deg`), the upper band edge of the
         excitation × mode, its rms and bound × encoder.  The identity for the
         KR6; done once (the result has ``robot_units = False``).
         """
         if not self.robot_units:
             return self
+        from ..robot.derive import KR6_CORRECTION_LIMIT_DEG
+
         L2 = scales.lever ** 2
         lo, hi = self.excitation_band_hz
+        corr = limit_value(np.asarray(self.correction_limit_deg, float) * scales.correction_limit_deg
+                           / KR6_CORRECTION_LIMIT_DEG)
         return replace(self, lam0=self.lam0 * L2, lam1=self.lam1 * L2, joint_weight=self.joint_weight * L2,
                        delta_x_tol_mm=self.delta_x_tol_mm * scales.lever,
-                       correction_limit_deg=self.correction_limit_deg * scales.speed,
+                       correction_limit_deg=corr if isinstance(corr, float) else tuple(corr),
                        excitation_band_hz=(lo, hi * scales.mode),
                        excitation_rms_deg=self.excitation_rms_deg * scales.encoder,
                        excitation_limit_deg=self.excitation_limit_deg * scales.encoder, robot_units=False)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.correction_limit_deg, (int, float)):
+            object.__setattr__(self, "correction_limit_deg", tuple(
+                float(v) for v in per_joint_limit(self.correction_limit_deg, "correction_limit_deg")))
+        else:
+            per_joint_limit(self.correction_limit_deg, "correction_limit_deg")
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is unknown; use 'internal' or 'external'")
         if self.level3 not in ("direct", "fit"):
@@ -680,7 +691,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     timer = _Timer()
     cycle = path.cycle_s
     limits = kinematics.limits
-    corr = s.correction_limit_deg * DEG_TO_RAD
+    corr = np.asarray(s.correction_limit_deg, float) * DEG_TO_RAD
     mask = motion_mask(path.x, cycle)
     T_p = motion_frame(path.x, cycle)
     external = s.mode == "external"

@@ -65,6 +65,7 @@ from ..evaluate.metrics import motion_frame, motion_mask, path_metrics
 from ..paths.path import Path
 from ..plant import Plant
 from ..records import Record
+from ..robot.limits import limit_value, per_joint_limit
 
 log = logging.getLogger(__name__)
 
@@ -94,15 +95,17 @@ class IlcSettings:
         Cut-off of the zero-phase Q-filter, Hz; None = no filter (``Q = 1``).
     measurement : {"external", "encoder"}
         Which error the update uses (see the module docstring).
-    correction_limit_deg : float
-        Bound on |Δq| per joint, deg (the learned controller's default is 5°).
+    correction_limit_deg : float or tuple of 6 float
+        Bound on |Δq|, deg, one for all joints or one per joint (the robot
+        type's own, :func:`flexpath.robot.derive.correction_limits_deg`, when
+        :func:`p_type_ilc` is given None; 5° on the KR6).
     """
 
     gain: float | tuple[float, ...] = 0.5
     lead: int = 1
     q_filter_hz: float | None = None
     measurement: str = "external"
-    correction_limit_deg: float = 5.0
+    correction_limit_deg: float | tuple[float, ...] = 5.0
 
     def __post_init__(self) -> None:
         if self.measurement not in MEASUREMENTS:
@@ -114,8 +117,9 @@ class IlcSettings:
             raise ValueError(f"lead must be a whole number of cycles >= 0, got {self.lead!r}")
         if self.q_filter_hz is not None and not self.q_filter_hz > 0:
             raise ValueError(f"q_filter_hz must be > 0 Hz or None (no filter), got {self.q_filter_hz!r}")
-        if not self.correction_limit_deg > 0:
-            raise ValueError(f"correction_limit_deg must be > 0, got {self.correction_limit_deg!r}")
+        lim = per_joint_limit(self.correction_limit_deg, "correction_limit_deg")
+        if not isinstance(self.correction_limit_deg, (int, float)):
+            object.__setattr__(self, "correction_limit_deg", tuple(float(v) for v in lim))
 
     @property
     def gain_vector(self) -> np.ndarray:
@@ -126,7 +130,7 @@ class IlcSettings:
         g = self.gain
         return {"gain": list(g) if isinstance(g, tuple) else float(g), "lead": int(self.lead),
                 "q_filter_hz": self.q_filter_hz, "measurement": self.measurement,
-                "correction_limit_deg": self.correction_limit_deg}
+                "correction_limit_deg": limit_value(self.correction_limit_deg)}
 
 
 @dataclass(frozen=True)
@@ -304,13 +308,13 @@ def ilc_update(delta_q: np.ndarray, e_hat: np.ndarray, *, settings: IlcSettings,
         b, a = signal.butter(Q_FILTER_ORDER, settings.q_filter_hz, fs=1.0 / cycle_s)
         # Q[·]: zero-phase (forward–backward) low-pass
         new = signal.filtfilt(b, a, new, axis=0)
-    lim = settings.correction_limit_deg * DEG_TO_RAD
+    lim = np.asarray(settings.correction_limit_deg, float) * DEG_TO_RAD
     return np.clip(new, -lim, lim)
 
 
 def p_type_ilc(plant: Plant, path: Path, kinematics, *, gain: float | tuple[float, ...] = 0.5,
                runs: int = 10, lead: int = 1, q_filter_hz: float | None = None,
-               measurement: str = "external", correction_limit_deg: float = 5.0,
+               measurement: str = "external", correction_limit_deg: float | tuple[float, ...] | None = None,
                on_run: Callable[[IlcRun], None] | None = None) -> IlcResult:
     """Run ``runs`` iterations of P-type ILC on ``plant`` along ``path``.
 
@@ -350,6 +354,16 @@ def p_type_ilc(plant: Plant, path: Path, kinematics, *, gain: float | tuple[floa
     >>> res = p_type_ilc(plant, path, plant.nominal_model, gain=0.5, runs=8) # doctest: +SKIP
     >>> res.history                                                          # doctest: +SKIP
     """
+    if correction_limit_deg is None:
+        from ..robot.derive import KR6_CORRECTION_LIMIT_DEG, learning_scales
+
+        params = getattr(kinematics, "params", None)
+        if params is None:
+            correction_limit_deg = KR6_CORRECTION_LIMIT_DEG
+        else:
+            correction_limit_deg = limit_value(learning_scales(params).correction_limit_deg)
+    if not isinstance(correction_limit_deg, (int, float)):
+        correction_limit_deg = tuple(float(v) for v in correction_limit_deg)
     settings = IlcSettings(gain=gain if np.ndim(gain) == 0 else tuple(float(g) for g in gain), lead=lead,
                            q_filter_hz=q_filter_hz, measurement=measurement,
                            correction_limit_deg=correction_limit_deg)

@@ -476,7 +476,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         s = s.for_robot(learning_scales(params))  # weights and limits in this robot's units, as in train()
     cycle = path.cycle_s
     limits = kinematics.limits
-    corr = s.correction_limit_deg * DEG_TO_RAD
+    corr = np.asarray(s.correction_limit_deg, float) * DEG_TO_RAD
     mask = motion_mask(path.x, cycle)
     T_p = motion_frame(path.x, cycle)
     external = s.mode == "external"

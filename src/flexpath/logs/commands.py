@@ -19,7 +19,7 @@ values written with ``repr`` so that they read back bit for bit.
      "controller": {"file": "ctrl.json", "sha256": "…", "format_version": 2, "standard": false,
                     … the controller file's fields: "format", "version", "cycle_s", "n_d",
                     "joints", "r", "schedule", "trained_on", "model_quality"},
-     "correction_limit_deg": 5.0,
+     "correction_limit_deg": 5.0,        (one number for all joints, or six: [A1, …, A6])
      "excitation": {"seed": 7, "rms_deg": 0.05, "band_hz": [6.0, 25.0], "limit_deg": 0.2,
                     "max_speed_fraction": 0.1, "rms_rad": [...]} | null,
      "excitation_rad": [[…], …] | null,
@@ -48,6 +48,7 @@ import numpy as np
 from .. import __version__
 from ..conventions import CYCLE_S, DEG_TO_RAD, RAD_TO_DEG, check_cycle
 from ..io import atomic_write_text, refuse_existing
+from ..robot.limits import limit_value, per_joint_limit
 from .table import LogError, read_table
 
 logger = logging.getLogger(__name__)
@@ -130,6 +131,19 @@ def controller_from_meta(meta: dict[str, Any] | None):
                                  r=np.asarray(meta["r"], float), trained_on=dict(meta.get("trained_on", {})))
 
 
+def meta_correction_limit_rad(meta: dict[str, Any], where: str) -> np.ndarray:
+    """The correction limit of a sidecar or record meta, (6,) rad.
+
+    ``correction_limit_deg`` is one number in files written before per-joint
+    limits (and for robots whose joints share it), six numbers in newer ones;
+    a file without it was exported with the KR6's 5°.
+    """
+    try:
+        return per_joint_limit(meta.get("correction_limit_deg", 5.0), f"{where}: 'correction_limit_deg'") * DEG_TO_RAD
+    except ValueError as exc:
+        raise LogError(f"{exc}; re-export the commands") from None
+
+
 def make_commands(
     path: str | os.PathLike[str],
     *,
@@ -140,7 +154,7 @@ def make_commands(
     rng: np.random.Generator | None = None,
     settings: Any = None,
     cycle_s: float = CYCLE_S,
-    correction_limit_deg: float | None = None,
+    correction_limit_deg: float | Any = None,
 ) -> CommandSet:
     """The command trajectory of a controller for a path, optionally with excitation.
 
@@ -166,8 +180,10 @@ def make_commands(
         Excitation rms, band and bound (default :class:`TrainSettings`).
     cycle_s : float
         Command cycle, s.
-    correction_limit_deg : float
-        Bound on ``|q_c − q_d|`` that the controller's commands must respect, deg.
+    correction_limit_deg : float or (6,) array_like, optional
+        Bound on ``|q_c − q_d|`` that the controller's commands must respect,
+        deg, one for all joints or one per joint; default the robot type's
+        (:func:`flexpath.robot.derive.correction_limits_deg`).
 
     Returns
     -------
@@ -223,6 +239,7 @@ def make_commands(
         raise ControllerError(f"the controller was trained at {ctrl.cycle_s * 1e3:g} ms but the commands are "
                               f"for {cycle_s * 1e3:g} ms; use a controller trained at this cycle")
     limits = model.limits
+    correction_limit_deg = per_joint_limit(correction_limit_deg, "correction_limit_deg")
     q_ff = ctrl.apply(planned.q, limits=limits, correction_limit_rad=correction_limit_deg * DEG_TO_RAD,
                       kinematics=model)
     eps = None
@@ -262,7 +279,7 @@ def make_commands(
             "standard": bool(ctrl.is_standard),
             **json.loads(json.dumps(ctrl.to_dict(), default=str)),
         },
-        "correction_limit_deg": float(correction_limit_deg),
+        "correction_limit_deg": limit_value(correction_limit_deg),
         "excitation": exc_meta,
         "flexpath_version": __version__,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),

@@ -47,7 +47,7 @@ from .. import __version__
 from ..conventions import DEG_TO_RAD, RAD_TO_DEG
 from ..measure import Calibration, CalibrationError, ClockEstimate, calibrate_static, estimate_clock, to_robot
 from ..records import Record, TrackerData
-from .commands import CommandSet, controller_from_meta, read_commands
+from .commands import CommandSet, controller_from_meta, meta_correction_limit_rad, read_commands
 from .diadem import is_diadem_header, read_trace_joints
 from .joint_log import DEFAULT_MAX_MISSING_CYCLES, JointLog, follow_check, read_joint_log, resample_joints
 from .mapping import ColumnMap, LogFormat
@@ -255,13 +255,14 @@ def _command_unit_without_sidecar(cs: CommandSet, q_desired: np.ndarray) -> Comm
 def _check_commands(cs: CommandSet, planned, model, file: str) -> None:
     """q_c − ε must be the exported controller's commands for the re-planned path."""
     ctrl = controller_from_meta(cs.meta.get("controller"))
-    corr = float(cs.meta.get("correction_limit_deg", 5.0)) * DEG_TO_RAD
+    corr = meta_correction_limit_rad(cs.meta, file)
     if ctrl is None:
-        dev = np.abs(cs.q_command - planned.q).max()
-        if dev > corr + 1e-9:
+        dev = np.abs(cs.q_command - planned.q).max(axis=0)
+        if np.any(dev > corr + 1e-9):
+            j = int(np.argmax(dev - corr))
             raise LogError(f"{file}: the commands deviate from the path {planned.name!r} by up to "
-                           f"{dev * RAD_TO_DEG:.3g}° (more than the {corr * RAD_TO_DEG:g}° correction limit); "
-                           "is --path right?")
+                           f"{dev[j] * RAD_TO_DEG:.3g}° on A{j + 1} (more than its {corr[j] * RAD_TO_DEG:g}° "
+                           "correction limit); is --path right?")
         return
     q_ff = ctrl.apply(planned.q, limits=model.limits, correction_limit_rad=corr, kinematics=model)
     dev = np.abs(cs.q_feedforward - q_ff).max()

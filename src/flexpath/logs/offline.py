@@ -31,10 +31,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD
 from ..paths.path import Path
 from ..records import Record, load_h5
-from .commands import controller_from_meta
+from .commands import controller_from_meta, meta_correction_limit_rad
 from .importer import nominal_model
 from .table import LogError
 
@@ -84,7 +83,7 @@ def excitation_of(record: Record, *, limits=None, kinematics=None) -> np.ndarray
         kinematics = nominal_model(meta.get("robot", "kr6"))
     if limits is None:
         limits = kinematics.limits
-    corr = float(meta.get("correction_limit_deg", 5.0)) * DEG_TO_RAD
+    corr = meta_correction_limit_rad(meta, f"record of {meta.get('path')!r}")
     return record.q_command - ctrl.apply(record.q_desired, limits=limits, correction_limit_rad=corr,
                                          kinematics=kinematics)
 

@@ -71,7 +71,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -322,6 +322,11 @@ class PlannerLimits:
         Default blend (round-over) distance, m.
     standstill_before, standstill_after : float
         Rest recorded before and after the motion, s.
+    joint_speed_fraction : float
+        Share (0 < f ≤ 1) of each joint's maximum speed the path may use; the
+        rest is a reserve for the corrections a learned controller adds
+        (commands faster than the robot's limit are refused).  1 = plan up to
+        the limit.
     """
 
     v_max: float = 2.0
@@ -333,10 +338,13 @@ class PlannerLimits:
     blend: float = 0.02
     standstill_before: float = 0.3
     standstill_after: float = 0.6
+    joint_speed_fraction: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("v_max", "a_max", "j_max", "j_normal_max", "w_max"):
             _opt_positive(getattr(self, name), f"limits: '{name}'")
+        if not 0.0 < self.joint_speed_fraction <= 1.0:  # NaN fails too
+            raise PathError(f"limits: 'joint_speed_fraction' must lie in (0, 1], got {self.joint_speed_fraction!r}")
         _opt_positive(self.a_normal_max, "limits: 'a_normal_max'")
         for name in ("blend", "standstill_before", "standstill_after"):
             _opt_positive(getattr(self, name), f"limits: '{name}'", allow_zero=True)
@@ -1086,6 +1094,8 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
     t_start = limits.standstill_before
     solver = _ik.make_solver(model, ik_method)
     jl = model.limits
+    if limits.joint_speed_fraction < 1.0:
+        jl = replace(jl, max_speed=jl.max_speed * limits.joint_speed_fraction)
     provisional = _build_law(grid, grid.cap_geo.copy(), limits, t_start)
     cap_joint, _ = _joint_caps(geo, grid, solver, q_seed, jl, cycle_s, provisional, prefix)
     cap_phys = np.minimum(grid.cap_geo, cap_joint)
@@ -1168,7 +1178,7 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
         "max_a_normal_m_s2": float(kin["a_normal"].max(initial=0.0)),
         "max_jerk_m_s3": float(kin["jerk"].max(initial=0.0)),
         "max_path_jerk_m_s3": float(np.abs(j_f).max(initial=0.0)),
-        "max_joint_speed_ratio": (qd_max / jl.max_speed).tolist(),
+        "max_joint_speed_ratio": (qd_max / model.limits.max_speed).tolist(),
         "holds": holds,
         "move_end_s": move_times,
         "notes": geo.notes,

@@ -79,6 +79,10 @@ SAME_AS_KR6_M = 2e-3
 #: floor-mounted robot (see the module docstring).
 BASE_CLEARANCE_M = 0.05
 
+#: Share of each joint's speed limit a placed built-in path may use (the rest is kept for the
+#: corrections of a learned controller; see the module docstring).
+PLACED_JOINT_SPEED_FRACTION = 0.9
+
 #: Keys of a move program that hold points (scaled and moved) or lengths/speeds (scaled).
 _POINT_KEYS = ("start", "to", "via", "center")
 _LENGTH_KEYS = ("blend", "v_max", "radius", "a_max", "j_max", "a_normal_max", "j_normal_max")
@@ -193,6 +197,7 @@ def place_program(data: dict[str, Any], geometry: ArmGeometry, *, shrink: float 
     lim = {**{k: v for k, v in PlannerLimits().to_dict().items() if k in _LENGTH_KEYS or k == "blend"},
            **out.get("limits", {})}
     out["limits"] = {k: (float(v) * s if k in _LENGTH_KEYS else v) for k, v in lim.items()}
+    out["limits"].setdefault("joint_speed_fraction", PLACED_JOINT_SPEED_FRACTION)
     for mv in out.get("move", []):
         for key in _POINT_KEYS:
             if key in mv:

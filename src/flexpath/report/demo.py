@@ -65,6 +65,7 @@ from .. import __version__
 from ..conventions import CYCLE_S, M_TO_MM
 from ..evaluate.metrics import ErrorStats, PathMetrics, motion_frame, motion_mask, path_error
 from ..io import atomic_write_bytes
+from ..robot.limits import limit_value
 from . import table1
 from .table1 import CASES, HEADLINES, PAPER_TABLE1, QUANTITIES
 
@@ -89,9 +90,6 @@ VARIANT_SEED: int = 3
 
 #: Training iterations (robot runs after the first) per controller with ``quick=True``.
 QUICK_ITERATIONS: int = 4
-
-#: Bound on |q_c − q_d| during evaluation, deg (the default of ``flexpath evaluate``).
-CORRECTION_LIMIT_DEG: float = 5.0
 
 #: Controllers the demo trains: name -> (training path, mode, seed offset).
 TRAININGS: dict[str, tuple[str, str, int]] = {
@@ -534,7 +532,7 @@ def _evaluate_all(controllers: Mapping[str, Any], paths: Mapping[str, Any], e_se
     from ..evaluate.compare import compare
     from ..robot.derive import learning_scales
 
-    limit = CORRECTION_LIMIT_DEG if robot == "kr6" else learning_scales(robot).correction_limit_deg
+    limit = learning_scales(robot).correction_limit_deg  # 5° on every KR6 joint
     out: dict[str, Any] = {}
     for key, (name, which, path_name) in _EVALUATIONS.items():
         out[key] = compare(controllers[name], robot if which == "robot" else variant, paths[path_name], seed=e_seed,
@@ -731,7 +729,7 @@ def run_demo(out_dir: str | os.PathLike[str] = "flexpath-demo", *, seed: int = 0
                          "max_speed_m_s": float(p.tcp_speed().max()), "description": p.meta.get("description")}
                   for name, p in paths.items()},
         "max_iterations": max_it,
-        "correction_limit_deg": float(trained["explicit"].settings.correction_limit_deg),
+        "correction_limit_deg": limit_value(trained["explicit"].settings.correction_limit_deg),
         "train_settings": {k: (list(v) if isinstance(v, tuple) else v)
                            for k, v in trained["explicit"].settings.to_dict().items() if k != "mode"},
         "training": summaries,

@@ -490,6 +490,46 @@ def init_robot(urdf: str | os.PathLike[str], out: str | os.PathLike[str], *, tcp
 #: The KR6's bound on a learned correction |q_c − q_d|, deg, and on its rate, deg/s.
 KR6_CORRECTION_LIMIT_DEG: float = 5.0
 KR6_CORRECTION_RATE_DEG_S: float = 50.0
+#: Margin of a joint's correction limit over its own need (see :func:`correction_limits_deg`).
+CORRECTION_MARGIN: float = 2.0
+
+
+def correction_limits_deg(params: RobotParams) -> np.ndarray:
+    """Bound on the learned correction ``|q_c − q_d|`` of each joint, deg (5° on every KR6 joint).
+
+    A learned correction makes up, per joint, for the position loop's
+    following error and for the gear's elastic deflection; both are bounded
+    by the joint's own limits and servo, so the bound is::
+
+        need_j  = q̇_max,j / k_p,j  +  τ_max,j / K_j
+        limit_j = min(5°, m · need_j),        m = CORRECTION_MARGIN = 2
+
+    ``q̇_max/k_p`` is the lag of the P position loop (gain ``k_p``, 1/s) at
+    the joint's speed limit; ``τ_max/K`` the gear deflection at its torque
+    limit (``K`` the gear stiffness); ``m`` covers the dynamic part (the
+    feedforward leads the lag and carries the deflection's accelerations:
+    the Kinova Jaco's learned corrections on its ``reference`` reach 1.5 ×
+    its following error at the path's speed).  5° — the KR6's bound — is the
+    most any joint gets: a larger offset means a wrong model, not a lag.
+
+    With ``k_p`` = 50/s on all four (values in degrees; the UR and Kinova ``K`` derived by
+    :func:`derive_from_urdf`):
+
+    =======  ==============================  ==============================  ==================
+    robot    q̇_max/k_p, A1 … A6               τ_max/K, A1 … A6                limit, A1 … A6
+    =======  ==============================  ==============================  ==================
+    KR6      3.1  3.1  3.1  6.9  7.2  13.2     0.49 0.43 0.38 0.38 0.41 0.38   5 on every joint
+    UR5      3.6  3.6  3.6  3.7  3.7  3.7      0.44 0.36 0.40 0.04 0.05 0.11   5 on every joint
+    UR3      2.5  2.5  3.6  3.7  3.7  3.7      3.9  3.8  2.7  1.3  3.8  4.1    5 on every joint
+    Kinova   0.72 0.72 0.72 0.96 0.96 0.96     0.55 1.04 0.43 0.19 0.23 1.78   2.5 3.5 2.3 2.3 2.4 5
+    =======  ==============================  ==============================  ==================
+
+    The Jaco's main axes move at 36 °/s: the KR6's 5° scaled with that speed
+    (1.15°) is below the 1.19° its A4 needs on ``reference``.
+    """
+    kp = params.arr("controller", "position_gain")
+    need = params.limits.max_speed / kp + params.arr("joints", "torque_limit") / params.arr("joints", "gear_stiffness")
+    return np.minimum(KR6_CORRECTION_LIMIT_DEG, CORRECTION_MARGIN * need * RAD_TO_DEG)
 
 
 @dataclass(frozen=True)
@@ -503,30 +543,35 @@ class LearningScales:
         the KR6 (the regularisation weights, in m²/rad², scale with its square;
         tolerances in mm with it).
     speed : float
-        Largest ``q̇_max / q̇_max,KR6`` of the main axes A1–A3 (correction
-        limit and rate scale with it: the same time of full-speed motion).
+        Largest ``q̇_max / q̇_max,KR6`` of the main axes A1–A3 (informative).
     mode : float
         Lowest locked-motor mode of A1–A3 at the home pose over the KR6's
         (the upper edge of the excitation band scales with it).
     encoder : float
         Mean encoder quantum of A1–A3 over the KR6's (the excitation
         amplitude scales with it: the same number of encoder counts).
+    correction : tuple of 6 float
+        Bound on ``|q_c − q_d|`` per joint, deg (:func:`correction_limits_deg`).
     """
 
     lever: float = 1.0
     speed: float = 1.0
     mode: float = 1.0
     encoder: float = 1.0
+    correction: tuple[float, ...] = (KR6_CORRECTION_LIMIT_DEG,) * 6
 
     @property
-    def correction_limit_deg(self) -> float:
-        """Bound on ``|q_c − q_d|`` for this robot, deg (5° on the KR6)."""
-        return KR6_CORRECTION_LIMIT_DEG * self.speed
+    def correction_limit_deg(self) -> np.ndarray:
+        """Bound on ``|q_c − q_d|`` per joint for this robot, (6,) deg (5° on the KR6)."""
+        return np.array(self.correction, float)
 
     @property
-    def correction_rate_deg_s(self) -> float:
-        """Bound on the rate of an RSI correction, deg/s (50 °/s on the KR6)."""
-        return KR6_CORRECTION_RATE_DEG_S * self.speed
+    def correction_rate_deg_s(self) -> np.ndarray:
+        """Bound on the rate of an RSI correction per joint, (6,) deg/s (50 °/s on the KR6).
+
+        The same time to reach the correction limit as on the KR6 (0.1 s).
+        """
+        return self.correction_limit_deg * (KR6_CORRECTION_RATE_DEG_S / KR6_CORRECTION_LIMIT_DEG)
 
 
 def learning_scales(spec: str | RobotParams) -> LearningScales:
@@ -547,4 +592,5 @@ def learning_scales(spec: str | RobotParams) -> LearningScales:
             np.allclose(I, ref.inertia):
         mode = 1.0
     encoder = float(np.mean(nominal.encoder_resolution[:3]) / np.mean(kr6.encoder_resolution[:3]))
-    return LearningScales(lever=lever, speed=speed, mode=mode, encoder=encoder)
+    correction = tuple(float(c) for c in correction_limits_deg(nominal))
+    return LearningScales(lever=lever, speed=speed, mode=mode, encoder=encoder, correction=correction)

@@ -5,7 +5,8 @@ which values were derived by the rules of :mod:`flexpath.robot.derive` versus gi
 modes, damping, servo-loop stability and integration step are those of
 :func:`flexpath.robot.stability.check_dynamics` (at the mastering pose ``q_M``);
 added here: the coupled locked-motor modes ``√eig(M(q_M)⁻¹ K) / 2π``, the
-limits, the share of the torque limit gravity needs at ``q_M``, where the
+limits, the bound on a learned correction per joint
+(:func:`flexpath.robot.derive.correction_limits_deg`), the share of the torque limit gravity needs at ``q_M``, where the
 built-in paths go, and the provenance of every derived value.
 """
 
@@ -46,6 +47,7 @@ class RobotExplanation:
     speed_deg_s: np.ndarray
     torque_limit: np.ndarray
     gravity_share: np.ndarray
+    correction_limit_deg: np.ndarray
     provenance: dict[str, str] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
 
@@ -68,6 +70,7 @@ class RobotExplanation:
             ("max speed (deg/s)", self.speed_deg_s, "{:.1f}"),
             ("torque limit (N·m)", self.torque_limit, "{:.4g}"),
             ("gravity at home / limit", self.gravity_share, "{:.2f}"),
+            ("correction limit (deg)", self.correction_limit_deg, "{:.2f}"),
         ]
         w = max(len(r[0]) for r in rows)
         out.append(" " * w + "".join(f"{a:>11}" for a in ax))
@@ -117,6 +120,7 @@ def explain(spec: str | RobotParams, *, derived: bool = True, paths: bool = Fals
         problems.append(f"A{i + 1}: gravity at the home pose needs {100 * share[i]:.0f} % of the torque limit "
                         "(raise joints.torque_limit or lower the payload)")
     provenance = _provenance(params) if derived else {}
+    from .derive import correction_limits_deg
     if paths:
         from ..paths import load_path
         from ..paths.path import PathError
@@ -148,7 +152,7 @@ def explain(spec: str | RobotParams, *, derived: bool = True, paths: bool = Fals
         free_mode_hz=np.asarray(dyn.free_mode_hz), step_s=dyn.step_s, dynamics=dyn,
         lower_deg=np.asarray(lim["lower_deg"], float), upper_deg=np.asarray(lim["upper_deg"], float),
         speed_deg_s=np.asarray(lim["max_speed_deg_s"], float), torque_limit=tau, gravity_share=share,
-        provenance=provenance, problems=problems)
+        correction_limit_deg=correction_limits_deg(params.nominal()), provenance=provenance, problems=problems)
 
 
 def _provenance(params: RobotParams) -> dict[str, str]:

@@ -42,3 +42,27 @@ KR6_LIMITS = JointLimits.from_degrees(
     [185, 35, 154, 350, 130, 350],
     [156, 156, 156, 343, 362, 659],
 )
+
+
+def per_joint_limit(value, what: str) -> np.ndarray:
+    """A limit given as one number for all joints or as six, as a (6,) array (finite, > 0).
+
+    Files written before per-joint correction limits hold a scalar; newer ones
+    a list of six.  ``what`` names the file and field in the error.
+    """
+    try:
+        a = np.asarray(value, dtype=float)
+        out = np.broadcast_to(a, (6,)).copy() if a.ndim <= 1 else None
+    except (TypeError, ValueError):
+        out = None
+    if out is None or (np.ndim(value) == 1 and np.size(value) != 6):
+        raise ValueError(f"{what}: expected one number or six (A1..A6), got {value!r}")
+    if not np.all(np.isfinite(out)) or np.any(out <= 0):
+        raise ValueError(f"{what}: must be finite and > 0 on every joint, got {value!r}")
+    return out
+
+
+def limit_value(limit) -> float | list[float]:
+    """A per-joint limit as written to a file: one number if all joints share it, else six."""
+    a = np.broadcast_to(np.asarray(limit, dtype=float), (6,))
+    return float(a[0]) if np.all(a == a[0]) else [float(v) for v in a]

@@ -217,18 +217,18 @@ class SafetyLimits:
         return cls(max_correction_deg=max_correction_deg, max_rate_deg_s=max_rate_deg_s, **kw)
 
     @classmethod
-    def for_path(cls, q_desired: np.ndarray, max_speed_rad_s: ArrayLike, *, margin_deg: float = 5.0,
+    def for_path(cls, q_desired: np.ndarray, max_speed_rad_s: ArrayLike, *, margin_deg: ArrayLike = 5.0,
                  max_correction_deg: ArrayLike | None = None, max_rate_deg_s: ArrayLike | None = None,
                  **kw) -> "SafetyLimits":
         """Defaults of the path stream (the total correction *is* the motion from the start pose).
 
         ``max_correction_deg`` = the path's own range ``max_k |q_d(k) − q_d(0)|`` plus
-        ``margin_deg`` (the controller's correction limit); ``max_rate_deg_s`` = the
+        ``margin_deg`` (the controller's correction limit, one or six values); ``max_rate_deg_s`` = the
         robot's maximum joint speeds.
         """
         qd = np.asarray(q_desired, float) * RAD_TO_DEG
         if max_correction_deg is None:
-            max_correction_deg = np.max(np.abs(qd - qd[0]), axis=0) + margin_deg
+            max_correction_deg = np.max(np.abs(qd - qd[0]), axis=0) + np.asarray(margin_deg, float)
         if max_rate_deg_s is None:
             max_rate_deg_s = np.asarray(max_speed_rad_s, float) * RAD_TO_DEG
         return cls(max_correction_deg=max_correction_deg, max_rate_deg_s=max_rate_deg_s, **kw)
