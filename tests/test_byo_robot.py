@@ -298,6 +298,58 @@ def test_the_kinova_jaco_places_every_builtin_path_and_runs_reference(erd, tmp_p
     assert np.isfinite(rms) and 0.0 < rms < 50.0
 
 
+@pytest.fixture(scope="module")
+def kinova_file(erd, tmp_path_factory) -> Path:
+    urdf = erd / "kinova_description/robots/kinova.urdf"
+    if not urdf.is_file():
+        pytest.skip(f"{urdf} is not shipped by this example-robot-data")
+    f = tmp_path_factory.mktemp("kinova") / "kinova.toml"
+    assert main(["robot", "init", "--urdf", str(urdf), "--tcp", "j2s6s200_end_effector", "--out", str(f)]) == 0
+    return f
+
+
+def test_correction_limits_follow_each_joints_lag_and_deflection(ur_files, kinova_file):
+    from flexpath.logs import make_commands
+    from flexpath.logs.commands import meta_correction_limit_rad
+    from flexpath.logs.table import LogError
+    from flexpath.robot.derive import correction_limits_deg, learning_scales
+
+    assert np.all(correction_limits_deg(load_robot("kr6")) == 5.0)
+    for f in ur_files.values():  # fast joints: the KR6's 5° everywhere
+        assert np.all(learning_scales(str(f)).correction_limit_deg == 5.0)
+    p = load_robot(str(kinova_file)).nominal()
+    lim = learning_scales(str(kinova_file)).correction_limit_deg
+    # 2 (q̇_max / k_p + τ_max / K), at most 5°: the Jaco's joints move at 36–48 °/s
+    need = p.limits.max_speed / p.arr("controller", "position_gain") + \
+        p.arr("joints", "torque_limit") / p.arr("joints", "gear_stiffness")
+    np.testing.assert_allclose(lim, np.minimum(5.0, 2 * np.degrees(need)), rtol=1e-12)
+    assert np.all(lim[:5] < 5.0) and lim[5] == 5.0 and len(set(np.round(lim, 6))) > 2
+    assert lim[3] > 1.19 * 1.5  # A4 needs 1.19° on reference (the main-axis-scaled 1.15° refused it)
+    # the export writes them per joint; a sidecar with one number (older files) reads as six
+    cs = make_commands("reference", robot=str(kinova_file))
+    assert cs.meta["correction_limit_deg"] == pytest.approx(lim.tolist())
+    np.testing.assert_allclose(meta_correction_limit_rad(cs.meta, "x") * 180 / np.pi, lim)
+    np.testing.assert_array_equal(meta_correction_limit_rad({"correction_limit_deg": 5.0}, "x"), np.radians([5.0] * 6))
+    np.testing.assert_array_equal(meta_correction_limit_rad({}, "x"), np.radians([5.0] * 6))
+    with pytest.raises(LogError, match=r"run.meta.json: 'correction_limit_deg': expected one number or six"):
+        meta_correction_limit_rad({"correction_limit_deg": [1.0, 2.0]}, "run.meta.json")
+
+
+def test_the_kinova_jaco_trains_on_its_reference(kinova_file, tmp_path, capsys):
+    """Its main axes move at 36 °/s: the placed path keeps a speed reserve and each joint its own limit."""
+    f = tmp_path / "kinova.json"
+    assert main(["train", "--robot", str(kinova_file), "--path", "reference", "--mode", "external",
+                 "--out", str(f), "--json", "-"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["converged"] and not out["rolled_back"], out
+    assert main(["evaluate", "--controller", str(f), "--robot", str(kinova_file), "--path", "reference",
+                 "--seed", "1", "--json", "-"]) == 0
+    red = json.loads(capsys.readouterr().out)["reduction"]
+    # the desired−motor lag and the dynamic deflection go; what stays is the Jaco's gravity sag, which
+    # changes with the pose along the path and which Eq. 4 (changes of q_d only) cannot express
+    assert red["desired_arm"] >= 0.35 and red["desired_motor"] >= 0.25, red
+
+
 def test_extra_joints_are_locked_at_their_values(erd, tmp_path, capsys):
     urdf = erd / "panda_description/urdf/panda.urdf"
     f = tmp_path / "panda.toml"

@@ -113,6 +113,26 @@ def test_joint_speed_limits_lower_the_profile(tmp_path, model, paths):
     assert p.n > paths["reference"].n  # slower than with the nominal A1 speed
 
 
+def test_a_joint_speed_reserve_keeps_every_joint_below_its_share(tmp_path, model, paths):
+    from flexpath.paths.io import builtin_program, plan_program
+
+    slow = robot_file(tmp_path, "[limits]\nmax_speed_deg_s = [40.0, 156.0, 156.0, 343.0, 362.0, 659.0]\n")
+    prog = builtin_program("reference")
+    full = plan_program(prog, slow, where="reference")
+    kept = plan_program({**prog, "limits": {"joint_speed_fraction": 0.8}}, slow, where="reference")
+    for p, share in ((full, 1.0), (kept, 0.8)):
+        qd = np.abs(np.diff(p.q, axis=0)) / p.cycle_s
+        assert qd[:, 0].max() <= share * 40.0 * DEG_TO_RAD * (1 + 1e-3)
+        assert qd[:, 0].max() >= 0.9 * share * 40.0 * DEG_TO_RAD  # A1 still what limits
+        # the meta's ratio is against the robot's own limit, not the reduced one
+        assert p.meta["max_joint_speed_ratio"][0] == pytest.approx(qd[:, 0].max() / (40.0 * DEG_TO_RAD))
+    assert kept.n > full.n
+    # the KR6's nominal reference is not joint-speed bound (A1 at 77 %): the default leaves it as it was
+    assert np.array_equal(plan_program(prog, model, where="reference").q, paths["reference"].q)
+    with pytest.raises(PathError, match="'joint_speed_fraction' must lie in \\(0, 1\\]"):
+        plan_program({**prog, "limits": {"joint_speed_fraction": 1.5}}, slow, where="reference")
+
+
 def test_small_circle_is_slower_than_the_lines(paths):
     p = paths["reference"]
     speed = np.linalg.norm(np.diff(p.x, axis=0), axis=1) / p.cycle_s
