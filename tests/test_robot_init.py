@@ -114,24 +114,51 @@ def test_placed_paths_keep_the_tcp_above_the_base_plane(ur5_file):
 
     model = RobotModel.from_params(load_robot(str(ur5_file)))
     path = bi.builtin_path("calibration", model)
-    lift = path.meta["placement"]["lift_m"]
-    assert path.x[:, 2].min() == pytest.approx(BASE_CLEARANCE_M, abs=1e-6) and lift > BASE_CLEARANCE_M
-    # the same program as the rule places it, shifted up as a whole
+    place = path.meta["placement"]
+    assert place["raised_to_m"] == BASE_CLEARANCE_M and "lift_m" not in place
+    assert path.x[:, 2].min() == pytest.approx(BASE_CLEARANCE_M, abs=1e-6)
     home = model.params.arr("kinematics", "mastering_deg")
     geo = arm_geometry(model)
-    shrink = path.meta["placement"]["scale"] / geo.scale  # lifted, the full scale may not fit
-    low = bi._plan("calibration", place_program(builtin_program("calibration"), geo, shrink=shrink,
-                                                q_seed_deg=home), model, path.cycle_s, "x", {})
+    assert place["scale"] == geo.scale  # the full box: nothing shrunk
+    low = bi._plan("calibration", place_program(builtin_program("calibration"), geo, q_seed_deg=home),
+                   model, path.cycle_s, "x", {})
     assert low.x[:, 2].min() < 0.0  # the rule alone goes below the base plane
-    # the 14 static poses, shifted up by the lift (the timing between them may differ: the joint
-    # speed reserve of a placed path binds at other places on the lifted moves)
+
+    # the 14 static poses: those below the clearance raised to it, the others where the rule put them
     def poses(p):
         return np.array([p.x[int(round(0.5 * (a + b) / p.cycle_s))] for a, b in p.meta["holds"]])
 
-    assert len(path.meta["holds"]) == len(low.meta["holds"]) == 14
-    np.testing.assert_allclose(poses(path) - poses(low), np.broadcast_to([0.0, 0.0, lift], (14, 3)), atol=1e-9)
+    a, b = poses(path), poses(low)
+    assert a.shape == b.shape == (14, 3)
+    np.testing.assert_allclose(a[:, :2], b[:, :2], atol=1e-9)
+    np.testing.assert_allclose(a[:, 2], np.maximum(b[:, 2], BASE_CLEARANCE_M), atol=1e-9)
+    assert np.sum(b[:, 2] < BASE_CLEARANCE_M) == 5 and np.sum(a[:, 2] > BASE_CLEARANCE_M + 0.1) == 5
     ref = bi.builtin_path("reference", model)  # high enough already: not moved
     assert "lift_m" not in ref.meta["placement"] and ref.x[:, 2].min() > BASE_CLEARANCE_M
+
+
+def test_a_path_is_lifted_as_a_whole_and_only_pose_programs_are_raised_pose_by_pose(ur5_file, monkeypatch):
+    import numpy as np
+
+    from flexpath.paths import builtin as bi
+    from flexpath.paths.io import builtin_program
+    from flexpath.paths.workspace import is_pose_program, raise_poses
+    from flexpath.robot import RobotModel
+
+    assert is_pose_program(builtin_program("calibration"))
+    assert not is_pose_program(builtin_program("reference")) and not is_pose_program(builtin_program("circles"))
+    prog = {"start": [0.0, 0.0, -0.1], "move": [{"type": "LIN", "to": [0.1, 0.0, 0.3]}, {"type": "WAIT", "time": 1.0}],
+            "limits": {"blend": 0.0}}
+    up = raise_poses(prog, 0.05)
+    assert up["start"] == [0.0, 0.0, 0.05] and up["move"][0]["to"] == [0.1, 0.0, 0.3] and prog["start"][2] == -0.1
+    assert not is_pose_program({**prog, "limits": {}})  # the default blend rounds the corners over
+    model = RobotModel.from_params(load_robot(str(ur5_file)))
+    ref = bi.builtin_path("reference", model)
+    monkeypatch.setattr(bi, "base_lift", lambda z_min, gravity: 0.02)  # pretend reference is too low
+    lifted = bi.builtin_path("reference", model)
+    assert lifted.meta["placement"]["lift_m"] == 0.02 and "raised_to_m" not in lifted.meta["placement"]
+    np.testing.assert_allclose(lifted.x.min(0) - ref.x.min(0), [0.0, 0.0, 0.02], atol=1e-6)
+    np.testing.assert_allclose(lifted.x.max(0) - ref.x.max(0), [0.0, 0.0, 0.02], atol=1e-6)
 
 
 def test_robot_check_flags_a_path_below_the_base_plane(ur5_file, monkeypatch, capsys):

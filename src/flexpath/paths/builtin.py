@@ -55,7 +55,8 @@ import numpy as np
 from ..conventions import CYCLE_S
 from .io import builtin_program, plan_program
 from .path import Path, PathError
-from .workspace import BASE_CLEARANCE_M, arm_geometry, base_lift, place_program, radial_direction
+from .workspace import (BASE_CLEARANCE_M, arm_geometry, base_lift, is_pose_program, place_program,
+                        radial_direction, raise_poses)
 
 logger = logging.getLogger(__name__)
 
@@ -85,9 +86,11 @@ def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
     own centre and moved radially and vertically by up to ±0.3 R (the
     fallbacks of :mod:`flexpath.paths.workspace`), with a warning.  On a
     floor-mounted robot it is then lifted to keep the TCP
-    ``BASE_CLEARANCE_M`` above the base plane.  ``meta["placement"]`` records
-    the scale and shoulder point used (``about``, ``offset_m`` and
-    ``offset_reach`` if moved, ``lift_m`` if lifted).
+    ``BASE_CLEARANCE_M`` above the base plane (a program of static poses,
+    ``calibration``: only its poses below that height are raised).
+    ``meta["placement"]`` records the scale and shoulder point used
+    (``about``, ``offset_m`` and ``offset_reach`` if moved, ``lift_m`` if
+    lifted, ``raised_to_m`` if poses were raised).
 
     Raises
     ------
@@ -117,7 +120,13 @@ def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
         try:
             path = _plan(name, placed, model, cycle_s, where, meta)
             lift = base_lift(path.x[:, 2].min(), gravity)
-            if lift > 0:
+            if lift > 0 and is_pose_program(placed):
+                # static poses: raise only those below the clearance (see paths.workspace)
+                logger.info("%s: poses below %.2f m raised to it (base clearance)", where, BASE_CLEARANCE_M)
+                placed = raise_poses(placed, BASE_CLEARANCE_M)
+                meta["placement"]["raised_to_m"] = BASE_CLEARANCE_M
+                path = _plan(name, placed, model, cycle_s, where, meta)
+            elif lift > 0:
                 logger.info("%s: lifted by %.3f m to keep the TCP %.2f m above the base plane", where, lift,
                             BASE_CLEARANCE_M)
                 placed = place_program(program, geometry, shrink=shrink, q_seed_deg=home, lift=lift,

@@ -31,7 +31,15 @@ lowest TCP point is :data:`BASE_CLEARANCE_M` above the base plane ``z = 0``::
 
 (small arms with a low shoulder would otherwise take the scaled
 ``calibration`` box below the plane the robot stands on, e.g. the UR5 to
-z = −0.047 m).  The KR6's programs never come near it and are not moved.
+z = −0.047 m).  A program of static poses joined by exact-stop lines (only
+``LIN`` and ``WAIT`` moves, no blends: ``calibration``) is not shifted:
+only its poses below the clearance are raised to it, ``z' = max(z,
+BASE_CLEARANCE_M)`` (:func:`raise_poses`) — the poses need only span the
+space, and the rest of the box stays where the rule put it, about the
+robot's working paths (the UR5's box keeps its full size; lifted as a whole
+it fitted only at 90 % and registered the arm frame worse: −73 % instead of
+−83 % on its ``reference``).  The KR6's programs never come near the plane and
+are not moved.
 
 Fallbacks, when the robot cannot follow the placed program (out of reach, a
 joint limit or speed), tried in this order and the first candidate whose
@@ -151,6 +159,33 @@ def base_lift(z_min: float, gravity) -> float:
     if not on_the_floor(gravity):
         return 0.0
     return max(0.0, BASE_CLEARANCE_M - float(z_min))
+
+
+def is_pose_program(data: dict[str, Any]) -> bool:
+    """True for a move program of static poses: only ``LIN`` and ``WAIT`` moves, every stop exact."""
+    moves = data.get("move", [])
+    blend0 = float(data.get("limits", {}).get("blend", PlannerLimits().blend))
+    return bool(moves) and all(
+        str(mv.get("type", "")).upper() == "WAIT"
+        or (str(mv.get("type", "")).upper() == "LIN" and float(mv.get("blend", blend0)) == 0.0)
+        for mv in moves)
+
+
+def raise_poses(data: dict[str, Any], z_min: float) -> dict[str, Any]:
+    """The pose program ``data`` with every point below ``z_min`` (m) raised to it (``z' = max(z, z_min)``)."""
+    out = copy.deepcopy(data)
+
+    def up(p):
+        return [float(p[0]), float(p[1]), max(float(p[2]), float(z_min))]
+
+    for key in _POINT_KEYS:
+        if key in out:
+            out[key] = up(out[key])
+    for mv in out.get("move", []):
+        for key in _POINT_KEYS:
+            if key in mv:
+                mv[key] = up(mv[key])
+    return out
 
 
 def program_centre(data: dict[str, Any]) -> np.ndarray:

@@ -141,6 +141,10 @@ def explain(spec: str | RobotParams, *, derived: bool = True, paths: bool = Fals
             if place and "offset_m" in place:
                 where += (f" about its centre, moved by ({place['offset_reach'][0]:+.1f} R radially, "
                           f"{place['offset_reach'][1]:+.1f} R up)")
+            if place and "raised_to_m" in place:
+                where += f", poses below z = {place['raised_to_m']:.2f} m raised to it"
+            elif place and "lift_m" in place:
+                where += f", lifted by {place['lift_m']:.3f} m"
             provenance[f"path {name}"] = (f"{where}, {p.n} cycles, x {p.x[:, 0].min():.3f}…{p.x[:, 0].max():.3f} m, "
                                           f"z {p.x[:, 2].min():.3f}…{p.x[:, 2].max():.3f} m")
     return RobotExplanation(
