@@ -34,6 +34,16 @@ KR6's value of the same quantity::
     weight balancer, tool offset: none (0), unless given; all inertias,
     a payload included, are the URDF's (``[inertia]`` is not used)
 
+The gear ratio sets only the encoder quantum at the joint,
+``2π / (counts · ratio)`` (≈ 6·10⁻⁷ rad), and through it the excitation
+amplitude (:class:`LearningScales` ``encoder``: the same number of counts).
+A URDF's ``<transmission>`` ``mechanicalReduction`` is not read: vendor files
+carry placeholders (the UR5's and UR3's say 1 for gears of ≈ 100:1, which
+would make the excitation 155× the KR6's, 7.8° rms); where it is real it
+changes little (the Kinova Jaco's 160 on every joint: −2 % excitation against
+the KR6's 160, 160, 150).  Set ``[joints] gear_ratio`` to the real ratios if
+they are known.
+
 Every derived value is written to the robot file by ``flexpath robot init``
 and can be edited there; ``flexpath robot check`` tells which values still
 follow these rules and which were given.
@@ -366,7 +376,8 @@ _COMMENTS: dict[str, dict[str, str]] = {
         "max_speed_deg_s": "From the URDF's velocity limits.",
     },
     "joints": {
-        "gear_ratio": "Gear ratio (for the encoder resolution): the KR6's.",
+        "gear_ratio": "Gear ratio (for the encoder resolution and the excitation amplitude): the KR6's;\n"
+                      "the URDF's mechanicalReduction is not read (often a placeholder 1).",
         "motor_inertia": "Motor inertia at the arm side, kg·m², derived: B = (B/I)_KR6 · I, I = M_jj(home).",
         "gear_stiffness": "Gear stiffness, N·m/rad, derived: K = I (2π f)², f the locked-motor mode\n"
                           "f_KR6 · (R_KR6/R)^½ (main axes 10–25 Hz, wrists 1.5× main … 145 Hz).",
