@@ -102,8 +102,8 @@ def _mm(v: float, nd: int = 3) -> str:
 def _limit_text(limit: Any) -> str:
     """A correction limit of the settings (one number, or one per joint) as text, deg."""
     if isinstance(limit, (list, tuple)):
-        return " / ".join(f"{v:.2g}" for v in limit) + " (A1 … A6)"
-    return f"{limit:g}"
+        return " / ".join(f"{v:.2g}°" for v in limit) + " (A1 … A6)"
+    return f"{limit:g}°"
 
 
 def _e(s: Any) -> str:
@@ -376,7 +376,7 @@ def _settings(res: "DemoResult") -> str:
                  f"seeded {seeds['evaluation']}"),
         ("training", f"at most {st['max_iterations']} iterations per controller"
                      f"{' (quick run)' if st['quick'] else ''}; n_s = {st['train_settings']['n_s']}, "
-                     f"n_d = {st['train_settings']['n_d']}; commands within ±{_limit_text(st['correction_limit_deg'])}° of q_d"),
+                     f"n_d = {st['train_settings']['n_d']}; commands within ±{_limit_text(st['correction_limit_deg'])} of q_d"),
         ("repetitions", f"{st['repeats']} more seed(s): {', '.join(map(str, res.observations['seeds_run'][1:]))} "
                         "(training and evaluation, for the spread)" if st["repeats"] else "none"),
         ("run time", ", ".join(f"{k} {v:.1f} s" for k, v in sec.items())),
