@@ -108,8 +108,9 @@ def test_joint_speed_limits_lower_the_profile(tmp_path, model, paths):
     slow = robot_file(tmp_path, "[limits]\nmax_speed_deg_s = [40.0, 156.0, 156.0, 343.0, 362.0, 659.0]\n")
     p = load_path("reference", slow)
     qd = np.abs(np.diff(p.q, axis=0)) / p.cycle_s
-    assert qd[:, 0].max() <= 40.0 * DEG_TO_RAD * (1 + 1e-3)
-    assert qd[:, 0].max() >= 0.9 * 40.0 * DEG_TO_RAD  # A1 is what limits now
+    # the KR6's geometry with a slower A1: the built-in path keeps the 10 % reserve for corrections
+    assert qd[:, 0].max() <= 0.9 * 40.0 * DEG_TO_RAD * (1 + 1e-3)
+    assert qd[:, 0].max() >= 0.85 * 40.0 * DEG_TO_RAD  # A1 is what limits now
     assert p.n > paths["reference"].n  # slower than with the nominal A1 speed
 
 

@@ -194,3 +194,31 @@ def test_urdf_robot_matches_dh_model(tmp_path, kr6):
     q = np.array([30, -60, 100, 20, 50, -40]) * DEG_TO_RAD
     np.testing.assert_allclose(mu.fk(q)[0], m.fk(q)[0], atol=1e-9)
     np.testing.assert_allclose(mu.fk(q)[1], m.fk(q)[1], atol=1e-9)
+
+
+def test_the_rsi_rate_bound_never_takes_a_larger_share_of_a_joints_speed_than_on_the_kr6():
+    from flexpath.robot.derive import LearningScales, learning_scales
+
+    assert np.array_equal(learning_scales("kr6").correction_rate_deg_s, np.full(6, 50.0))
+    # a slow arm (36 °/s joints) with a 2.5° correction limit: 10 × limit would be 25 °/s
+    slow = LearningScales(correction=(2.5,) * 6, joint_speed=(36.0,) * 3 + (48.0,) * 3)
+    rate = slow.correction_rate_deg_s
+    assert np.allclose(rate, np.r_[np.full(3, 36.0), np.full(3, 48.0)] * 50.0 / 156.0)
+    assert np.all(rate / np.asarray(slow.joint_speed) <= 50.0 / 156.0 + 1e-12)
+
+
+@pytest.mark.parametrize("bad", ["5", True, [1.0, 2.0], [[5.0] * 6], None, [5.0] * 7])
+def test_a_per_joint_limit_takes_one_number_or_six(bad):
+    from flexpath.robot.limits import per_joint_limit
+
+    with pytest.raises(ValueError, match="sidecar: "):
+        per_joint_limit(bad, "sidecar")
+    assert np.array_equal(per_joint_limit(5, "x"), np.full(6, 5.0))
+
+
+def test_a_sidecar_without_its_correction_limit_is_refused():
+    from flexpath.logs.commands import LogError, meta_correction_limit_rad
+
+    with pytest.raises(LogError, match="'correction_limit_deg' is missing; re-export"):
+        meta_correction_limit_rad({"path": "reference"}, "run0.json")
+    assert np.allclose(meta_correction_limit_rad({"correction_limit_deg": 5.0}, "run0.json"), np.deg2rad(5.0))

@@ -378,7 +378,7 @@ def write_outputs(df, summary: dict[str, Any], out, *, failures: list[dict[str, 
 def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("reference",), variant_seed_start: int = 0,
         train_per_robot: bool = False, scheduler=None, out=None, n_workers: int | None = None,
         robot: str = "kr6", seed: int = 0, train_mode: str | None = None, train_max_iterations: int = 8,
-        correction_limit_deg: float | Sequence[float] = 5.0, force: bool = False, dashboard: bool = False, figures: bool = True,
+        correction_limit_deg: float | Sequence[float] | None = None, force: bool = False, dashboard: bool = False, figures: bool = True,
         progress: Callable[[int, int], None] | None = None,
         on_event: Callable[[str, dict[str, Any]], None] | None = None):
     """How a controller trained on one robot does on a fleet of others.
@@ -422,9 +422,10 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
         else ``external``).
     train_max_iterations : int
         Robot runs per training at most.
-    correction_limit_deg : float or sequence of 6 float
+    correction_limit_deg : float or sequence of 6 float, optional
         Bound on |q_c − q_d|, deg, one for all joints or one per joint; a
-        controller exceeding it fails the task.
+        controller exceeding it fails the task.  Default: the robot type's
+        own (``learning_scales(robot).correction_limit_deg``; 5° on the KR6).
     force : bool
         Start over in an ``out`` that holds a study with other settings.
     dashboard : bool
@@ -500,6 +501,10 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
         raise ValueError(f"train_mode {mode!r} is unknown; use 'external' or 'internal'")
     from ..robot.limits import limit_value, per_joint_limit
 
+    if correction_limit_deg is None:
+        from ..robot.derive import learning_scales
+
+        correction_limit_deg = learning_scales(robot).correction_limit_deg
     options = {"correction_limit_deg": limit_value(per_joint_limit(correction_limit_deg, "correction_limit_deg")), "train_per_robot": bool(train_per_robot),
                "train_mode": mode, "train_max_iterations": int(train_max_iterations)}
     tasks = make_tasks(robots=robots, paths=paths, variant_seed_start=variant_seed_start, robot=robot, seed=seed)

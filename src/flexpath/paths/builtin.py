@@ -52,11 +52,11 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import CYCLE_S
+from ..conventions import CYCLE_S, RAD_TO_DEG
 from .io import builtin_program, plan_program
 from .path import Path, PathError
-from .workspace import (BASE_CLEARANCE_M, arm_geometry, base_lift, is_pose_program, place_program,
-                        radial_direction, raise_poses)
+from .workspace import (BASE_CLEARANCE_M, KR6_JOINT_SPEED_DEG_S, PLACED_JOINT_SPEED_FRACTION, arm_geometry, base_lift,
+                        is_pose_program, place_program, radial_direction, raise_poses)
 
 logger = logging.getLogger(__name__)
 
@@ -104,6 +104,10 @@ def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
     program = builtin_program(name) if name != "long" else long_program()
     geometry = arm_geometry(model)
     if geometry.same_as_kr6:
+        if not np.allclose(model.limits.max_speed * RAD_TO_DEG, KR6_JOINT_SPEED_DEG_S):
+            # the KR6's geometry with other joint speeds: keep the corrections' reserve too
+            program = {**program, "limits": {**program.get("limits", {})}}
+            program["limits"].setdefault("joint_speed_fraction", PLACED_JOINT_SPEED_FRACTION)
         return _plan(name, program, model, cycle_s, where, {})
     home = np.asarray(model.params.section("kinematics")["mastering_deg"], float)
     gravity = model.params.section("kinematics")["gravity"]

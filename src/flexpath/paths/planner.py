@@ -1140,8 +1140,12 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
         k = int(bad[0]) + 1
         j = int(np.argmax(qd[k - 1] / jl.max_speed))
         raise PathError(f"{prefix}{_ik.describe_sample(k, cycle_s)}: A{j + 1} moves at "
-                        f"{qd[k - 1, j] * RAD_TO_DEG:.1f}°/s, beyond its speed limit "
-                        f"{jl.max_speed[j] * RAD_TO_DEG:.0f}°/s, and slowing down did not help")
+                        f"{qd[k - 1, j] * RAD_TO_DEG:.1f}°/s, beyond "
+                        + (f"{limits.joint_speed_fraction:.0%} of its speed limit "
+                           f"{model.limits.max_speed[j] * RAD_TO_DEG:.0f}°/s (the reserve for corrections)"
+                           if limits.joint_speed_fraction < 1.0 else
+                           f"its speed limit {jl.max_speed[j] * RAD_TO_DEG:.0f}°/s")
+                        + ", and slowing down did not help")
 
     # ---- meta -----------------------------------------------------------
     kin = path_kinematics(X, cycle_s)

@@ -78,6 +78,8 @@ from .planner import PlannerLimits
 
 #: The KR 6/2's shoulder point (m) and reach (m), from its DH table.
 KR6_SHOULDER = np.array([0.0, 0.0, 0.675])
+#: The KR6's joint speed limits, deg/s (DOMAIN §4): its own programs are planned as written only at these.
+KR6_JOINT_SPEED_DEG_S = np.array([156.0, 156.0, 156.0, 343.0, 362.0, 659.0])
 KR6_REACH = 0.68 + float(np.hypot(0.035, 0.67))
 
 #: Geometry within this distance (m) of the KR6's keeps the programs unchanged.

@@ -501,6 +501,8 @@ def init_robot(urdf: str | os.PathLike[str], out: str | os.PathLike[str], *, tcp
 #: The KR6's bound on a learned correction |q_c − q_d|, deg, and on its rate, deg/s.
 KR6_CORRECTION_LIMIT_DEG: float = 5.0
 KR6_CORRECTION_RATE_DEG_S: float = 50.0
+#: The KR6's main-axis speed limit, deg/s (the rate bound's share of a joint's speed is 50/156).
+KR6_MAIN_AXIS_SPEED_DEG_S: float = 156.0
 #: Margin of a joint's correction limit over its own need (see :func:`correction_limits_deg`).
 CORRECTION_MARGIN: float = 2.0
 
@@ -563,6 +565,8 @@ class LearningScales:
         amplitude scales with it: the same number of encoder counts).
     correction : tuple of 6 float
         Bound on ``|q_c − q_d|`` per joint, deg (:func:`correction_limits_deg`).
+    joint_speed : tuple of 6 float
+        The robot's joint speed limits ``q̇_max``, deg/s (they cap the rate bound).
     """
 
     lever: float = 1.0
@@ -570,6 +574,7 @@ class LearningScales:
     mode: float = 1.0
     encoder: float = 1.0
     correction: tuple[float, ...] = (KR6_CORRECTION_LIMIT_DEG,) * 6
+    joint_speed: tuple[float, ...] = (156.0, 156.0, 156.0, 343.0, 362.0, 659.0)
 
     @property
     def correction_limit_deg(self) -> np.ndarray:
@@ -578,11 +583,18 @@ class LearningScales:
 
     @property
     def correction_rate_deg_s(self) -> np.ndarray:
-        """Bound on the rate of an RSI correction per joint, (6,) deg/s (50 °/s on the KR6).
+        r"""Bound on the rate of an RSI correction per joint, (6,) deg/s (50 °/s on the KR6).
 
-        The same time to reach the correction limit as on the KR6 (0.1 s).
+        .. math:: \dot c_{max,j} = \min\bigl(c_{max,j} / 0.1\,s,\; (50 / 156)\, \dot q_{max,j}\bigr)
+
+        The same time to reach the correction limit as on the KR6 (0.1 s), and
+        never a larger share of the joint's own speed limit than the KR6's
+        main axes allow (50 of 156 °/s): a correction left running by a dead
+        link moves a slow joint no faster, relative to its speed, than the KR6's.
         """
-        return self.correction_limit_deg * (KR6_CORRECTION_RATE_DEG_S / KR6_CORRECTION_LIMIT_DEG)
+        by_limit = self.correction_limit_deg * (KR6_CORRECTION_RATE_DEG_S / KR6_CORRECTION_LIMIT_DEG)
+        by_speed = np.asarray(self.joint_speed, float) * (KR6_CORRECTION_RATE_DEG_S / KR6_MAIN_AXIS_SPEED_DEG_S)
+        return np.minimum(by_limit, by_speed)
 
 
 def learning_scales(spec: str | RobotParams) -> LearningScales:
@@ -604,4 +616,5 @@ def learning_scales(spec: str | RobotParams) -> LearningScales:
         mode = 1.0
     encoder = float(np.mean(nominal.encoder_resolution[:3]) / np.mean(kr6.encoder_resolution[:3]))
     correction = tuple(float(c) for c in correction_limits_deg(nominal))
-    return LearningScales(lever=lever, speed=speed, mode=mode, encoder=encoder, correction=correction)
+    return LearningScales(lever=lever, speed=speed, mode=mode, encoder=encoder, correction=correction,
+                          joint_speed=tuple(float(v) for v in nominal.limits.max_speed * RAD_TO_DEG))

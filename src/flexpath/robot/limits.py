@@ -50,6 +50,9 @@ def per_joint_limit(value, what: str) -> np.ndarray:
     Files written before per-joint correction limits hold a scalar; newer ones
     a list of six.  ``what`` names the file and field in the error.
     """
+    items = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
+    if any(isinstance(v, (str, bytes, bool, np.bool_)) for v in np.ravel(np.asarray(items, dtype=object))):
+        raise ValueError(f"{what}: expected one number or six (A1..A6), got {value!r}")
     try:
         a = np.asarray(value, dtype=float)
         out = np.broadcast_to(a, (6,)).copy() if a.ndim <= 1 else None
