@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .. import __version__
-from ..paths.builtin import BUILTIN_PATHS as _BUILTIN_PATHS
+from ..paths.builtin import NAMED_PATHS as _NAMED_PATHS
 from ..io import atomic_path, atomic_write_bytes, atomic_write_text
 from . import task as _task
 from .deviation import robot_deviations
@@ -68,7 +68,7 @@ def _require(module: str):
 # tasks
 # ============================================================================
 def _slug(spec: str) -> str:
-    if spec in _BUILTIN_PATHS:
+    if spec in _NAMED_PATHS:
         return spec
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", FsPath(spec).stem)[:40] or "path"
     # the full spec (resolved) keeps two files of one name apart
@@ -110,7 +110,7 @@ def _path_sources(paths: Sequence[str]) -> dict[str, dict[str, Any] | None]:
     """Bytes of every path file the driver can read (shipped to the workers); None otherwise."""
     out: dict[str, dict[str, Any] | None] = {}
     for spec in paths:
-        if spec in _BUILTIN_PATHS:
+        if spec in _NAMED_PATHS:
             out[spec] = None
             continue
         try:

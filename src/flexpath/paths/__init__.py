@@ -12,10 +12,11 @@ Public API
   :class:`Circle`, :class:`Wait` and :class:`PlannerLimits`;
 * :func:`solve_ik` — inverse kinematics of whole trajectories;
 * :func:`write_path_csv`;
-* :data:`BUILTIN_PATHS`, :func:`builtin_path`.
+* :data:`BUILTIN_PATHS`, :data:`TEST_PATHS` (the generalisation test paths),
+  :data:`NAMED_PATHS` (both), :func:`builtin_path`.
 """
 
-from .builtin import BUILTIN_PATHS, builtin_path
+from .builtin import BUILTIN_PATHS, NAMED_PATHS, TEST_PATHS, builtin_path
 from .ik import solve_ik
 from .joints import joint_path, read_joint_path_csv, read_record_path, write_joint_path_csv
 from .io import load_path, read_path_csv, read_path_toml, write_path_csv
@@ -43,5 +44,7 @@ __all__ = [
     "TOOL_DOWN",
     "solve_ik",
     "BUILTIN_PATHS",
+    "TEST_PATHS",
+    "NAMED_PATHS",
     "builtin_path",
 ]

@@ -43,6 +43,42 @@ the rule of :mod:`flexpath.paths.workspace` (same timing, lengths × R/R_KR6).
     186.6 m, top speed 1.39 m/s; the motion ends at 590.7 s and the
     standstill is padded to exactly 600 s: 50 000 cycles at 12 ms (150 000
     at 4 ms).  Planning takes about 1.3 s (IK of the 50 000 samples 0.15 s).
+
+Test paths (:data:`TEST_PATHS`)
+-------------------------------
+Paths no controller is trained on, in planes and places the training paths
+do not visit, for measuring how a controller generalises (``python -m
+benchmarks generalisation``).  They are accepted wherever a built-in name is
+(:data:`NAMED_PATHS`) but are not in :data:`BUILTIN_PATHS`, so that studies
+and checks iterating over the built-ins do not grow.  "standard" = the
+desired−arm rms / max of the standard controller on the ``kr6`` twin of
+seed 100, mm.
+
+``vertical_circle``
+    A 0.3 m circle in the vertical plane y = 0.35 m (``circles`` has its
+    vertical circle in x = 1.15 m), centre (0.95, 0.35, 0.85): a 0.25 m line
+    along +x at z = 0.70 m, two turns at 0.8 m/s, a 0.25 m line out (blends
+    30 mm).  A2 and A3 carry the motion.  Length 2.39 m; 0.80 m/s top;
+    4.3 s (362 cycles); standard 1.74 / 2.63 mm.
+``inclined_circle``
+    A 0.3 m circle in a plane tilted 45° about the x axis (normal
+    (0, −1, 1)/√2), low on the robot's right, centre (0.95, −0.194, 0.756):
+    in along +x at (−0.30, 0.65), two turns at 0.8 m/s, out along +x.
+    Length 2.29 m; 0.80 m/s top; 4.2 s (352 cycles); standard 1.74 / 2.66 mm.
+``vertical_loop``
+    The loop of the generalisation issue: a 0.40 m × 0.30 m rectangle in the
+    vertical plane y = −0.40 m (x 0.50…0.90, z 0.55…0.85 m: low and close in,
+    A3 up to 143°), its corners arcs of r = 30 mm, all run at 0.6 m/s — the
+    program raises the centripetal limit to 12 m/s² and its rate to
+    600 m/s³ for this; blends 15 mm.  Length 1.35 m; 0.60 m/s top; 3.6 s
+    (303 cycles); standard 1.65 / 6.22 mm.
+``corners``
+    Sharp corners at full speed, high above the other paths (z = 0.95 m):
+    a zig-zag of four 0.25 m legs turning by 106° with 2 mm blends (passed
+    at ≈0.05 m/s, held there by the centripetal limit), then
+    four 0.3 m lines with exact stops (blend 0) at right-angle corners.
+    Length 2.20 m; 0.89 m/s top; 11.9 s (989 cycles); standard
+    0.23 / 1.15 mm.
 """
 
 from __future__ import annotations
@@ -59,10 +95,17 @@ from .workspace import BASE_CLEARANCE_M, arm_geometry, base_lift, place_program,
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BUILTIN_PATHS", "builtin_path", "long_program", "LONG_SEED", "LONG_DURATION_S", "LONG_N_MOVES"]
+__all__ = ["BUILTIN_PATHS", "TEST_PATHS", "NAMED_PATHS", "builtin_path", "long_program", "LONG_SEED", "LONG_DURATION_S", "LONG_N_MOVES"]
 
-#: Names accepted by :func:`builtin_path` (and by ``load_path``).
+#: The built-in paths proper: what studies, tests and reports iterate over.
 BUILTIN_PATHS: tuple[str, ...] = ("reference", "circles", "calibration", "long")
+
+#: Named test paths of the generalisation benchmark (untrained planes, places and corners);
+#: accepted wherever a built-in name is, but not part of :data:`BUILTIN_PATHS`.
+TEST_PATHS: tuple[str, ...] = ("vertical_circle", "inclined_circle", "vertical_loop", "corners")
+
+#: Every name accepted by :func:`builtin_path` (and by ``load_path``).
+NAMED_PATHS: tuple[str, ...] = BUILTIN_PATHS + TEST_PATHS
 
 LONG_SEED: int = 1999
 LONG_DURATION_S: float = 600.0
@@ -95,8 +138,8 @@ def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
         Unknown name (listing the known ones), or the robot cannot follow the
         path (a user robot with other kinematics or tighter limits).
     """
-    if name not in BUILTIN_PATHS:
-        raise PathError(f"built-in path {name!r} unknown; use one of {', '.join(BUILTIN_PATHS)}")
+    if name not in NAMED_PATHS:
+        raise PathError(f"built-in path {name!r} unknown; use one of {', '.join(NAMED_PATHS)}")
     where = f"built-in path {name!r}"
     program = builtin_program(name) if name != "long" else long_program()
     geometry = arm_geometry(model)

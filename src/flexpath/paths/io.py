@@ -2,8 +2,9 @@
 
 :func:`load_path` takes a *path spec* — what the CLI's path arguments take:
 
-* a built-in name (``reference``, ``circles``, ``calibration``, ``long``; see
-  :mod:`flexpath.paths.builtin`);
+* a built-in name (``reference``, ``circles``, ``calibration``, ``long``, or a
+  test path ``vertical_circle``, ``inclined_circle``, ``vertical_loop``,
+  ``corners``; see :mod:`flexpath.paths.builtin`);
 * ``file.toml`` — a move program, planned at full speed like the built-ins;
 * ``file.csv`` — a timed TCP path (``t,x,y,z``), followed with its own timing;
 * ``file.csv`` with the joints ``t,A1..A6`` — the robot's own joint path (an
@@ -140,12 +141,12 @@ def load_path(spec: str | os.PathLike[str], model, *, cycle_s: float = CYCLE_S, 
 
     cycle_s = check_cycle(cycle_s)
     text = os.fspath(spec)
-    if text in builtin.BUILTIN_PATHS:
+    if text in builtin.NAMED_PATHS:
         return builtin.builtin_path(text, model, cycle_s=cycle_s)
     file = FsPath(text)
     suffix = file.suffix.lower()
     if suffix not in (".toml", ".csv", ".h5", ".hdf5"):
-        raise PathError(f"path spec {text!r}: unknown; use one of {', '.join(builtin.BUILTIN_PATHS)}, "
+        raise PathError(f"path spec {text!r}: unknown; use one of {', '.join(builtin.NAMED_PATHS)}, "
                         "a .toml move program, a .csv timed path (t,x,y,z or the joints t,A1..A6) or a "
                         ".h5 run record")
     if not file.is_file():
