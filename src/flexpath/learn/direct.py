@@ -48,7 +48,7 @@ def _responses(h: np.ndarray, basis: np.ndarray) -> np.ndarray:
 
 
 def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
-                       rho: float = 1e-4, prior: np.ndarray | None = None) -> np.ndarray:
+                       rho: float | np.ndarray = 1e-4, prior: np.ndarray | None = None) -> np.ndarray:
     """Coefficients (P, 6) of the controller minimising the predicted error terms.
 
     Parameters
@@ -64,8 +64,10 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
         (:attr:`~flexpath.learn.feedforward.FeedforwardController.theta`).
     weights : (N,) ndarray
         Sample weights (the motion mask).
-    rho : float
-        Ridge towards ``prior`` (relative to each joint's largest column norm).
+    rho : float or (P,) ndarray
+        Ridge towards ``prior`` (relative to each joint's largest column norm);
+        an array gives each coefficient row its own ridge (e.g. a stronger one
+        on the main-axis coupling's columns).
     prior : (P, 6) ndarray, optional
         Centre of the ridge (e.g. the fit of Eq. 4 to Level 2's ``q_c*``);
         default ``r0``.  The error change is always linearised about ``r0``.
@@ -109,7 +111,9 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     scale = np.repeat(per_joint, n_p)
     # in y = D (θ − r0):  (G/D² + ρ I) y = b/D + ρ D (prior − r0)
     pull = np.zeros(npar) if prior is None else (np.asarray(prior, float) - r0).T.reshape(-1) * scale
-    Gs = G / np.outer(scale, scale) + rho * np.eye(npar)
-    dr = np.linalg.solve(Gs, b / scale + rho * pull) / scale
+    # parameter index n_p*j + i: ρ of coefficient row i, the same for every joint
+    rho_p = np.tile(np.broadcast_to(np.asarray(rho, dtype=float), (n_p,)), N_JOINTS)
+    Gs = G / np.outer(scale, scale) + np.diag(rho_p)
+    dr = np.linalg.solve(Gs, b / scale + rho_p * pull) / scale
     # parameter index n_p*j + i  →  r[i, j]
     return r0 + dr.reshape(N_JOINTS, n_p).T

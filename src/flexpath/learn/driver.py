@@ -133,6 +133,24 @@ class TrainSettings:
         coefficients that follow the squared lever arms of the TCP about the
         joint axes, :mod:`flexpath.learn.feedforward`); off = the paper's
         constant ``r``.
+    schedule_feature : str
+        What the coefficients are scheduled on (``schedule``): the TCP lever
+        arms ``"tcp_lever_arm_squared"`` or the joint inertias
+        ``"joint_inertia"`` ``M_jj(q)`` of the nominal robot type
+        (:data:`flexpath.learn.feedforward.SCHEDULE_FEATURES`).
+    schedule_clip : bool
+        Keep the schedule within the training path's range on other paths;
+        False = extrapolate it linearly.
+    coupling : bool
+        Also learn the main-axis coupling A2 ↔ A3 (each sees the other's
+        preview; :mod:`flexpath.learn.feedforward`), held at 0 by the ridges
+        where the training path does not excite it.
+    coupling_ridge, coupling_prior_std : float
+        Ridges of the coupling coefficients: of the direct refinement (as
+        ``direct_ridge``) and ``σ_r`` of the fit of Eq. 4 (rad/rad).  On a path
+        that moves A2 and A3 together (``reference``) the partner's preview is
+        nearly collinear with the joint's own, so the coupling needs a ridge
+        of its own.
     joint_weight : float
         μ of a weak joint-space tracking term ``μ ‖q_d − q − G Δq_c‖²`` added
         to the cartesian error (m²/rad²).  The cartesian rows leave 3–4 of
@@ -199,6 +217,11 @@ class TrainSettings:
     direct_along_weight: float = 0.1
     direct_joint_weight: float = 0.1
     schedule: bool = True
+    schedule_feature: str = "tcp_lever_arm_squared"
+    schedule_clip: bool = True
+    coupling: bool = False
+    coupling_ridge: float = 1e-2
+    coupling_prior_std: float = 0.05
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
@@ -236,11 +259,18 @@ class TrainSettings:
             raise ValueError(f"mode {self.mode!r} is unknown; use 'internal' or 'external'")
         if self.level3 not in ("direct", "fit"):
             raise ValueError(f"level3 {self.level3!r} is unknown; use 'direct' or 'fit'")
+        from .feedforward import SCHEDULE_FEATURES
+
+        if self.schedule_feature not in SCHEDULE_FEATURES:
+            raise ValueError(f"schedule_feature {self.schedule_feature!r} is unknown; use one of "
+                             f"{', '.join(map(repr, SCHEDULE_FEATURES))}")
         if self.frame not in FRAMES:
             raise ValueError(f"frame {self.frame!r} is unknown; use 'position', 'motion' or 'pose'")
         if self.frame == "pose" and self.mode == "external":
             raise ValueError("frame 'pose' needs the orientation, which the tracker does not measure; "
                              "use mode 'internal' or frame 'motion'")
+        if not self.coupling_prior_std > 0:
+            raise ValueError(f"coupling_prior_std must be > 0, got {self.coupling_prior_std!r}")
         if not self.pose_length_m > 0:
             raise ValueError(f"pose_length_m must be > 0 m, got {self.pose_length_m!r}")
         for name in ("n_s", "n_d"):
@@ -250,7 +280,8 @@ class TrainSettings:
         if not (self.model_s > 0 and self.preview_s > 0):
             raise ValueError(f"model_s and preview_s must be > 0 s, got {self.model_s!r}, {self.preview_s!r}")
         for name in ("excited_runs", "remeasure_after", "max_measured_runs",
-                     "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge"):
+                     "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge",
+                     "coupling_ridge"):
             if not getattr(self, name) >= 0:  # NaN fails too
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -595,15 +626,23 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     if current is not None and not isinstance(current, FeedforwardController):
         raise ControllerError(f"the run was made with {type(current).__name__} (flexpath refine), not a controller; "
                               "a controller learns from runs of a controller or of the standard one")
-    if current is not None and (current.n_d != s.n_d or (current.scheduled and not s.schedule)):
+    wanted = (s.schedule, s.schedule_feature if s.schedule else None, s.coupling)
+    if current is not None and (current.n_d != s.n_d or (current.scheduled and not s.schedule)
+                                or (current.scheduled and current.feature != s.schedule_feature)
+                                or (current.coupled and not s.coupling)):
         raise ControllerError(
             f"the run was made with a controller of n_d = {current.n_d}"
-            f"{' with a lever-arm schedule' if current.scheduled else ''}; learning from it needs settings "
-            f"with n_d = {current.n_d}{' and schedule = True' if current.scheduled else ''}")
+            f"{f' scheduled on {current.feature}' if current.scheduled else ''}"
+            f"{' with the A2/A3 coupling' if current.coupled else ''}; learning from it needs settings "
+            f"with n_d = {current.n_d}"
+            f"{f', schedule = True, schedule_feature = {current.feature!r}' if current.scheduled else ''}"
+            f"{', coupling = True' if current.coupled else ''}")
     # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
-    prior = current if current is not None and current.scheduled == s.schedule else None
+    prior = current if current is not None and current.structure == wanted else None
     ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
-                           scheduled=s.schedule, kinematics=kinematics, prior=prior)
+                           scheduled=s.schedule, kinematics=kinematics, prior=prior,
+                           feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
+                           coupling_prior_std=s.coupling_prior_std)
     if s.level3 == "direct":
         # refine the fit on the predicted error of Eq. 3: linearised about the controller that
         # ran (its commands produced e), ridge towards the fit of q_c*
@@ -611,11 +650,16 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         if current is not None:
             theta_run[:s.n_d] = current.r
             if current.scheduled:
-                theta_run[s.n_d:] = current.s
+                theta_run[s.n_d:2 * s.n_d] = current.s
+            if current.coupled:
+                theta_run[-s.n_d:] = current.coupling
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
+        rho = np.full(ctrl.theta.shape[0], s.direct_ridge)
+        if ctrl.coupled:
+            rho[-s.n_d:] = s.coupling_ridge
         theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
-                                   weights=mask.astype(float), rho=s.direct_ridge, prior=ctrl.theta)
+                                   weights=mask.astype(float), rho=rho, prior=ctrl.theta)
         ctrl = ctrl.with_theta(theta)
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,

@@ -32,6 +32,31 @@ applying a scheduled controller needs the robot type's nominal kinematics
 (``kinematics=``).  The basis of the
 fit is ``[φ_i, φ_i ψ̃]`` per joint (:meth:`FeedforwardController.basis`).
 
+Other schedule features (``feature``, :data:`SCHEDULE_FEATURES`), in the
+same relative form, from the nominal robot type's dynamics (Pinocchio)::
+
+    ψ_j(k) = M_jj(q_d(k))                                ("joint_inertia", kg·m²)
+
+the joint's own inertia, the load its servo loop and its gear carry (the
+gear deflection under an acceleration is ``M_jj q̈ / K_j``).  The gravity
+stiffness ``∂g_j/∂q_j`` would enter as ``M_jj / (K_j + ∂g_j/∂q_j)``, but on a
+KR6-class arm it is below 0.3 % of ``K_j`` (≈450 N·m/rad at A2 against
+2.4·10⁵), so it leaves that ratio ∝ ``M_jj`` and is not a feature of its own.
+
+Main-axis coupling (beyond the paper)
+-------------------------------------
+Eq. 4 is decoupled: joint ``j``'s command sees only its own preview.  The
+inertia coupling ``M_23`` makes A2's gear feel A3's acceleration and back, so
+the coupled controller adds the partner's preview for A2 and A3::
+
+    q_c(k, j) += Σ_{i=1}^{n_d} c(i, j) · (q_d(k+i, P(j)) − q_d(k, P(j))),   P(A2) = A3, P(A3) = A2
+
+(``c(i, j) = 0`` for the other joints).  The ``c`` start at 0 and the ridges of
+the fit (:func:`fit_feedforward`) and of the direct refinement
+(:mod:`flexpath.learn.direct`) keep them there in the directions the
+training path does not excite.  The basis gains the columns
+``φ_i,P(j)`` (zero for joints without a partner).
+
 Fitting (:func:`fit_feedforward`)
 ---------------------------------
 The ``r(i, j)`` are fitted to the optimal commands ``q_c*`` of Level 2 with
@@ -72,12 +97,21 @@ A small JSON file::
      "n_d": 15, "joints": 6, "r": [[r(1,1) … r(1,6)], …, [r(n_d,1) … r(n_d,6)]],
      "schedule": {"feature": "tcp_lever_arm_squared", "psi_ref_m2": [ψ̄_1 … ψ̄_6],
                   "s": [[s(1,1) … s(1,6)], …], "bounds": [[ψ̃_min …], [ψ̃_max …]] | null},
+     "coupling": [[c(1,1) … c(1,6)], …] | null,
      "trained_on": {"robot": …, "path": …, "mode": …, "created": …},
      "model_quality": {…}}
 
 ``r`` (and ``s``) are stored row ``i`` = preview step ``i``, column = joint, as
 ``(n_d, 6)`` arrays.  ``schedule`` is absent (or ``null``) for a plain Eq. 4
-controller; version 1 files (no schedule) are still read.  Written atomically
+controller; version 1 files (no schedule) are still read.
+
+Versions: a controller with the lever-arm schedule (or none) and no
+coupling is written as version 2, readable by every flexpath since the
+schedule; one with another schedule feature (``"joint_inertia"``; its
+``psi_ref_m2`` then holds ``ψ̄`` in the feature's unit) or a ``coupling`` is
+written as version 3, which older readers refuse with "written by a newer
+flexpath; upgrade flexpath".  A version 2 file with another feature or a
+coupling is refused as edited.  Written atomically
 (:func:`flexpath.io.atomic_write_text`).
 """
 
@@ -113,6 +147,9 @@ __all__ = [
     "fit_feedforward",
     "preview_regressors",
     "lever_arms",
+    "schedule_values",
+    "SCHEDULE_FEATURES",
+    "COUPLED_PARTNER",
     "FORMAT_NAME",
     "FORMAT_VERSION",
 ]
@@ -120,17 +157,28 @@ __all__ = [
 #: ``"format"`` field of a controller file.
 FORMAT_NAME: str = "flexpath-controller"
 
-#: ``"version"`` field of the controller files this code writes (it reads 1 and 2).
+#: ``"version"`` field of the controller files this code writes for a plain or lever-arm
+#: scheduled controller without coupling (see the module docstring: version 3 otherwise).
 FORMAT_VERSION: int = 2
 
-#: Versions this code reads (1: no lever-arm schedule).
-READ_VERSIONS: tuple[int, ...] = (1, 2)
+#: Version of the files with another schedule feature or a main-axis coupling.
+FORMAT_VERSION_FEATURES: int = 3
 
-#: Name of the scheduling feature in the file.
+#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling).
+READ_VERSIONS: tuple[int, ...] = (1, 2, 3)
+
+#: Name of the (default) lever-arm scheduling feature in the file.
 SCHEDULE_FEATURE: str = "tcp_lever_arm_squared"
 
-#: Floor of ``ψ̄`` in the relative schedule ``ψ̃``, m² (a 0.1 m lever arm).
-PSI_FLOOR_M2: float = 0.01
+#: Schedule features and the floor of ``ψ̄`` in their relative schedule ``ψ̃`` (feature units:
+#: m² for the lever arm — a 0.1 m lever arm —, kg·m² for the joint inertia).
+SCHEDULE_FEATURES: dict[str, float] = {SCHEDULE_FEATURE: 0.01, "joint_inertia": 1e-4}
+
+#: Floor of ``ψ̄`` of the lever-arm schedule, m².
+PSI_FLOOR_M2: float = SCHEDULE_FEATURES[SCHEDULE_FEATURE]
+
+#: Partner joint of the main-axis coupling (0-based): A2 ↔ A3; −1 = none.
+COUPLED_PARTNER: tuple[int, ...] = (-1, 2, 1, -1, -1, -1)
 
 #: Default preview length (paper: n_d = 15 at 12 ms).
 DEFAULT_N_D: int = 15
@@ -201,9 +249,52 @@ def lever_arms(kinematics: "Kinematics", q_desired: ArrayLike) -> np.ndarray:
     return np.einsum("kij,kij->kj", J, J)
 
 
-def _relative_schedule(psi: np.ndarray, psi_ref: np.ndarray) -> np.ndarray:
+def schedule_values(kinematics: "Kinematics", q_desired: ArrayLike, feature: str = SCHEDULE_FEATURE) -> np.ndarray:
+    """The schedule feature ``ψ_j(k)`` along a desired path, (N, 6).
+
+    Parameters
+    ----------
+    kinematics : RobotModel
+        Nominal model of the robot type; ``"joint_inertia"`` needs its
+        ``mass_matrix(q)`` (Pinocchio's CRBA).
+    q_desired : (N, 6) array_like
+        Desired joint angles, rad.
+    feature : str
+        One of :data:`SCHEDULE_FEATURES`.
+
+    Returns
+    -------
+    (N, 6) ndarray
+        m² (lever arm) or kg·m² (joint inertia).
+
+    Notes
+    -----
+    ``O(N)``: one Jacobian or one CRBA per sample (≈30 µs).
+    """
+    if feature == SCHEDULE_FEATURE:
+        return lever_arms(kinematics, q_desired)
+    if feature == "joint_inertia":
+        mass = getattr(kinematics, "mass_matrix", None)
+        if mass is None:
+            raise ControllerError("this controller is scheduled on the joint inertias M_jj(q): pass the nominal "
+                                  "RobotModel of the robot type as kinematics= (it has mass_matrix)")
+        qd = np.asarray(q_desired, dtype=float)
+        return np.array([np.diag(mass(q)) for q in qd]).reshape(qd.shape)
+    raise ControllerError(f"schedule feature {feature!r} unknown; use one of {', '.join(SCHEDULE_FEATURES)}")
+
+
+def _relative_schedule(psi: np.ndarray, psi_ref: np.ndarray, feature: str = SCHEDULE_FEATURE) -> np.ndarray:
     # ψ̃_j = (ψ_j − ψ̄_j) / max(ψ̄_j, ψ_floor)
-    return (psi - psi_ref) / np.maximum(psi_ref, PSI_FLOOR_M2)
+    return (psi - psi_ref) / np.maximum(psi_ref, SCHEDULE_FEATURES[feature])
+
+
+def coupled_regressors(phi: np.ndarray) -> np.ndarray:
+    """Coupling columns: ``φ_i,P(j)`` for A2 and A3 (the partner's preview), 0 elsewhere; (N, 6, n_d)."""
+    out = np.zeros_like(phi)
+    for j, p in enumerate(COUPLED_PARTNER):
+        if p >= 0:
+            out[:, j, :] = phi[:, p, :]
+    return out
 
 
 def _check_joint_signal(a: ArrayLike, name: str) -> np.ndarray:
@@ -346,6 +437,10 @@ class FeedforwardController:
     psi_bounds : (2, 6) ndarray or None
         Lower and upper bound of ``ψ̃`` (the training path's range); None =
         not clipped.
+    feature : str
+        The schedule feature (:data:`SCHEDULE_FEATURES`; used when ``s`` is set).
+    coupling : (n_d, 6) ndarray or None
+        ``c(i, j)`` of the main-axis coupling (module docstring); None = none.
     """
 
     cycle_s: float
@@ -356,6 +451,8 @@ class FeedforwardController:
     s: np.ndarray | None = None
     psi_ref: np.ndarray | None = None
     psi_bounds: np.ndarray | None = None
+    feature: str = SCHEDULE_FEATURE
+    coupling: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
@@ -399,6 +496,19 @@ class FeedforwardController:
                 )
             bnd.flags.writeable = False
             object.__setattr__(self, "psi_bounds", bnd)
+        if self.feature not in SCHEDULE_FEATURES:
+            raise ControllerError(f"FeedforwardController: schedule feature {self.feature!r} unknown; use one of "
+                                  f"{', '.join(SCHEDULE_FEATURES)}")
+        if self.coupling is not None:
+            cpl = np.array(self.coupling, dtype=float)
+            if cpl.shape != (n_d, N_JOINTS) or not np.all(np.isfinite(cpl)):
+                raise ControllerError(f"FeedforwardController: coupling must be finite ({n_d}, {N_JOINTS}), "
+                                      f"got shape {cpl.shape}")
+            if np.any(cpl[:, np.asarray(COUPLED_PARTNER) < 0]):
+                raise ControllerError("FeedforwardController: coupling is only defined for A2 and A3; the other "
+                                      "joints' columns must be 0")
+            cpl.flags.writeable = False
+            object.__setattr__(self, "coupling", cpl)
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -418,7 +528,8 @@ class FeedforwardController:
     @property
     def is_standard(self) -> bool:
         """True if all ``r`` (and ``s``) are zero."""
-        return not np.any(self.r) and (self.s is None or not np.any(self.s))
+        return (not np.any(self.r) and (self.s is None or not np.any(self.s))
+                and (self.coupling is None or not np.any(self.coupling)))
 
     @property
     def scheduled(self) -> bool:
@@ -426,9 +537,21 @@ class FeedforwardController:
         return self.s is not None
 
     @property
+    def coupled(self) -> bool:
+        """True if A2 and A3 also see each other's preview (main-axis coupling)."""
+        return self.coupling is not None
+
+    @property
+    def structure(self) -> tuple[bool, str | None, bool]:
+        """``(scheduled, feature or None, coupled)``: what must match to continue a fit from this controller."""
+        return (self.scheduled, self.feature if self.scheduled else None, self.coupled)
+
+    @property
     def theta(self) -> np.ndarray:
-        """All coefficients, ``(P, 6)``: ``r`` stacked on ``s`` (P = n_d or 2 n_d)."""
-        return self.r if self.s is None else np.vstack([self.r, self.s])
+        """All coefficients, ``(P, 6)``: ``r``, then ``s`` (if scheduled), then ``c`` (if coupled)."""
+        blocks = [self.r] + ([self.s] if self.s is not None else []) + (
+            [self.coupling] if self.coupling is not None else [])
+        return blocks[0] if len(blocks) == 1 else np.vstack(blocks)
 
     def with_theta(self, theta: ArrayLike) -> "FeedforwardController":
         """The same controller with other coefficients.
@@ -445,9 +568,15 @@ class FeedforwardController:
         th = np.asarray(theta, dtype=float)
         if th.shape != self.theta.shape:
             raise ControllerError(f"theta has shape {th.shape}, expected {self.theta.shape}")
-        if self.s is None:
-            return replace(self, r=th)
-        return replace(self, r=th[: self.n_d], s=th[self.n_d :])
+        n = self.n_d
+        new = {"r": th[:n]}
+        if self.s is not None:
+            new["s"] = th[n:2 * n]
+        if self.coupling is not None:
+            cpl = th[-n:].copy()
+            cpl[:, np.asarray(COUPLED_PARTNER) < 0] = 0.0  # only A2, A3 have a partner
+            new["coupling"] = cpl
+        return replace(self, **new)
 
     def schedule(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray | None:
         """The relative lever arms ``ψ̃`` of the schedule along a desired path.
@@ -468,11 +597,12 @@ class FeedforwardController:
         if self.s is None:
             return None
         if kinematics is None:
+            what = "TCP lever arms" if self.feature == SCHEDULE_FEATURE else "joint inertias"
             raise ControllerError(
-                "this controller is scheduled on the TCP lever arms: pass kinematics= (the nominal "
+                f"this controller is scheduled on the {what}: pass kinematics= (the nominal "
                 "RobotModel of the robot type) to compute them for the path"
             )
-        psi = _relative_schedule(lever_arms(kinematics, q_desired), self.psi_ref)
+        psi = _relative_schedule(schedule_values(kinematics, q_desired, self.feature), self.psi_ref, self.feature)
         if self.psi_bounds is not None:
             psi = np.clip(psi, self.psi_bounds[0], self.psi_bounds[1])
         return psi
@@ -491,14 +621,15 @@ class FeedforwardController:
         -------
         (N, 6, P) ndarray
             rad: ``[φ_1 … φ_n_d]`` for Eq. 4, ``[φ_1 … φ_n_d, φ_1 ψ̃ … φ_n_d ψ̃]``
-            when scheduled (the layout of :attr:`theta`).
+            when scheduled, then the coupling columns ``φ_i,P(j)`` when
+            coupled (the layout of :attr:`theta`).
         """
         qd = np.asarray(q_desired, dtype=float)
         phi = preview_regressors(qd, self.n_d)
         psi = self.schedule(qd, kinematics=kinematics)
-        if psi is None:
-            return phi
-        return np.concatenate([phi, phi * psi[:, :, None]], axis=2)
+        blocks = [phi] + ([phi * psi[:, :, None]] if psi is not None else []) + (
+            [coupled_regressors(phi)] if self.coupling is not None else [])
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
 
     # ---------------------------------------------------------------- apply
     def _eq4(self, qd: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
@@ -506,9 +637,15 @@ class FeedforwardController:
         n = qd.shape[0]
         pad = np.concatenate([qd, np.repeat(qd[-1:], self.n_d, axis=0)], axis=0)
         qc = qd.copy()
+        partner = np.asarray(COUPLED_PARTNER)
+        has = partner >= 0
         for i in range(1, self.n_d + 1):
             coeff = self.r[i - 1] if psi is None else self.r[i - 1] + self.s[i - 1] * psi
-            qc += coeff * (pad[i : i + n] - qd)
+            step = pad[i : i + n] - qd
+            qc += coeff * step
+            if self.coupling is not None:
+                # q_c(k, j) += c(i, j) (q_d(k+i, P(j)) − q_d(k, P(j)))
+                qc[:, has] += self.coupling[i - 1, has] * step[:, partner[has]]
         return qc
 
     def check_robot_type(self, kinematics: "Kinematics | None") -> None:
@@ -589,22 +726,26 @@ class FeedforwardController:
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict[str, Any]:
         """The JSON document of the file format (see the module docstring)."""
-        return {
+        new = self.coupled or (self.scheduled and self.feature != SCHEDULE_FEATURE)
+        doc = {
             "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
+            "version": FORMAT_VERSION_FEATURES if new else FORMAT_VERSION,
             "cycle_s": self.cycle_s,
             "n_d": self.n_d,
             "joints": N_JOINTS,
             "r": self.r.tolist(),
             "schedule": None if self.s is None else {
-                "feature": SCHEDULE_FEATURE,
+                "feature": self.feature,
                 "psi_ref_m2": self.psi_ref.tolist(),
                 "s": self.s.tolist(),
                 "bounds": None if self.psi_bounds is None else self.psi_bounds.tolist(),
             },
-            "trained_on": _finite_or_none(self.trained_on),
-            "model_quality": _finite_or_none(self.model_quality),
         }
+        if self.coupled:
+            doc["coupling"] = self.coupling.tolist()
+        doc["trained_on"] = _finite_or_none(self.trained_on)
+        doc["model_quality"] = _finite_or_none(self.model_quality)
+        return doc
 
     @classmethod
     def from_dict(
@@ -695,12 +836,15 @@ class FeedforwardController:
                 "the file was edited — set version 2 or restore it"
             )
         s_arr = psi_ref = bounds = None
+        feature = SCHEDULE_FEATURE
         if sched is not None:
-            if not isinstance(sched, Mapping) or sched.get("feature") != SCHEDULE_FEATURE:
+            known = (SCHEDULE_FEATURE,) if version < 3 else tuple(SCHEDULE_FEATURES)
+            if not isinstance(sched, Mapping) or sched.get("feature") not in known:
                 raise ControllerError(
                     f"{source}: field 'schedule' must be null or an object with feature "
-                    f"{SCHEDULE_FEATURE!r}, psi_ref_m2 and s; retrain the controller"
+                    f"{' or '.join(map(repr, known))} (version {version}), psi_ref_m2 and s; retrain the controller"
                 )
+            feature = sched["feature"]
             try:
                 s_arr = np.array(sched["s"], dtype=float)
                 psi_ref = np.array(sched["psi_ref_m2"], dtype=float)
@@ -728,6 +872,21 @@ class FeedforwardController:
                         f"{source}: field 'schedule.bounds' must be null or [[{N_JOINTS} lower], "
                         f"[{N_JOINTS} upper]] finite numbers with lower <= upper; retrain or restore the file"
                     )
+        coupling = d.get("coupling")
+        if coupling is not None:
+            if version < 3:
+                raise ControllerError(
+                    f"{source}: field 'coupling' is set but version {version} files have no coupling; "
+                    "the file was edited — set version 3 or restore it")
+            try:
+                coupling = np.array(coupling, dtype=float)
+            except (TypeError, ValueError):
+                coupling = np.full(1, np.nan)
+            if coupling.shape != (n_d, N_JOINTS) or not np.all(np.isfinite(coupling)) or np.any(
+                    coupling[:, np.asarray(COUPLED_PARTNER) < 0]):
+                raise ControllerError(
+                    f"{source}: field 'coupling' must be null or {n_d} rows of {N_JOINTS} finite numbers, "
+                    "non-zero only for A2 and A3; retrain or restore the file")
         extras = {}
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
@@ -737,7 +896,7 @@ class FeedforwardController:
                 )
             extras[key] = dict(val)
         return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
-                   **extras)
+                   feature=feature, coupling=coupling, **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.
@@ -818,6 +977,10 @@ def fit_feedforward(
     model_quality: Mapping[str, Any] | None = None,
     scheduled: bool = False,
     kinematics: "Kinematics | None" = None,
+    feature: str = SCHEDULE_FEATURE,
+    clip: bool = True,
+    coupled: bool = False,
+    coupling_prior_std: float | None = None,
 ) -> FeedforwardController:
     """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
 
@@ -858,6 +1021,17 @@ def fit_feedforward(
         bounds the range of ``ψ̃`` over them.
     kinematics : RobotModel, optional
         Nominal kinematics (needed when ``scheduled``).
+    feature : str
+        Schedule feature (:data:`SCHEDULE_FEATURES`), when ``scheduled``.
+    clip : bool
+        Clip ``ψ̃`` to the training path's range on other paths (store the
+        bounds); False = the schedule is extrapolated linearly.
+    coupled : bool
+        Also fit the main-axis coupling ``c(i, j)`` (A2 ↔ A3, module docstring).
+    coupling_prior_std : float, optional
+        ``σ_r`` of the coupling coefficients (default ``prior_std``): smaller
+        holds them nearer their prior (0) where the training path moves A2 and
+        A3 together and cannot tell a joint's own preview from its partner's.
 
     Returns
     -------
@@ -889,17 +1063,26 @@ def fit_feedforward(
                 f"prior controller has n_d={prior.n_d} at {prior.cycle_s * 1e3:g} ms; the fit asks "
                 f"for n_d={n_d} at {cycle_s * 1e3:g} ms; pass a matching prior or prior=None"
             )
-    n_par = 2 * n_d if scheduled else n_d
+    if feature not in SCHEDULE_FEATURES:
+        raise ControllerError(f"fit_feedforward: schedule feature {feature!r} unknown; use one of "
+                              f"{', '.join(SCHEDULE_FEATURES)}")
+    n_par = n_d * (1 + bool(scheduled) + bool(coupled))
     theta0 = np.zeros((N_JOINTS, n_par))
     if prior is not None:
-        if prior.scheduled and not scheduled:
+        if prior.scheduled and not (scheduled and prior.feature == feature):
             raise ControllerError(
-                "fit_feedforward: the prior controller is scheduled but scheduled=False; its s would be "
-                "dropped — fit with scheduled=True (and kinematics=) or pass prior=None"
+                f"fit_feedforward: the prior controller is scheduled on {prior.feature!r} but the fit asks for "
+                f"{'scheduled=False' if not scheduled else repr(feature)}; its s would be dropped — fit with "
+                "the prior's schedule (scheduled=True, feature=, kinematics=) or pass prior=None"
             )
+        if prior.coupled and not coupled:
+            raise ControllerError("fit_feedforward: the prior controller is coupled but coupled=False; its "
+                                  "coupling would be dropped — fit with coupled=True or pass prior=None")
         theta0[:, :n_d] = prior.r.T
         if scheduled and prior.scheduled:
-            theta0[:, n_d:] = prior.s.T
+            theta0[:, n_d:2 * n_d] = prior.s.T
+        if coupled and prior.coupled:
+            theta0[:, -n_d:] = prior.coupling.T
     if scheduled and kinematics is None:
         raise ControllerError("fit_feedforward: scheduled=True needs kinematics= (the nominal RobotModel)")
 
@@ -914,8 +1097,8 @@ def fit_feedforward(
         use = np.broadcast_to(m, (n, N_JOINTS))
 
     # y_k = q_c*(k) − q_d(k),  φ_k = [q_d(k+i) − q_d(k)]_{i=1..n_d}
-    phi = preview_regressors(qd, n_d)
-    sched: dict[str, np.ndarray] = {}
+    phi0 = phi = preview_regressors(qd, n_d)
+    sched: dict[str, Any] = {}
     if scheduled:
         # [φ_i, φ_i ψ̃] with ψ̄ = mean squared lever arm over the samples used
         if prior is not None and prior.scheduled:
@@ -923,24 +1106,37 @@ def fit_feedforward(
             psi_ref, bounds = prior.psi_ref, prior.psi_bounds
             psi_t = prior.schedule(qd, kinematics=kinematics)
         else:
-            psi = lever_arms(kinematics, qd)
+            psi = schedule_values(kinematics, qd, feature)
             psi_ref = np.array([psi[use[:, j], j].mean() if use[:, j].any() else psi[:, j].mean()
                                 for j in range(N_JOINTS)])
-            psi_t = _relative_schedule(psi, psi_ref)
+            psi_t = _relative_schedule(psi, psi_ref, feature)
             bounds = np.array([[psi_t[use[:, j], j].min() if use[:, j].any() else 0.0,
                                 psi_t[use[:, j], j].max() if use[:, j].any() else 0.0]
-                               for j in range(N_JOINTS)]).T
+                               for j in range(N_JOINTS)]).T if clip else None
         phi = np.concatenate([phi, phi * psi_t[:, :, None]], axis=2)
         sched["psi_ref"] = psi_ref
         sched["psi_bounds"] = bounds
+        sched["feature"] = feature
+    if coupled:
+        # the partner's preview φ_i,P(j) for A2 and A3 (zero columns elsewhere: those c stay at the prior)
+        phi = np.concatenate([phi, coupled_regressors(phi0)], axis=2)
     y = np.where(use, qc_opt - qd, np.nan)
+    P0 = np.full(n_par, prior_std**2)
+    if coupled and coupling_prior_std is not None:
+        if not (coupling_prior_std > 0 and math.isfinite(coupling_prior_std)):
+            raise ControllerError(f"coupling_prior_std must be > 0, got {coupling_prior_std!r}")
+        P0[-n_d:] = coupling_prior_std**2
     rls = RecursiveLeastSquares(
-        N_JOINTS, n_par, theta0=theta0, P0=prior_std**2, r=sigma_v**2, Q=process_noise**2
+        N_JOINTS, n_par, theta0=theta0, P0=P0, r=sigma_v**2, Q=process_noise**2
     )
     rls.fit(phi, y)
     r = rls.theta.T[:n_d]  # (n_d, 6)
     if scheduled:
-        sched["s"] = rls.theta.T[n_d:]
+        sched["s"] = rls.theta.T[n_d:2 * n_d]
+    if coupled:
+        cpl = rls.theta.T[-n_d:].copy()
+        cpl[:, np.asarray(COUPLED_PARTNER) < 0] = 0.0
+        sched["coupling"] = cpl
 
     resid = y - np.einsum("kjn,jn->kj", phi, rls.theta)
     cnt = np.isfinite(resid).sum(axis=0)

@@ -1,0 +1,203 @@
+"""Tests of the controller structures beyond the lever-arm schedule: the joint-inertia schedule,
+the A2/A3 coupling, their controller file (version 3) and the generalisation benchmark."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from flexpath.conventions import CYCLE_S
+from flexpath.learn import feedforward as ff
+from flexpath.learn.driver import TrainSettings
+from flexpath.learn.feedforward import ControllerError, FeedforwardController, fit_feedforward, schedule_values
+from flexpath.robot.limits import JointLimits
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import load_robot
+
+N_D = 15
+WIDE = JointLimits(lower=np.full(6, -10.0), upper=np.full(6, 10.0), max_speed=np.full(6, 100.0))
+
+
+def lead_r() -> np.ndarray:
+    i = np.arange(1, N_D + 1)
+    r = np.stack([np.exp(-0.5 * ((i - 2.0 - 0.3 * j) / 1.2) ** 2) for j in range(6)], axis=1)
+    return r / r.sum(axis=0)
+
+
+def random_path(n: int, seed: int) -> np.ndarray:
+    """Smooth, independent joint motions (so that A2's and A3's previews are not collinear), rad."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * CYCLE_S
+    q = np.zeros((n, 6))
+    for j in range(6):
+        for f in rng.uniform(0.1, 1.5, 4):
+            q[:, j] += rng.normal(scale=0.1) * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi))
+    return q + np.array([0.0, -1.3, 1.8, 0.0, 1.0, 0.0])
+
+
+class _Inertia:
+    """Stand-in model whose joint inertia M_jj = 2 + sin q_j (kg·m²)."""
+
+    def mass_matrix(self, q):
+        return np.diag(2.0 + np.sin(np.asarray(q)))
+
+    def jacobians(self, Q):  # pragma: no cover - not used by the inertia schedule
+        raise AssertionError("the inertia schedule must not use the TCP Jacobian")
+
+
+@pytest.fixture(scope="module")
+def kr6() -> RobotModel:
+    return RobotModel.from_params(load_robot("kr6"))
+
+
+def test_joint_inertia_feature_is_the_diagonal_of_pinocchios_mass_matrix(kr6):
+    q = random_path(40, 1)
+    got = schedule_values(kr6, q, "joint_inertia")
+    want = np.array([np.diag(kr6.mass_matrix(qk)) for qk in q])
+    np.testing.assert_allclose(got, want, rtol=0, atol=0)
+    assert np.ptp(got[:, 0]) > 0.1 * got[:, 0].mean()  # A1's inertia changes with the reach
+    # and it is not the lever arm
+    assert not np.allclose(got, schedule_values(kr6, q, "tcp_lever_arm_squared"))
+    with pytest.raises(ControllerError, match="unknown"):
+        schedule_values(kr6, q, "stiffness")
+
+
+def test_fit_recovers_an_inertia_schedule():
+    qd = random_path(3000, 2)
+    kin = _Inertia()
+    psi = 2.0 + np.sin(qd)
+    truth = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r(), s=-0.3 * lead_r(),
+                                  psi_ref=psi.mean(axis=0), feature="joint_inertia")
+    q_opt = truth.apply(qd, limits=WIDE, correction_limit_rad=10.0, kinematics=kin)
+    fit = fit_feedforward(qd, q_opt, cycle_s=CYCLE_S, scheduled=True, kinematics=kin, feature="joint_inertia",
+                          measurement_noise=1e-7, prior_std=1e3)
+    assert fit.feature == "joint_inertia"
+    np.testing.assert_allclose(fit.psi_ref, psi.mean(axis=0), rtol=1e-12)
+    resid = fit.apply(qd, limits=WIDE, correction_limit_rad=10.0, kinematics=kin) - q_opt
+    assert np.sqrt(np.mean(resid ** 2)) < 1e-5 * np.sqrt(np.mean((q_opt - qd) ** 2))
+
+
+def test_coupling_applies_the_partners_preview_to_a2_and_a3_only():
+    qd = random_path(300, 3)
+    c = np.zeros((N_D, 6))
+    c[:, 1] = 0.2 * lead_r()[:, 1]
+    c[:, 2] = -0.1 * lead_r()[:, 2]
+    ctrl = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r(), coupling=c)
+    plain = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r())
+    diff = ctrl.apply(qd, limits=WIDE, correction_limit_rad=10.0) - plain.apply(qd, limits=WIDE, correction_limit_rad=10.0)
+    n = len(qd)
+    want = np.zeros_like(qd)
+    for k in range(n):
+        for j, p in ((1, 2), (2, 1)):
+            want[k, j] = sum(c[i - 1, j] * (qd[min(k + i, n - 1), p] - qd[k, p]) for i in range(1, N_D + 1))
+    np.testing.assert_allclose(diff, want, rtol=0, atol=1e-12)
+    bad = c.copy()
+    bad[0, 0] = 0.1
+    with pytest.raises(ControllerError, match="only defined for A2 and A3"):
+        FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r(), coupling=bad)
+
+
+def test_fit_recovers_a_coupling_and_the_ridge_holds_it_where_not_excited():
+    qd = random_path(3000, 4)
+    c = np.zeros((N_D, 6))
+    c[:, 1] = 0.3 * lead_r()[:, 1]
+    truth = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r(), coupling=c)
+    q_opt = truth.apply(qd, limits=WIDE, correction_limit_rad=10.0)
+    fit = fit_feedforward(qd, q_opt, cycle_s=CYCLE_S, coupled=True, measurement_noise=1e-7, prior_std=1e3)
+    resid = fit.apply(qd, limits=WIDE, correction_limit_rad=10.0) - q_opt
+    assert np.sqrt(np.mean(resid ** 2)) < 1e-5 * np.sqrt(np.mean((q_opt - qd) ** 2))
+    assert not np.any(fit.coupling[:, [0, 3, 4, 5]])
+    # A3 stands still: its preview excites nothing, A2's coupling stays at the prior (0)
+    still = qd.copy()
+    still[:, 2] = still[0, 2]
+    q_opt = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r()).apply(still, limits=WIDE, correction_limit_rad=10.0)
+    fit = fit_feedforward(still, q_opt, cycle_s=CYCLE_S, coupled=True, measurement_noise=1e-7,
+                          coupling_prior_std=0.05)
+    assert np.abs(fit.coupling).max() < 1e-9
+
+
+def _v3_controller() -> FeedforwardController:
+    c = np.zeros((N_D, 6))
+    c[:, 1:3] = 0.05
+    return FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r(), s=0.1 * lead_r(),
+                                 psi_ref=np.array([30.0, 33.0, 7.0, 0.18, 0.2, 0.015]),
+                                 psi_bounds=np.array([[-0.5] * 6, [0.4] * 6]), feature="joint_inertia",
+                                 coupling=c)
+
+
+def test_new_structures_round_trip_as_version_3_and_the_lever_arm_stays_version_2(tmp_path):
+    ctrl = _v3_controller()
+    f = ctrl.save(tmp_path / "v3.json")
+    doc = json.loads(f.read_text())
+    assert doc["version"] == 3 and doc["schedule"]["feature"] == "joint_inertia" and "coupling" in doc
+    back = FeedforwardController.load(f)
+    assert back.feature == "joint_inertia" and back.coupled
+    for a in ("r", "s", "psi_ref", "psi_bounds", "coupling"):
+        np.testing.assert_array_equal(getattr(back, a), getattr(ctrl, a))
+    kin = _Inertia()
+    qd = random_path(200, 5)
+    np.testing.assert_array_equal(back.apply(qd, limits=WIDE, correction_limit_rad=10.0, kinematics=kin),
+                                  ctrl.apply(qd, limits=WIDE, correction_limit_rad=10.0, kinematics=kin))
+    lever = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=lead_r(), s=0.1 * lead_r(), psi_ref=np.ones(6))
+    assert lever.to_dict()["version"] == 2 and "coupling" not in lever.to_dict()
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda d: d.update(version=2), r"feature 'tcp_lever_arm_squared' \(version 2\)"),
+    (lambda d: (d.update(version=2), d["schedule"].update(feature="tcp_lever_arm_squared")),
+     r"'coupling' is set but version 2"),
+    (lambda d: d["schedule"].update(feature="gravity"), r"feature .*joint_inertia"),
+    (lambda d: d.update(coupling=[[0.1] * 6] * N_D), r"'coupling' must be .*only for A2 and A3"),
+    (lambda d: d.update(coupling=[[0.0] * 6] * 3), r"'coupling' must be"),
+])
+def test_edited_version_3_files_are_refused(tmp_path, edit, match):
+    doc = _v3_controller().to_dict()
+    edit(doc)
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(ControllerError, match=match) as exc:
+        FeedforwardController.load(f)
+    assert str(f) in str(exc.value)
+
+
+def test_an_older_reader_refuses_version_3_cleanly(tmp_path, monkeypatch):
+    f = _v3_controller().save(tmp_path / "v3.json")
+    monkeypatch.setattr(ff, "READ_VERSIONS", (1, 2))
+    monkeypatch.setattr(ff, "FORMAT_VERSION", 2)
+    with pytest.raises(ControllerError, match=r"'version' is 3.*newer flexpath; upgrade"):
+        FeedforwardController.load(f)
+
+
+def test_train_settings_check_the_new_fields():
+    with pytest.raises(ValueError, match="schedule_feature"):
+        TrainSettings(schedule_feature="gravity")
+    with pytest.raises(ValueError, match="coupling_ridge"):
+        TrainSettings(coupling_ridge=-1.0)
+    with pytest.raises(ValueError, match="coupling_prior_std"):
+        TrainSettings(coupling_prior_std=0.0)
+    assert TrainSettings().schedule_feature == "tcp_lever_arm_squared" and not TrainSettings().coupling
+
+
+def test_generalisation_benchmark_runs_in_a_tiny_configuration(monkeypatch):
+    """One training, every test path, one fleet robot (about 20 s on the twin)."""
+    from benchmarks import generalisation as g
+
+    monkeypatch.setattr(g, "_paths", lambda: ("reference", "vertical_loop"))
+    args = argparse.Namespace(quick=True, generalisation_variants="defaults,joint_inertia",
+                              generalisation_robots=1, generalisation_no_self=True, generalisation_seed=0)
+    res = g.run(args)
+    assert [v["variant"] for v in res["variants"]] == ["defaults"]  # --quick: the first variant only
+    rows = res["variants"][0]["rows"]
+    assert [(r["robot"], r["path"]) for r in rows] == [("kr6", "reference"), ("kr6", "vertical_loop"),
+                                                        ("kr6:variant=3", "reference")]
+    for r in rows:
+        assert r["controller_mm"] < r["standard_mm"]
+        assert r["reduction"] == pytest.approx(1 - r["controller_mm"] / r["standard_mm"], rel=1e-9)
+    assert res["variants"][0]["fleet"]["robots"] == 1
+    assert res["variants"][0]["fleet_rows"][0]["robot"] == "kr6:variant=1000"
+    g.print_table(res)
+    with pytest.raises(ValueError, match="unknown"):
+        g.run(argparse.Namespace(**{**vars(args), "generalisation_variants": "nope"}))
