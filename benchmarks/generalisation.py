@@ -41,7 +41,9 @@ import time
 
 import numpy as np
 
-#: Structure variants: name -> (TrainSettings overrides, one line of what it is).
+#: Structure variants: name -> (TrainSettings overrides, one line of what it is).  A variant whose
+#: overrides hold ``"train_paths"`` trains on those built-in programs joined into one path (one
+#: run covers both, so the tracker budget is that of one path).
 VARIANTS: dict[str, tuple[dict, str]] = {
     "defaults": ({}, "the default settings"),
     "no_schedule": ({"schedule": False}, "the paper's constant r (schedule = False)"),
@@ -49,6 +51,14 @@ VARIANTS: dict[str, tuple[dict, str]] = {
     "joint_inertia": ({"schedule_feature": "joint_inertia"}, "scheduled on the joint inertias M_jj(q)"),
     "joint_inertia_no_clip": ({"schedule_feature": "joint_inertia", "schedule_clip": False},
                               "M_jj(q) schedule, extrapolated"),
+    "model_inverse": ({"model_inverse_below_deg": 15.0},
+                      "joints moving < 15° on the training path (A4, A5): the inverse of their identified model"),
+    "model_inverse_joint_inertia": ({"model_inverse_below_deg": 15.0, "schedule_feature": "joint_inertia"},
+                                    "model inverse and the M_jj(q) schedule"),
+    "model_inverse_two_paths": ({"model_inverse_below_deg": 15.0, "train_paths": ("reference", "circles")},
+                                "model inverse, trained on reference + circles"),
+    "two_paths": ({"train_paths": ("reference", "circles")},
+                  "trained on reference and circles joined into one path (two tracker runs in all)"),
     "coupling": ({"coupling": True}, "lever-arm schedule + A2/A3 coupling (its own ridges, defaults)"),
     "coupling_weak_ridge": ({"coupling": True, "coupling_ridge": 1e-4, "coupling_prior_std": 0.5},
                             "coupling with the ridges of the other coefficients"),
@@ -74,6 +84,9 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
                        help="unseen fleet robots kr6:variant=1000… (default 20, --quick 5)")
     group.add_argument("--generalisation-seed", type=int, default=0, metavar="S",
                        help="training seed (default 0); the evaluation twins use S + 100")
+    group.add_argument("--generalisation-fleet-start", type=int, default=FLEET_SEED0, metavar="S",
+                       help=f"first variant seed of the fleet (default {FLEET_SEED0}; 0 = the robots of "
+                            "'flexpath fleet', which include variant 3)")
     group.add_argument("--generalisation-no-self", action="store_true",
                        help="skip the upper bound (a controller trained on each path / robot itself)")
 
@@ -89,7 +102,31 @@ def _settings(name: str):
 
     if name not in VARIANTS:
         raise ValueError(f"generalisation variant {name!r} unknown; use one of {', '.join(VARIANTS)}")
-    return TrainSettings(mode="external", **VARIANTS[name][0])
+    return TrainSettings(mode="external", **{k: v for k, v in VARIANTS[name][0].items() if k != "train_paths"})
+
+
+def joined_program(names) -> dict:
+    """The built-in programs ``names`` run one after the other (a line from each end to the next start)."""
+    from flexpath.paths.io import builtin_program
+
+    progs = [builtin_program(n) for n in names]
+    moves = []
+    for i, prog in enumerate(progs):
+        blend = prog.get("limits", {}).get("blend", 0.02)
+        if i:
+            moves.append({"type": "LIN", "to": prog["start"], "blend": 0.0, "v_max": 0.5})
+        moves += [{"blend": blend, **mv} if mv["type"] != "WAIT" else dict(mv) for mv in prog["move"]]
+    return {"name": "+".join(names), "description": "joined training path", "start": progs[0]["start"],
+            "move": moves}
+
+
+def _training_path(name: str, planned: dict, nominal):
+    names = VARIANTS[name][0].get("train_paths")
+    if not names:
+        return planned["reference"]
+    from flexpath.paths.io import plan_program
+
+    return plan_program(joined_program(names), nominal, where="+".join(names), default_name="+".join(names))
 
 
 def _train(robot: str, path, settings, seed: int) -> tuple[object, float]:
@@ -117,11 +154,11 @@ def _fleet_summary(reductions: list[float]) -> dict:
             "worst": float(r.min()), "best": float(r.max())}
 
 
-def _variant(name: str, planned: dict, fleet_robots: list[str], seed: int) -> dict:
-    """Train one variant on reference and evaluate it everywhere."""
+def _variant(name: str, planned: dict, fleet_robots: list[str], seed: int, nominal) -> dict:
+    """Train one variant on reference (or its training paths) and evaluate it everywhere."""
     from flexpath.paths import TEST_PATHS
 
-    res, train_s = _train("kr6", planned["reference"], _settings(name), seed)
+    res, train_s = _train("kr6", _training_path(name, planned, nominal), _settings(name), seed)
     ctrl = res.controller
     rows = [_eval(ctrl, "kr6", planned[p], seed) for p in planned]
     rows.append(_eval(ctrl, "kr6:variant=3", planned["reference"], seed))
@@ -155,12 +192,13 @@ def run(args: argparse.Namespace) -> dict:
     t_all = time.perf_counter()
     nominal = TwinPlant("kr6", seed=seed).nominal_model
     planned = {p: load_path(p, nominal) for p in _paths()}
-    fleet_robots = [f"kr6:variant={FLEET_SEED0 + i}" for i in range(n_robots)]
+    start = getattr(args, "generalisation_fleet_start", FLEET_SEED0)
+    fleet_robots = [f"kr6:variant={start + i}" for i in range(n_robots)]
     variants = []
     for n in names:
         print(f"  variant {n}: train on reference, evaluate on {len(planned)} paths, variant 3, "
               f"{n_robots} fleet robots", flush=True)
-        variants.append(_variant(n, planned, fleet_robots, seed))
+        variants.append(_variant(n, planned, fleet_robots, seed, nominal))
     upper = {}
     if not (quick or args.generalisation_no_self):
         print("  upper bound: a controller trained on each path / robot itself", flush=True)

@@ -201,3 +201,43 @@ def test_generalisation_benchmark_runs_in_a_tiny_configuration(monkeypatch):
     g.print_table(res)
     with pytest.raises(ValueError, match="unknown"):
         g.run(argparse.Namespace(**{**vars(args), "generalisation_variants": "nope"}))
+
+
+def test_model_inverse_of_a_delay_is_the_lead_that_cancels_it():
+    from flexpath.learn.feedforward import model_inverse_coefficients
+
+    h = np.zeros((10, 6))
+    h[1] = 1.0  # q(k) = q_c(k − 2): two cycles of dead time on every joint …
+    h[1, 4], h[2, 4] = 0.5, 0.5  # … A5 half two, half three cycles
+    r = model_inverse_coefficients(h, n_d=N_D, cycle_s=CYCLE_S)
+    lead = np.arange(1, N_D + 1) @ r  # the mean lead of the preview, cycles
+    np.testing.assert_allclose(lead, [2, 2, 2, 2, 2.5, 2], atol=0.02)
+    # in the band it was fitted on (≤ 6 Hz) the model follows the commands' target
+    t = np.arange(600) * CYCLE_S
+    qd = np.tile(0.1 * np.sin(2 * np.pi * 2.0 * t)[:, None], (1, 6))
+    qc = FeedforwardController(cycle_s=CYCLE_S, n_d=N_D, r=r).apply(qd, limits=WIDE, correction_limit_rad=10.0)
+    q = np.zeros_like(qc)
+    for lag in range(1, 11):
+        q[lag:] += h[lag - 1] * qc[:-lag]
+    err = (q - qd)[100:500]
+    plain = (np.vstack([np.zeros((2, 6)), qd[:-2]]) - qd)[100:500]  # the standard controller's lag
+    assert np.abs(err).max() < 0.01 * np.abs(plain).max()
+
+
+def test_training_gives_still_joints_the_model_inverse():
+    from flexpath.learn import train_twin
+    from flexpath.learn.elastic import arm_taps
+    from flexpath.learn.feedforward import model_inverse_coefficients
+
+    res, path = train_twin("kr6", "reference", seed=0,
+                           settings=TrainSettings(max_iterations=2, model_inverse_below_deg=15.0))
+    ctrl = res.controller
+    r_m = model_inverse_coefficients(arm_taps(res.model.fir_taps(), res.compliance.c, CYCLE_S), n_d=ctrl.n_d,
+                                     cycle_s=CYCLE_S)
+    ranges = np.degrees(np.ptp(path.q, axis=0))
+    assert ranges[3] < 1 and ranges[4] < 15 and np.all(ranges[[0, 1, 2, 5]] > 15)
+    np.testing.assert_allclose(ctrl.r[:, [3, 4]], r_m[:, [3, 4]], rtol=0, atol=1e-9)
+    assert not np.any(ctrl.s[:, [3, 4]])
+    assert np.abs(ctrl.r[:, 0] - r_m[:, 0]).max() > 0.05  # the moving joints keep their fit
+    off, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))  # default: off
+    assert np.abs(off.controller.r[:, 4] - r_m[:, 4]).max() > 0.05

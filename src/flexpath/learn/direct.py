@@ -64,10 +64,11 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
         (:attr:`~flexpath.learn.feedforward.FeedforwardController.theta`).
     weights : (N,) ndarray
         Sample weights (the motion mask).
-    rho : float or (P,) ndarray
+    rho : float, (P,) or (P, 6) ndarray
         Ridge towards ``prior`` (relative to each joint's largest column norm);
-        an array gives each coefficient row its own ridge (e.g. a stronger one
-        on the main-axis coupling's columns).
+        an array gives each coefficient row (and joint) its own ridge (e.g. a
+        stronger one on the main-axis coupling's columns; a huge one holds a
+        joint at its prior while the others answer to the error).
     prior : (P, 6) ndarray, optional
         Centre of the ridge (e.g. the fit of Eq. 4 to Level 2's ``q_c*``);
         default ``r0``.  The error change is always linearised about ``r0``.
@@ -111,8 +112,9 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     scale = np.repeat(per_joint, n_p)
     # in y = D (θ − r0):  (G/D² + ρ I) y = b/D + ρ D (prior − r0)
     pull = np.zeros(npar) if prior is None else (np.asarray(prior, float) - r0).T.reshape(-1) * scale
-    # parameter index n_p*j + i: ρ of coefficient row i, the same for every joint
-    rho_p = np.tile(np.broadcast_to(np.asarray(rho, dtype=float), (n_p,)), N_JOINTS)
+    # parameter index n_p*j + i  ↔  ρ[i, j]
+    rho_a = np.asarray(rho, dtype=float)
+    rho_p = np.broadcast_to(rho_a[:, None] if rho_a.ndim == 1 else rho_a, (n_p, N_JOINTS)).T.reshape(-1)
     Gs = G / np.outer(scale, scale) + np.diag(rho_p)
     dr = np.linalg.solve(Gs, b / scale + rho_p * pull) / scale
     # parameter index n_p*j + i  →  r[i, j]

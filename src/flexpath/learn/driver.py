@@ -45,13 +45,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD, M_TO_MM
+from ..conventions import DEG_TO_RAD, M_TO_MM, N_JOINTS, RAD_TO_DEG
 from ..evaluate.metrics import motion_frame, motion_mask
 from ..paths.path import Path
 from ..plant import Plant
 from ..records import Record
 from .excitation import excitation
-from .feedforward import ControllerError, FeedforwardController, fit_feedforward
+from .feedforward import ControllerError, FeedforwardController, fit_feedforward, model_inverse_coefficients
 from .identify import JointModel, identify
 from .direct import direct_feedforward
 from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
@@ -145,6 +145,18 @@ class TrainSettings:
         Also learn the main-axis coupling A2 ↔ A3 (each sees the other's
         preview; :mod:`flexpath.learn.feedforward`), held at 0 by the ridges
         where the training path does not excite it.
+    model_inverse_below_deg : float
+        Joints whose range of motion on the training path is below this
+        (deg) take Eq. 4's coefficients from the inverse of their identified
+        response (the arm-side taps with a compliance model), unscheduled,
+        instead of the fit (:func:`flexpath.learn.feedforward.model_inverse_coefficients`);
+        0 = off (default).  On ``reference`` 15° picks A4 (still) and A5 (9°):
+        −0.3 points on ``reference``, +3 on ``circles``, +5 on ``vertical_loop``,
+        the same on ``kr6:variant=3``, −1 on the fleet's 5th percentile
+        (``python -m benchmarks generalisation``, three seeds).  Not the default:
+        on some twins (seed 3) training then needs 6 encoder runs instead of 3,
+        which leaves path mode none of its budget.  The held joints stay at the
+        model inverse while the others are refined (a ridge of 10⁸).
     coupling_ridge, coupling_prior_std : float
         Ridges of the coupling coefficients: of the direct refinement (as
         ``direct_ridge``) and ``σ_r`` of the fit of Eq. 4 (rad/rad).  On a path
@@ -222,6 +234,7 @@ class TrainSettings:
     coupling: bool = False
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
+    model_inverse_below_deg: float = 0.0
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
@@ -281,7 +294,7 @@ class TrainSettings:
             raise ValueError(f"model_s and preview_s must be > 0 s, got {self.model_s!r}, {self.preview_s!r}")
         for name in ("excited_runs", "remeasure_after", "max_measured_runs",
                      "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge",
-                     "coupling_ridge"):
+                     "coupling_ridge", "model_inverse_below_deg"):
             if not getattr(self, name) >= 0:  # NaN fails too
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -643,6 +656,17 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                            scheduled=s.schedule, kinematics=kinematics, prior=prior,
                            feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
                            coupling_prior_std=s.coupling_prior_std)
+    still = np.zeros(N_JOINTS, dtype=bool)
+    if s.model_inverse_below_deg > 0:
+        # joints the training path barely moves: the inverse of their identified response, held
+        # there while the other joints are refined (they answer to the error with it in place)
+        still = np.ptp(path.q[mask], axis=0) * RAD_TO_DEG < s.model_inverse_below_deg
+        if np.any(still):
+            h_m = arm_taps(h, compliance.c, cycle) if compliance is not None else h
+            theta_m = ctrl.theta.copy()
+            theta_m[:, still] = 0.0
+            theta_m[:s.n_d, still] = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle)[:, still]
+            ctrl = ctrl.with_theta(theta_m)
     if s.level3 == "direct":
         # refine the fit on the predicted error of Eq. 3: linearised about the controller that
         # ran (its commands produced e), ridge towards the fit of q_c*
@@ -655,11 +679,14 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                 theta_run[-s.n_d:] = current.coupling
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
-        rho = np.full(ctrl.theta.shape[0], s.direct_ridge)
+        rho = np.full(ctrl.theta.shape, s.direct_ridge)
         if ctrl.coupled:
             rho[-s.n_d:] = s.coupling_ridge
+        rho[:, still] = 1e8
         theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
                                    weights=mask.astype(float), rho=rho, prior=ctrl.theta)
+        if np.any(still):
+            theta[:, still] = theta_m[:, still]  # exactly (the ridge held them to ~1e-8)
         ctrl = ctrl.with_theta(theta)
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,

@@ -57,6 +57,23 @@ the fit (:func:`fit_feedforward`) and of the direct refinement
 training path does not excite.  The basis gains the columns
 ``φ_i,P(j)`` (zero for joints without a partner).
 
+Model inverse for joints the training path does not move (beyond the paper)
+---------------------------------------------------------------------------
+A joint that barely moves on the training path (A5 sweeps 9° on
+``reference``, A4 not at all) gets its ``r(·, j)`` from what Level 2 happened
+to ask of it there — partly help for the other joints' TCP error — and that
+does not carry over to a path that moves it.  Level 1 identified that joint's
+servo response ``h_j`` from the broad-band excitation anyway; its inverse is a
+coarse model of what the joint needs on any path
+(:func:`model_inverse_coefficients`)::
+
+    r_m(·, j) = argmin_r Σ_k (v(k) − Σ_t h_j,t (v(k−t) + φ_k(v)ᵀ r))² + λ ‖r‖²
+
+over a band-limited random motion ``v`` (0–6 Hz, seeded), ``λ`` = 10⁻⁶ of the
+mean regressor energy; ``h_j`` may be the arm-side taps
+(:func:`flexpath.learn.elastic.arm_taps`).  The driver uses it for the joints
+whose range on the training path is below ``model_inverse_below_deg``.
+
 Fitting (:func:`fit_feedforward`)
 ---------------------------------
 The ``r(i, j)`` are fitted to the optimal commands ``q_c*`` of Level 2 with
@@ -148,6 +165,7 @@ __all__ = [
     "preview_regressors",
     "lever_arms",
     "schedule_values",
+    "model_inverse_coefficients",
     "SCHEDULE_FEATURES",
     "COUPLED_PARTNER",
     "FORMAT_NAME",
@@ -286,6 +304,57 @@ def schedule_values(kinematics: "Kinematics", q_desired: ArrayLike, feature: str
 def _relative_schedule(psi: np.ndarray, psi_ref: np.ndarray, feature: str = SCHEDULE_FEATURE) -> np.ndarray:
     # ψ̃_j = (ψ_j − ψ̄_j) / max(ψ̄_j, ψ_floor)
     return (psi - psi_ref) / np.maximum(psi_ref, SCHEDULE_FEATURES[feature])
+
+
+#: Band and length of the random motion the model inverse is fitted on (seeded, deterministic).
+MODEL_INVERSE_BAND_HZ: float = 6.0
+MODEL_INVERSE_SAMPLES: int = 6000
+
+
+def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float) -> np.ndarray:
+    """Eq. 4 coefficients that invert each joint's identified response (module docstring).
+
+    Parameters
+    ----------
+    h : (n, 6) ndarray
+        FIR taps per joint, ``h[t−1]`` = lag ``t`` (Level 1, or the arm-side taps).
+    n_d : int
+        Preview length.
+    cycle_s : float
+        Cycle, s.
+
+    Returns
+    -------
+    (n_d, 6) ndarray
+
+    Notes
+    -----
+    ``O(M n_d (n + n_d))`` for ``M`` = 6000 samples of the random motion.
+    """
+    from scipy.signal import butter, filtfilt
+
+    h = np.asarray(h, dtype=float)
+    rng = np.random.default_rng(1999)
+    b, a = butter(4, min(MODEL_INVERSE_BAND_HZ * 2.0 * cycle_s, 0.9))
+    v = filtfilt(b, a, rng.normal(size=(MODEL_INVERSE_SAMPLES, N_JOINTS)), axis=0)
+    v -= v[0]
+    phi = preview_regressors(v, n_d)
+    warm = 4 * n_d  # leave out the start-up of the filter
+
+    def conv(x: np.ndarray, j: int) -> np.ndarray:
+        # Σ_t h_j,t x(k−t), at rest before k = 0
+        y = np.zeros_like(x)
+        for lag in range(1, min(h.shape[0], x.shape[0] - 1) + 1):
+            y[lag:] += h[lag - 1, j] * x[:-lag]
+        return y
+
+    r = np.zeros((n_d, N_JOINTS))
+    for j in range(N_JOINTS):
+        U = np.stack([conv(phi[:, j, i], j) for i in range(n_d)], axis=1)[warm:]
+        y = (v[:, j] - conv(v[:, j], j))[warm:]
+        G = U.T @ U
+        r[:, j] = np.linalg.solve(G + 1e-6 * np.trace(G) / n_d * np.eye(n_d), U.T @ y)
+    return r
 
 
 def coupled_regressors(phi: np.ndarray) -> np.ndarray:
