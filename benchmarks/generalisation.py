@@ -1,11 +1,13 @@
 """Generalisation: the controller trained on ``reference`` on untrained paths, another robot and a fleet.
 
 ``python -m benchmarks generalisation [--generalisation-variants defaults,no_schedule,…]
-[--generalisation-robots 20] [--generalisation-no-self] [--quick]``
+[--generalisation-robots 20] [--generalisation-seed 0] [--generalisation-fleet-start 1000]
+[--generalisation-no-self] [--quick]``
 
 For each structure variant (a set of :class:`~flexpath.learn.TrainSettings`
 overrides, :data:`VARIANTS`) one controller is trained on the twin
-``kr6`` (seed 0) along ``reference`` in external mode — what ``flexpath train
+``kr6`` (seed 0) along ``reference`` (``two_paths``: ``reference`` and
+``circles`` joined into one program) in external mode — what ``flexpath train
 --robot kr6 --path reference --mode external --seed 0`` runs with those
 settings — and evaluated like the README's ablation (``compare(..., seed=100)``:
 an evaluation twin with its own scatter, standard and learned controller on
@@ -55,8 +57,6 @@ VARIANTS: dict[str, tuple[dict, str]] = {
                       "joints moving < 15° on the training path (A4, A5): the inverse of their identified model"),
     "model_inverse_joint_inertia": ({"model_inverse_below_deg": 15.0, "schedule_feature": "joint_inertia"},
                                     "model inverse and the M_jj(q) schedule"),
-    "model_inverse_two_paths": ({"model_inverse_below_deg": 15.0, "train_paths": ("reference", "circles")},
-                                "model inverse, trained on reference + circles"),
     "two_paths": ({"train_paths": ("reference", "circles")},
                   "trained on reference and circles joined into one path (two tracker runs in all)"),
     "coupling": ({"coupling": True}, "lever-arm schedule + A2/A3 coupling (its own ridges, defaults)"),
@@ -251,18 +251,19 @@ def print_table(result: dict) -> None:
     paths = [r["path"] if r["robot"] == "kr6" else "variant 3" for r in first["rows"]]
     short = {"reference": "ref", "circles": "circ", "vertical_circle": "vcirc", "inclined_circle": "icirc",
              "vertical_loop": "vloop", "corners": "corn", "variant 3": "var3"}
-    header = f"{'variant':<22}" + "".join(f"{short.get(p, p[:6]):>8}" for p in paths) + \
+    width = max(22, *(len(v["variant"]) + 1 for v in result["variants"]))
+    header = f"{'variant':<{width}}" + "".join(f"{short.get(p, p[:6]):>8}" for p in paths) + \
         f"{'fl.med':>8}{'fl.p5':>8}{'fl.min':>8}{'runs':>6}"
     print(header)
     print("-" * len(header))
     for v in result["variants"]:
         f = v["fleet"]
-        print(f"{v['variant']:<22}" + "".join(f"{-100 * r['reduction']:>8.1f}" for r in v["rows"])
+        print(f"{v['variant']:<{width}}" + "".join(f"{-100 * r['reduction']:>8.1f}" for r in v["rows"])
               + f"{-100 * f['median']:>8.1f}{-100 * f['p5']:>8.1f}{-100 * f['worst']:>8.1f}"
               + f"{v['encoder_runs']:>3}e{v['tracker_runs']}t")
     if up:
         keys = [r["path"] if r["robot"] == "kr6" else r["robot"] for r in first["rows"]]
-        print(f"{'self-trained (bound)':<22}" + "".join(f"{-100 * up[k]['reduction']:>8.1f}" if k in up else
+        print(f"{'self-trained (bound)':<{width}}" + "".join(f"{-100 * up[k]['reduction']:>8.1f}" if k in up else
                                                        f"{'-':>8}" for k in keys))
     print("figures in % (negative = smaller error); runs: encoder (e) and tracker (t) runs of the training; "
           f"whole benchmark {result['wall_s']:.0f} s (shared machine)")

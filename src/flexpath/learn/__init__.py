@@ -4,15 +4,16 @@
 * :mod:`.excitation` — the stochastic excitation that makes identification converge;
 * :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
 * :mod:`.elastic` — a compliance model identified from the measured run (extends Eq. 7);
-* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 (optionally lever-arm
-  scheduled) and its JSON file;
+* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 (optionally scheduled on
+  the lever arms or the joint inertias, optionally A2/A3 coupled) and its JSON file;
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
 * :mod:`.driver` — the training driver (internal / external mode) over any plant;
 * :mod:`.refine` — path mode: the command trajectory of one path, learned to the end;
 * :mod:`.ilc` — the textbook P-type ILC, the baseline of ``benchmarks``.
 """
 
-from .feedforward import ControllerError, FeedforwardController, fit_feedforward, lever_arms
+from .feedforward import (ControllerError, FeedforwardController, fit_feedforward, lever_arms,
+                          model_inverse_coefficients, schedule_values)
 from .identify import JointModel, identify
 from .ilc import IlcResult, p_type_ilc
 from .optimize import dense_solve, solve_commands, solve_terms
@@ -35,8 +36,10 @@ __all__ = [
     "learn_step",
     "load_controller",
     "lever_arms",
+    "model_inverse_coefficients",
     "p_type_ilc",
     "refine_twin",
+    "schedule_values",
     "solve_commands",
     "solve_terms",
     "train",
