@@ -151,8 +151,8 @@ class TrainSettings:
         response (the arm-side taps with a compliance model), unscheduled,
         instead of the fit (:func:`flexpath.learn.feedforward.model_inverse_coefficients`);
         0 = off (default).  On ``reference`` 15° picks A4 (still) and A5 (9°):
-        −0.3 points on ``reference``, +3 on ``circles``, +5 on ``vertical_loop``,
-        the same on ``kr6:variant=3``, −1 on the fleet's 5th percentile
+        ±0.1 points on ``reference``, +3.3…+3.6 on ``circles``, +4.5…+5.4 on
+        ``vertical_loop``, ``kr6:variant=3`` and the fleet unchanged
         (``python -m benchmarks generalisation``, three seeds).  Not the default:
         on some twins (seed 3) training then needs 6 encoder runs instead of 3,
         which leaves path mode none of its budget.  The held joints stay at the
