@@ -49,11 +49,27 @@ def test_train_then_evaluate(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err
 
 
+def test_train_with_the_generalisation_structure_writes_version_3(tmp_path, capsys):
+    ctrl = tmp_path / "ctrl.json"
+    out = _json(capsys, ["train", "--robot", "kr6", "--path", "reference", "--max-iterations", "2",
+                         "--schedule-feature", "joint_inertia", "--model-inverse-below-deg", "15",
+                         "--out", str(ctrl), "--json", "-"])
+    assert out["settings"]["schedule_feature"] == "joint_inertia"
+    assert out["settings"]["model_inverse_below_deg"] == 15.0
+    doc = json.loads(ctrl.read_text())
+    assert doc["version"] == 3 and doc["schedule"]["feature"] == "joint_inertia"
+    ev = _json(capsys, ["evaluate", "--controller", str(ctrl), "--path", "vertical_loop", "--seed", "100",
+                        "--json", "-"])
+    assert ev["reduction"]["desired_arm"] > 0.3  # applied (a 2-iteration controller)
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["simulate", "--robot", "kr9", "--path", "reference"], "unknown robot"),
     (["simulate", "--path", "nowhere"], "nowhere"),
     (["evaluate", "--controller", "missing.json", "--path", "reference"], "missing.json"),
     (["train", "--path", "reference", "--frame", "pose", "--out", "never.json"], "--frame applies to --mode internal"),
+    (["train", "--path", "reference", "--model-inverse-below-deg", "-1", "--out", "never.json"],
+     "--model-inverse-below-deg must be >= 0"),
 ])
 def test_bad_input_gives_a_clear_error(capsys, argv, needle):
     assert main(argv) == 2

@@ -23,6 +23,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="CTRL.json", help="controller file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--max-iterations", type=int, default=8, help="robot runs at most (default 8)")
+    p.add_argument("--schedule-feature", choices=["tcp_lever_arm_squared", "joint_inertia"],
+                   default="tcp_lever_arm_squared",
+                   help="what Eq. 4's coefficients are scheduled on: the TCP lever arms (default) or the joint "
+                        "inertias M_jj(q) of the nominal model (controller file version 3)")
+    p.add_argument("--model-inverse-below-deg", type=float, default=0.0, metavar="DEG",
+                   help="joints moving less than DEG on the training path take the inverse of their identified "
+                        "servo model (e.g. 15: A4, A5 on reference; better on untrained paths; default 0 = off)")
     p.add_argument("--records", nargs="+", metavar="RUN.h5",
                    help="learn offline from recorded runs (flexpath import), oldest first: one pass of "
                         "Levels 1-3; robot and path come from the records")
@@ -50,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
                           f"max {info.error_max_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
                           f"{info.encoder_runs} encoder")
 
-    settings = TrainSettings(mode=args.mode, frame=args.frame, max_iterations=args.max_iterations)
+    settings = TrainSettings(mode=args.mode, frame=args.frame, max_iterations=args.max_iterations,
+                             **_structure(args))
     result, path = train_twin(args.robot, args.path, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
                               settings=settings, on_iteration=line)
     result.controller.save(args.out, overwrite=args.force)
@@ -65,6 +73,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 # --- offline training from records (flexpath import) -------------------------------------------
+
+
+def _structure(args: argparse.Namespace) -> dict:
+    """The controller-structure settings of the command line (TrainSettings fields)."""
+    if not args.model_inverse_below_deg >= 0:
+        raise ValueError(f"--model-inverse-below-deg must be >= 0 degrees, got {args.model_inverse_below_deg}")
+    return {"schedule_feature": args.schedule_feature, "model_inverse_below_deg": args.model_inverse_below_deg}
 
 
 def _run_records(args: argparse.Namespace) -> int:
@@ -82,7 +97,8 @@ def _run_records(args: argparse.Namespace) -> int:
         from ..paths import load_path
 
         path = load_path(args.path, nominal_model(robot), cycle_s=records[-1].cycle_s)
-    result = train_records(records, settings=TrainSettings(mode=args.mode, frame=args.frame), robot=robot, path=path,
+    result = train_records(records, settings=TrainSettings(mode=args.mode, frame=args.frame, **_structure(args)),
+                           robot=robot, path=path,
                            names=[Path(f).name for f in args.records])
     result.controller.save(args.out, overwrite=args.force)
     if args.json != "-":
