@@ -34,6 +34,7 @@ REGISTRY: dict[str, str] = {
     "simulator": "benchmarks.simulator",
     "ilc_baseline": "benchmarks.learning",
     "training": "benchmarks.training",
+    "floor": "benchmarks.floor",
 }
 
 #: Top-level JSON key reserved for the environment description.

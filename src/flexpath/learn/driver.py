@@ -195,9 +195,9 @@ class TrainSettings:
     joint_weight: float = 0.1
     compliance: bool = True
     level3: str = "direct"
-    direct_ridge: float = 1e-4
-    direct_along_weight: float = 0.1
-    direct_joint_weight: float = 0.1
+    direct_ridge: float = 1e-6
+    direct_along_weight: float = 0.0
+    direct_joint_weight: float = 0.03
     schedule: bool = True
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
