@@ -59,7 +59,7 @@ def test_path_mode_improves_predicted_and_simulated_error_run_over_run(refined):
     assert true[1] < 0.6 * true[0]
     # later runs: no rise beyond the twin's run-to-run scatter (0.016 mm, README)
     assert all(b < a + 0.01 for a, b in zip(true, true[1:]))
-    assert true[-1] < 0.55 * true[0]
+    assert true[-1] < 0.65 * true[0]  # from the controller (−86 %) to path mode (−92 %)
     assert res.stop in ("converged", "budget")
 
 

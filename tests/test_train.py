@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace as dc_replace
+
 import numpy as np
 import pytest
 
@@ -151,3 +153,45 @@ def test_learn_step_continues_from_the_scheduled_controller_that_ran(external_re
     with pytest.raises(ControllerError, match="schedule = True"):
         learn_step(path, kin, rec, settings=TrainSettings(mode="internal", schedule=False),
                    model=result.model, current=ctrl)
+
+
+def test_level3_weights_and_ridge_change_the_predicted_normal_error(external_result):
+    """Level 3 answers to the error normal to the motion (``direct_along_weight`` 0, a small ``direct_ridge``).
+
+    From the final measured check run: the default refinement predicts a smaller normal error on the
+    training path than one that also answers to the along-track error, or one held near the fit of
+    q_c* by a larger ridge — each would give the same controller if its setting were ignored.
+    """
+    from flexpath.conventions import DEG_TO_RAD
+    from flexpath.learn import learn_step
+    from flexpath.learn.driver import error_terms
+    from flexpath.learn.optimize import predict_error_change
+
+    result, path = external_result
+    kin = TwinPlant("kr6", seed=4).nominal_model
+    chk, s = result.check_record, result.settings
+    assert chk is not None
+    assert s.direct_along_weight == 0.0 and s.direct_ridge <= 1e-6
+
+    def q_of(ctrl):
+        return ctrl.apply(path.q, limits=kin.limits, correction_limit_rad=s.correction_limit_deg * DEG_TO_RAD,
+                          kinematics=kin)
+
+    q_run = q_of(result.controller)
+    et = error_terms(path, kin, chk, result.model.fir_taps(), settings=s, delta_x=result.delta_x,
+                     compliance=result.compliance, delta_x_q=result.delta_x_q)
+    A_n, h_n, e_n = et.terms[0]
+    ok = et.weights > 0
+
+    def predicted_mm(settings):
+        st = learn_step(path, kin, chk, settings=settings, q_ff=q_run, model=result.model, delta_x=result.delta_x,
+                        compliance=result.compliance, delta_x_q=result.delta_x_q, current=result.controller)
+        e = e_n - predict_error_change(A_n, h_n, q_of(st.controller) - q_run)
+        return float(np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1)))) * 1e3
+
+    default = predicted_mm(s)
+    along = predicted_mm(dc_replace(s, direct_along_weight=1.0))
+    ridge = predicted_mm(dc_replace(s, direct_ridge=1e-2))
+    assert default < 0.97 * along
+    assert default < 0.97 * ridge
+    assert default <= 1.01 * et.rms_mm  # and no loss against the controller that ran
