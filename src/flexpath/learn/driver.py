@@ -119,15 +119,25 @@ class TrainSettings:
         predicted error of Eq. 3 directly, with a ridge towards the fit
         (:mod:`flexpath.learn.direct`).
     direct_ridge : float
-        Ridge of the direct refinement towards the fit of ``q_c*`` (relative).
+        Ridge of the direct refinement towards the fit of ``q_c*`` (relative
+        to each joint's largest regressor response).  1e-6: the structure of
+        Eq. 4 is used to the end on the training path; the joint-space term
+        keeps the directions the path leaves free (1e-4, the earlier default:
+        −84.6 % instead of −86.2 % on ``reference``, −83.4 % on ``circles``,
+        seed 0 with the along-track term; README ablation).
     direct_along_weight, direct_joint_weight : float
         Weights of the along-track and the joint-space terms in the direct
         refinement, relative to Level 2's.  Level 3 answers to the metric —
         in external mode the error normal to the motion (in internal mode the
-        selected cartesian error, which keeps full weight) — and keeps these as a
-        weak regulariser of the directions the training path leaves free; at
-        full weight they make the controller trade normal error for timing
-        and motor tracking (−74 % instead of −83 % on ``reference``, seed 0).
+        selected cartesian error, which keeps full weight).  The along-track
+        row (encoder timing) is left out (0): at 0.1 the controller trades
+        normal error for timing (−83.3 % instead of −86.2 % on ``reference``,
+        −81.9 % instead of −83.8 % on ``circles``, seed 0) while the
+        along-track error it buys stays ≈ 0.2 mm either way.  The joint-space
+        term stays as a weak regulariser of the directions the training path
+        leaves free: without it ``circles`` falls to −73 %, at full weight
+        (both 1) the controller trades normal error for motor tracking
+        (−74 % on ``reference``).
     schedule : bool
         Learn the lever-arm schedule of the coefficients (Eq. 4 with
         coefficients that follow the squared lever arms of the TCP about the
@@ -197,7 +207,7 @@ class TrainSettings:
     level3: str = "direct"
     direct_ridge: float = 1e-6
     direct_along_weight: float = 0.0
-    direct_joint_weight: float = 0.03
+    direct_joint_weight: float = 0.1
     schedule: bool = True
     correction_limit_deg: float = 5.0
     delta_x_tol_mm: float = 0.1
