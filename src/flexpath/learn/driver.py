@@ -123,19 +123,20 @@ class TrainSettings:
         to each joint's largest regressor response).  1e-6: the structure of
         Eq. 4 is used to the end on the training path; the joint-space term
         keeps the directions the path leaves free (1e-4, the earlier default:
-        −84.6 % instead of −86.2 % on ``reference``, −83.4 % on ``circles``,
-        seed 0 with the along-track term; README ablation).
+        −84.3 % instead of −86.2 % on ``reference``, −82.8 % instead of
+        −83.8 % on ``circles``, seed 0; README ablation).
     direct_along_weight, direct_joint_weight : float
         Weights of the along-track and the joint-space terms in the direct
         refinement, relative to Level 2's.  Level 3 answers to the metric —
         in external mode the error normal to the motion (in internal mode the
         selected cartesian error, which keeps full weight).  The along-track
         row (encoder timing) is left out (0): at 0.1 the controller trades
-        normal error for timing (−83.3 % instead of −86.2 % on ``reference``,
-        −81.9 % instead of −83.8 % on ``circles``, seed 0) while the
+        normal error for timing (−84.6 % instead of −86.2 % on ``reference``,
+        −83.4 % instead of −83.8 % on ``circles``, seed 0) while the
         along-track error it buys stays ≈ 0.2 mm either way.  The joint-space
         term stays as a weak regulariser of the directions the training path
-        leaves free: without it ``circles`` falls to −73 %, at full weight
+        leaves free: without it ``circles`` falls to −80 % and the along-track
+        error grows from 0.2 to 6.8 mm; at full weight
         (both 1) the controller trades normal error for motor tracking
         (−74 % on ``reference``).
     schedule : bool
