@@ -195,3 +195,25 @@ def test_level3_weights_and_ridge_change_the_predicted_normal_error(external_res
     assert default < 0.97 * along
     assert default < 0.97 * ridge
     assert default <= 1.01 * et.rms_mm  # and no loss against the controller that ran
+
+
+def test_convergence_takes_a_small_rise_as_converged_and_a_large_second_rise_as_divergence():
+    from flexpath.learn.driver import convergence
+
+    assert convergence(0.1022, 0.1023, 0, tol=0.02) == ("converged", 1)  # +0.1 %: scatter at the floor
+    assert convergence(0.1000, 0.0990, 1, tol=0.02) == ("converged", 0)  # −1 %
+    assert convergence(0.2452, 0.1022, 0, tol=0.02) == ("continue", 0)  # still learning
+    assert convergence(0.10, 0.11, 0, tol=0.02) == ("continue", 1)  # a real rise: once is allowed
+    assert convergence(0.11, 0.12, 1, tol=0.02) == ("diverged", 2)  # twice in a row: roll back
+    assert convergence(0.11, 0.12, 1, tol=0.0) == ("diverged", 2)  # tol = 0: every rise counts
+
+
+def test_training_converges_at_the_floor_with_its_final_check():
+    """Seed 3 reaches its floor at iteration 2 and the next run is 0.1 µm worse: converged, checked."""
+    twin = TwinPlant("kr6", seed=3)
+    path = load_path("reference", twin.nominal_model)
+    res = train(twin, path, twin.nominal_model, settings=TrainSettings(), rng=np.random.default_rng([3, 1]))
+    assert res.converged and not res.rolled_back
+    assert res.tracker_runs == 2 and res.check_record is not None
+    errs = [h.error_rms_mm for h in res.history]
+    assert errs[-1] > errs[-2]  # the run that stopped it rose a little

@@ -29,8 +29,9 @@ mispredicts of the excitation (at 0.05° the excitation moves the TCP by
 
 The excitation's predicted effect ``A G ε`` is added back to the error so the
 optimum refers to the commands without excitation.  Training stops when the
-error improves by less than ``tol`` (relative); when it rises twice in a row
-the best controller so far is restored ("rollback").  In ``external`` mode a
+error changes by less than ``tol`` (relative, a small rise included); when it
+rises by more twice in a row the best controller so far is restored
+("rollback", :func:`convergence`).  In ``external`` mode a
 final measured run with the trained controller checks whether ``f(q) + Δx``
 still represents the tracker; if not, training goes on with the new ``Δx``
 (the paper's "two measured trajectories after calibration" when it does).
@@ -99,7 +100,7 @@ class TrainSettings:
     max_iterations : int
         Runs with the robot at most (after the first).
     tol : float
-        Stop when the error improves by less than this fraction.
+        Stop when the error changes by less than this fraction (:func:`convergence`).
     excitation_rms_deg, excitation_limit_deg : float
         RMS and bound of the stochastic excitation per joint, deg.
     excitation_band_hz : (float, float)
@@ -653,6 +654,28 @@ def normal_rms_mm(T_p: np.ndarray, mask: np.ndarray, d: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(dn[good] ** 2, axis=1)))) * M_TO_MM
 
 
+def convergence(prev: float, now: float, rises: int, *, tol: float) -> tuple[str, int]:
+    """The driver's verdict on a run's error ``now`` after ``prev`` (rms, any unit).
+
+    ``|prev − now| < tol · prev`` — the error changed by less than ``tol``, up
+    or down — is ``"converged"``: at the floor the run-to-run scatter makes the
+    error rise by a few µm as often as it falls, and such a rise is no sign of
+    divergence.  Otherwise a rise counts (``rises`` + 1, a fall resets it to 0)
+    and the second rise in a row is ``"diverged"`` (the driver rolls back);
+    else ``"continue"``.
+
+    Returns
+    -------
+    (verdict, rises)
+    """
+    rises = rises + 1 if now > prev else 0
+    if abs(prev - now) < tol * prev:
+        return "converged", rises
+    if rises >= 2:
+        return "diverged", rises
+    return "continue", rises
+
+
 def _best(history: list[IterationInfo]) -> int:
     """Index of the iteration whose controller had the smallest error."""
     return int(np.argmin([h.error_rms_mm for h in history]))
@@ -800,18 +823,15 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         # ---- convergence / divergence ----
         if len(history) >= 2:
             prev = history[-2].error_rms_mm
-            if info_rms > prev:
-                rises += 1
-            else:
-                rises = 0
-            if rises >= 2:
+            verdict, rises = convergence(prev, info_rms, rises, tol=s.tol)
+            if verdict == "diverged":
                 best = _best(history)
                 ctrl = controllers[best]
                 rolled_back = True
                 messages.append(f"error rose twice in a row; rolled back to the controller of iteration {best}")
                 log.warning(messages[-1])
                 break
-            if info_rms <= prev and (prev - info_rms) < s.tol * prev:
+            if verdict == "converged":
                 converged = True
                 best = _best(history)
                 ctrl = controllers[best]
