@@ -35,6 +35,7 @@ REGISTRY: dict[str, str] = {
     "ilc_baseline": "benchmarks.learning",
     "training": "benchmarks.training",
     "generalisation": "benchmarks.generalisation",
+    "floor": "benchmarks.floor",
 }
 
 #: Top-level JSON key reserved for the environment description.

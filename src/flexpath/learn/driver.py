@@ -29,8 +29,9 @@ mispredicts of the excitation (at 0.05° the excitation moves the TCP by
 
 The excitation's predicted effect ``A G ε`` is added back to the error so the
 optimum refers to the commands without excitation.  Training stops when the
-error improves by less than ``tol`` (relative); when it rises twice in a row
-the best controller so far is restored ("rollback").  In ``external`` mode a
+error changes by less than ``tol`` (relative, a small rise included); when it
+rises by more twice in a row the best controller so far is restored
+("rollback", :func:`convergence`).  In ``external`` mode a
 final measured run with the trained controller checks whether ``f(q) + Δx``
 still represents the tracker; if not, training goes on with the new ``Δx``
 (the paper's "two measured trajectories after calibration" when it does).
@@ -100,7 +101,7 @@ class TrainSettings:
     max_iterations : int
         Runs with the robot at most (after the first).
     tol : float
-        Stop when the error improves by less than this fraction.
+        Stop when the error changes by less than this fraction (:func:`convergence`).
     excitation_rms_deg, excitation_limit_deg : float
         RMS and bound of the stochastic excitation per joint, deg.
     excitation_band_hz : (float, float)
@@ -120,15 +121,26 @@ class TrainSettings:
         predicted error of Eq. 3 directly, with a ridge towards the fit
         (:mod:`flexpath.learn.direct`).
     direct_ridge : float
-        Ridge of the direct refinement towards the fit of ``q_c*`` (relative).
+        Ridge of the direct refinement towards the fit of ``q_c*`` (relative
+        to each joint's largest regressor response).  1e-6: the structure of
+        Eq. 4 is used to the end on the training path; the joint-space term
+        keeps the directions the path leaves free (1e-4, the earlier default:
+        −84.3 % instead of −86.2 % on ``reference``, −82.8 % instead of
+        −83.8 % on ``circles``, seed 0; README ablation).
     direct_along_weight, direct_joint_weight : float
         Weights of the along-track and the joint-space terms in the direct
         refinement, relative to Level 2's.  Level 3 answers to the metric —
         in external mode the error normal to the motion (in internal mode the
-        selected cartesian error, which keeps full weight) — and keeps these as a
-        weak regulariser of the directions the training path leaves free; at
-        full weight they make the controller trade normal error for timing
-        and motor tracking (−74 % instead of −83 % on ``reference``, seed 0).
+        selected cartesian error, which keeps full weight).  The along-track
+        row (encoder timing) is left out (0): at 0.1 the controller trades
+        normal error for timing (−84.6 % instead of −86.2 % on ``reference``,
+        −83.4 % instead of −83.8 % on ``circles``, seed 0) while the
+        along-track error it buys stays ≈ 0.2 mm either way.  The joint-space
+        term stays as a weak regulariser of the directions the training path
+        leaves free: without it ``circles`` falls to −80 % and the along-track
+        error grows from 0.2 to 6.8 mm; at full weight
+        (both 1) the controller trades normal error for motor tracking
+        (−74 % on ``reference``).
     schedule : bool
         Learn the lever-arm schedule of the coefficients (Eq. 4 with
         coefficients that follow the squared lever arms of the TCP about the
@@ -226,8 +238,8 @@ class TrainSettings:
     joint_weight: float = 0.1
     compliance: bool = True
     level3: str = "direct"
-    direct_ridge: float = 1e-4
-    direct_along_weight: float = 0.1
+    direct_ridge: float = 1e-6
+    direct_along_weight: float = 0.0
     direct_joint_weight: float = 0.1
     schedule: bool = True
     schedule_feature: str = "tcp_lever_arm_squared"
@@ -724,6 +736,28 @@ def normal_rms_mm(T_p: np.ndarray, mask: np.ndarray, d: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(dn[good] ** 2, axis=1)))) * M_TO_MM
 
 
+def convergence(prev: float, now: float, rises: int, *, tol: float) -> tuple[str, int]:
+    """The driver's verdict on a run's error ``now`` after ``prev`` (rms, any unit).
+
+    ``|prev − now| < tol · prev`` — the error changed by less than ``tol``, up
+    or down — is ``"converged"``: at the floor the run-to-run scatter makes the
+    error rise by a few µm as often as it falls, and such a rise is no sign of
+    divergence.  Otherwise a rise counts (``rises`` + 1, a fall resets it to 0)
+    and the second rise in a row is ``"diverged"`` (the driver rolls back);
+    else ``"continue"``.
+
+    Returns
+    -------
+    (verdict, rises)
+    """
+    rises = rises + 1 if now > prev else 0
+    if abs(prev - now) < tol * prev:
+        return "converged", rises
+    if rises >= 2:
+        return "diverged", rises
+    return "continue", rises
+
+
 def _best(history: list[IterationInfo]) -> int:
     """Index of the iteration whose controller had the smallest error."""
     return int(np.argmin([h.error_rms_mm for h in history]))
@@ -871,18 +905,15 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         # ---- convergence / divergence ----
         if len(history) >= 2:
             prev = history[-2].error_rms_mm
-            if info_rms > prev:
-                rises += 1
-            else:
-                rises = 0
-            if rises >= 2:
+            verdict, rises = convergence(prev, info_rms, rises, tol=s.tol)
+            if verdict == "diverged":
                 best = _best(history)
                 ctrl = controllers[best]
                 rolled_back = True
                 messages.append(f"error rose twice in a row; rolled back to the controller of iteration {best}")
                 log.warning(messages[-1])
                 break
-            if info_rms <= prev and (prev - info_rms) < s.tol * prev:
+            if verdict == "converged":
                 converged = True
                 best = _best(history)
                 ctrl = controllers[best]
