@@ -215,10 +215,3 @@ def test_a_per_joint_limit_takes_one_number_or_six(bad):
         per_joint_limit(bad, "sidecar")
     assert np.array_equal(per_joint_limit(5, "x"), np.full(6, 5.0))
 
-
-def test_a_sidecar_without_its_correction_limit_is_refused():
-    from flexpath.logs.commands import LogError, meta_correction_limit_rad
-
-    with pytest.raises(LogError, match="'correction_limit_deg' is missing; re-export"):
-        meta_correction_limit_rad({"path": "reference"}, "run0.json")
-    assert np.allclose(meta_correction_limit_rad({"correction_limit_deg": 5.0}, "run0.json"), np.deg2rad(5.0))

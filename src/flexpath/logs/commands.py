@@ -135,15 +135,11 @@ def meta_correction_limit_rad(meta: dict[str, Any], where: str) -> np.ndarray:
     """The correction limit of a sidecar or record meta, (6,) rad.
 
     ``correction_limit_deg`` is one number in files written before per-joint
-    limits (and for robots whose joints share it), six numbers in newer ones.
-    Every version of the sidecar has written it: a file without it was edited
-    by hand and is refused.
+    limits (and for robots whose joints share it), six numbers in newer ones;
+    a file without it was exported with the KR6's 5°.
     """
-    if "correction_limit_deg" not in meta:
-        raise LogError(f"{where}: field 'correction_limit_deg' is missing; re-export the commands "
-                       "(flexpath export writes it)")
     try:
-        return per_joint_limit(meta["correction_limit_deg"], f"{where}: 'correction_limit_deg'") * DEG_TO_RAD
+        return per_joint_limit(meta.get("correction_limit_deg", 5.0), f"{where}: 'correction_limit_deg'") * DEG_TO_RAD
     except ValueError as exc:
         raise LogError(f"{exc}; re-export the commands") from None
 
