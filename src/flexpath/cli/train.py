@@ -27,9 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    default="tcp_lever_arm_squared",
                    help="what Eq. 4's coefficients are scheduled on: the TCP lever arms (default) or the joint "
                         "inertias M_jj(q) of the nominal model (controller file version 3)")
-    p.add_argument("--model-inverse-below-deg", type=float, default=0.0, metavar="DEG",
+    p.add_argument("--model-inverse-below-deg", type=float, default=15.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
-                        "servo model (e.g. 15: A4, A5 on reference; better on untrained paths; default 0 = off)")
+                        "servo model (default 15: A4, A5 on reference; better on untrained paths; 0 = off)")
     p.add_argument("--records", nargs="+", metavar="RUN.h5",
                    help="learn offline from recorded runs (flexpath import), oldest first: one pass of "
                         "Levels 1-3; robot and path come from the records")

@@ -163,13 +163,14 @@ class TrainSettings:
         (deg) take Eq. 4's coefficients from the inverse of their identified
         response (the arm-side taps with a compliance model), unscheduled,
         instead of the fit (:func:`flexpath.learn.feedforward.model_inverse_coefficients`);
-        0 = off (default).  On ``reference`` 15° picks A4 (still) and A5 (9°):
-        ±0.1 points on ``reference``, +3.3…+3.6 on ``circles``, +4.5…+5.4 on
-        ``vertical_loop``, ``kr6:variant=3`` and the fleet unchanged
-        (``python -m benchmarks generalisation``, three seeds).  Not the default:
-        on some twins (seed 3) training then needs 6 encoder runs instead of 3,
-        which leaves path mode none of its budget.  The held joints stay at the
-        model inverse while the others are refined (a ridge of 10⁸).
+        0 = off.  The default 15° picks A4 (still) and A5 (9°) on
+        ``reference``; with the Level-3 defaults (normal error, ridge 1e-6)
+        and against 0: ``reference`` 0…−0.2 points, ``circles`` +0.2…+0.6,
+        ``vertical_loop`` +4.9…+7.3, ``kr6:variant=3`` 0…−0.1, the fleet
+        unchanged (training seeds 0, 1, 3; ``python -m benchmarks
+        generalisation`` and ``compare(…, seed=100)``); seed 3 converges after
+        3 encoder runs either way.  The held joints stay at the model inverse
+        while the others are refined (a ridge of 10⁸).
     coupling_ridge, coupling_prior_std : float
         Ridges of the coupling coefficients: of the direct refinement (as
         ``direct_ridge``) and ``σ_r`` of the fit of Eq. 4 (rad/rad).  On a path
@@ -247,7 +248,7 @@ class TrainSettings:
     coupling: bool = False
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
-    model_inverse_below_deg: float = 0.0
+    model_inverse_below_deg: float = 15.0
     correction_limit_deg: float | tuple[float, ...] = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
