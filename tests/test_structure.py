@@ -229,8 +229,8 @@ def test_training_gives_still_joints_the_model_inverse():
     from flexpath.learn.elastic import arm_taps
     from flexpath.learn.feedforward import model_inverse_coefficients
 
-    res, path = train_twin("kr6", "reference", seed=0,
-                           settings=TrainSettings(max_iterations=2, model_inverse_below_deg=15.0))
+    assert TrainSettings().model_inverse_below_deg == 15.0  # the default
+    res, path = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))
     ctrl = res.controller
     r_m = model_inverse_coefficients(arm_taps(res.model.fir_taps(), res.compliance.c, CYCLE_S), n_d=ctrl.n_d,
                                      cycle_s=CYCLE_S)
@@ -239,5 +239,6 @@ def test_training_gives_still_joints_the_model_inverse():
     np.testing.assert_allclose(ctrl.r[:, [3, 4]], r_m[:, [3, 4]], rtol=0, atol=1e-9)
     assert not np.any(ctrl.s[:, [3, 4]])
     assert np.abs(ctrl.r[:, 0] - r_m[:, 0]).max() > 0.05  # the moving joints keep their fit
-    off, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))  # default: off
+    off, _ = train_twin("kr6", "reference", seed=0,
+                        settings=TrainSettings(max_iterations=2, model_inverse_below_deg=0.0))  # 0: off
     assert np.abs(off.controller.r[:, 4] - r_m[:, 4]).max() > 0.05
