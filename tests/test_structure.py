@@ -232,10 +232,14 @@ def test_training_gives_still_joints_the_model_inverse():
     assert TrainSettings().model_inverse_below_deg == 15.0  # the default
     res, path = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))
     ctrl = res.controller
-    r_m = model_inverse_coefficients(arm_taps(res.model.fir_taps(), res.compliance.c, CYCLE_S), n_d=ctrl.n_d,
-                                     cycle_s=CYCLE_S)
     ranges = np.degrees(np.ptp(path.q, axis=0))
     assert ranges[3] < 1 and ranges[4] < 15 and np.all(ranges[[0, 1, 2, 5]] > 15)
+    # the still joints' compliance cannot be identified on this path: their inverse is motor-side (c_j = 0)
+    c = np.where(ranges < 15, 0.0, res.compliance.c)
+    r_m = model_inverse_coefficients(arm_taps(res.model.fir_taps(), c, CYCLE_S), n_d=ctrl.n_d, cycle_s=CYCLE_S)
+    r_fitted_c = model_inverse_coefficients(arm_taps(res.model.fir_taps(), res.compliance.c, CYCLE_S),
+                                            n_d=ctrl.n_d, cycle_s=CYCLE_S)
+    assert res.compliance.c[3] > 0 and np.abs(r_fitted_c[:, 3] - r_m[:, 3]).max() > 0.5  # A4's fitted c is noise
     np.testing.assert_allclose(ctrl.r[:, [3, 4]], r_m[:, [3, 4]], rtol=0, atol=1e-9)
     assert not np.any(ctrl.s[:, [3, 4]])
     assert np.abs(ctrl.r[:, 0] - r_m[:, 0]).max() > 0.05  # the moving joints keep their fit

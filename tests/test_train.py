@@ -201,7 +201,9 @@ def test_convergence_takes_a_small_rise_as_converged_and_a_large_second_rise_as_
     from flexpath.learn.driver import convergence
 
     assert convergence(0.1022, 0.1023, 0, tol=0.02) == ("converged", 1)  # +0.1 %: scatter at the floor
-    assert convergence(0.1000, 0.0990, 1, tol=0.02) == ("converged", 0)  # −1 %
+    assert convergence(0.1000, 0.0990, 0, tol=0.02) == ("converged", 0)  # −1 %
+    assert convergence(0.1000, 0.0990, 1, tol=0.02) == ("continue", 0)  # −1 % right after a real rise: no floor
+    assert convergence(1.50, 1.51, 1, tol=0.02) == ("diverged", 2)  # +50 % then +0.7 %: roll back
     assert convergence(0.2452, 0.1022, 0, tol=0.02) == ("continue", 0)  # still learning
     assert convergence(0.10, 0.11, 0, tol=0.02) == ("continue", 1)  # a real rise: once is allowed
     assert convergence(0.11, 0.12, 1, tol=0.02) == ("diverged", 2)  # twice in a row: roll back

@@ -125,20 +125,21 @@ class TrainSettings:
         to each joint's largest regressor response).  1e-6: the structure of
         Eq. 4 is used to the end on the training path; the joint-space term
         keeps the directions the path leaves free (1e-4, the earlier default:
-        −84.3 % instead of −86.2 % on ``reference``, −82.8 % instead of
-        −83.8 % on ``circles``, seed 0; README ablation).
+        −84.3 % instead of −86.1 % on ``reference``, −85.5 % instead of
+        −84.4 % on ``circles``, seed 0; README ablation: the stronger ridge
+        trades the trained path for the untrained one).
     direct_along_weight, direct_joint_weight : float
         Weights of the along-track and the joint-space terms in the direct
         refinement, relative to Level 2's.  Level 3 answers to the metric —
         in external mode the error normal to the motion (in internal mode the
         selected cartesian error, which keeps full weight).  The along-track
         row (encoder timing) is left out (0): at 0.1 the controller trades
-        normal error for timing (−84.6 % instead of −86.2 % on ``reference``,
-        −83.4 % instead of −83.8 % on ``circles``, seed 0) while the
+        normal error for timing (−84.6 % instead of −86.1 % on ``reference``,
+        −85.3 % instead of −84.4 % on ``circles``, seed 0) while the
         along-track error it buys stays ≈ 0.2 mm either way.  The joint-space
         term stays as a weak regulariser of the directions the training path
-        leaves free: without it ``circles`` falls to −80 % and the along-track
-        error grows from 0.2 to 6.8 mm; at full weight
+        leaves free: without it ``circles`` falls to −20 % and the along-track
+        error grows from 0.2 to 5.9 mm; at full weight
         (both 1) the controller trades normal error for motor tracking
         (−74 % on ``reference``).
     schedule : bool
@@ -686,7 +687,9 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         # there while the other joints are refined (they answer to the error with it in place)
         still = np.ptp(path.q[mask], axis=0) * RAD_TO_DEG < s.model_inverse_below_deg
         if np.any(still):
-            h_m = arm_taps(h, compliance.c, cycle) if compliance is not None else h
+            # a still joint's compliance cannot be identified on this path (no acceleration to fit
+            # it from): invert its motor-side response (c_j = 0) rather than a fitted noise
+            h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
             theta_m = ctrl.theta.copy()
             theta_m[:, still] = 0.0
             theta_m[:s.n_d, still] = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle)[:, still]
@@ -743,16 +746,18 @@ def convergence(prev: float, now: float, rises: int, *, tol: float) -> tuple[str
     ``|prev − now| < tol · prev`` — the error changed by less than ``tol``, up
     or down — is ``"converged"``: at the floor the run-to-run scatter makes the
     error rise by a few µm as often as it falls, and such a rise is no sign of
-    divergence.  Otherwise a rise counts (``rises`` + 1, a fall resets it to 0)
-    and the second rise in a row is ``"diverged"`` (the driver rolls back);
-    else ``"continue"``.
+    divergence.  Not so right after a real rise (``rises > 0`` on entry): an
+    error that stays up is no floor.  Otherwise a rise counts (``rises`` + 1, a
+    fall resets it to 0) and the second rise in a row is ``"diverged"`` (the
+    driver rolls back); else ``"continue"``.
 
     Returns
     -------
     (verdict, rises)
     """
+    after_rise = rises > 0
     rises = rises + 1 if now > prev else 0
-    if abs(prev - now) < tol * prev:
+    if abs(prev - now) < tol * prev and not after_rise:
         return "converged", rises
     if rises >= 2:
         return "diverged", rises

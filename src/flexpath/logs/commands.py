@@ -275,7 +275,7 @@ def make_commands(
         "controller": {
             "file": ctrl_file.name if ctrl_file else None,
             "sha256": ctrl_sha,
-            "format_version": FORMAT_VERSION,
+            "format_version": int(ctrl.to_dict().get("version", FORMAT_VERSION)),
             "standard": bool(ctrl.is_standard),
             **json.loads(json.dumps(ctrl.to_dict(), default=str)),
         },
