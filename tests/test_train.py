@@ -219,3 +219,17 @@ def test_training_converges_at_the_floor_with_its_final_check():
     assert res.tracker_runs == 2 and res.check_record is not None
     errs = [h.error_rms_mm for h in res.history]
     assert errs[-1] > errs[-2]  # the run that stopped it rose a little
+
+
+def test_still_joints_are_those_moving_less_than_the_threshold_on_the_moving_samples():
+    from flexpath.learn.driver import still_joints
+
+    q = np.zeros((10, 6))
+    q[:, 0] = np.linspace(0.0, np.radians(30.0), 10)  # A1 30°
+    q[:, 4] = np.linspace(0.0, np.radians(9.0), 10)  # A5 9°
+    q[0, 3] = np.radians(40.0)  # A4 moves only on a sample outside the mask
+    mask = np.ones(10, dtype=bool)
+    mask[0] = False
+    assert still_joints(q, mask, 15.0).tolist() == [False, True, True, True, True, True]
+    assert not still_joints(q, mask, 0.0).any()
+    assert not still_joints(q, np.zeros(10, dtype=bool), 15.0).any()  # nothing moves: nothing held

@@ -685,7 +685,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     if s.model_inverse_below_deg > 0:
         # joints the training path barely moves: the inverse of their identified response, held
         # there while the other joints are refined (they answer to the error with it in place)
-        still = np.ptp(path.q[mask], axis=0) * RAD_TO_DEG < s.model_inverse_below_deg
+        still = still_joints(path.q, mask, s.model_inverse_below_deg)
         if np.any(still):
             # a still joint's compliance cannot be identified on this path (no acceleration to fit
             # it from): invert its motor-side response (c_j = 0) rather than a fitted noise
@@ -738,6 +738,19 @@ def normal_rms_mm(T_p: np.ndarray, mask: np.ndarray, d: np.ndarray) -> float:
     dn = np.einsum("kpi,ki->kp", T_p, d)
     good = mask & np.all(np.isfinite(dn), axis=1)
     return float(np.sqrt(np.mean(np.sum(dn[good] ** 2, axis=1)))) * M_TO_MM
+
+
+def still_joints(q_desired: np.ndarray, mask: np.ndarray, below_deg: float) -> np.ndarray:
+    """Joints whose range on the moving samples of a path is below ``below_deg``, (6,) bool.
+
+    The joints Level 3 holds at the inverse of their identified response
+    (``TrainSettings.model_inverse_below_deg``); none if nothing moves or
+    ``below_deg <= 0``.
+    """
+    q = np.asarray(q_desired, float)[np.asarray(mask, bool)]
+    if below_deg <= 0 or q.shape[0] == 0:
+        return np.zeros(N_JOINTS, dtype=bool)
+    return np.ptp(q, axis=0) * RAD_TO_DEG < below_deg
 
 
 def convergence(prev: float, now: float, rises: int, *, tol: float) -> tuple[str, int]:
