@@ -330,7 +330,11 @@ def test_correction_limits_follow_each_joints_lag_and_deflection(ur_files, kinov
     assert cs.meta["correction_limit_deg"] == pytest.approx(lim.tolist())
     np.testing.assert_allclose(meta_correction_limit_rad(cs.meta, "x") * 180 / np.pi, lim)
     np.testing.assert_array_equal(meta_correction_limit_rad({"correction_limit_deg": 5.0}, "x"), np.radians([5.0] * 6))
-    np.testing.assert_array_equal(meta_correction_limit_rad({}, "x"), np.radians([5.0] * 6))
+    np.testing.assert_array_equal(meta_correction_limit_rad({}, "x"), np.radians([5.0] * 6))  # kr6
+    # a hand-edited sidecar without the field: its robot's own limit, not the KR6's
+    np.testing.assert_allclose(meta_correction_limit_rad({"robot": str(kinova_file)}, "x") * 180 / np.pi, lim)
+    with pytest.raises(LogError, match="'correction_limit_deg' is missing and robot 'gone.toml' cannot be loaded"):
+        meta_correction_limit_rad({"robot": "gone.toml"}, "x")
     with pytest.raises(LogError, match=r"run.meta.json: 'correction_limit_deg': expected one number or six"):
         meta_correction_limit_rad({"correction_limit_deg": [1.0, 2.0]}, "run.meta.json")
 

@@ -135,11 +135,22 @@ def meta_correction_limit_rad(meta: dict[str, Any], where: str) -> np.ndarray:
     """The correction limit of a sidecar or record meta, (6,) rad.
 
     ``correction_limit_deg`` is one number in files written before per-joint
-    limits (and for robots whose joints share it), six numbers in newer ones;
-    a file without it was exported with the KR6's 5°.
+    limits (and for robots whose joints share it), six numbers in newer ones.
+    Every version of the sidecar writes it; a file without it (edited by hand)
+    gets the limit of its robot type (``learning_scales``; 5° on the KR6), and
+    is refused if that robot cannot be loaded.
     """
+    if "correction_limit_deg" not in meta:
+        from ..robot.derive import learning_scales
+
+        robot = meta.get("robot", "kr6")
+        try:
+            return learning_scales(str(robot)).correction_limit_deg * DEG_TO_RAD
+        except Exception as exc:  # a robot file that is gone or broken: no limit to fall back on
+            raise LogError(f"{where}: field 'correction_limit_deg' is missing and robot {robot!r} cannot be "
+                           f"loaded for its own limit ({exc}); re-export the commands") from None
     try:
-        return per_joint_limit(meta.get("correction_limit_deg", 5.0), f"{where}: 'correction_limit_deg'") * DEG_TO_RAD
+        return per_joint_limit(meta["correction_limit_deg"], f"{where}: 'correction_limit_deg'") * DEG_TO_RAD
     except ValueError as exc:
         raise LogError(f"{exc}; re-export the commands") from None
 
