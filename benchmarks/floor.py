@@ -84,7 +84,8 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     from flexpath.conventions import DEG_TO_RAD, M_TO_MM
     from flexpath.evaluate.metrics import motion_frame, motion_mask
     from flexpath.learn.direct import direct_feedforward
-    from flexpath.learn.driver import TrainSettings, error_terms, learn_step, measured_offset, still_joints, train
+    from flexpath.learn.driver import (TrainSettings, error_terms, learn_step, level3_ridge, measured_offset,
+                                       still_joints, train)
     from flexpath.learn.feedforward import fit_feedforward
     from flexpath.learn.optimize import predict_error_change, solve_terms
     from flexpath.learn.refine import RefineSettings, refine
@@ -145,8 +146,7 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
         fit_rms_urad=[v * 1e6 for v in fit.model_quality["fit_rms_rad"]])
     weighted = [(np.sqrt(w) * A, hh, np.sqrt(w) * e)
                 for (A, hh, e), w in zip(terms_pm.terms, terms_pm.level3_weights) if w > 0]
-    rho = np.full(ctrl.theta.shape, s.direct_ridge)  # as training's Level 3: still joints held
-    rho[:, still_joints(path.q, mask, s.model_inverse_below_deg)] = 1e8
+    rho = level3_ridge(s, ctrl, still_joints(path.q, mask, s.model_inverse_below_deg))  # as training's Level 3
     theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kin), ctrl.theta,
                                weights=mask.astype(float), rho=rho, prior=ctrl.theta)
     direct = ctrl.with_theta(theta)

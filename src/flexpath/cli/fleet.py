@@ -115,16 +115,11 @@ def run(args: argparse.Namespace) -> int:
             t = info["task"]
             console.print(f"[yellow]{t.path} on {t.robot} failed ({info['error']}); retrying[/]")
 
-    limit = args.correction_limit_deg
-    if limit is None:
-        from ..robot.derive import learning_scales
-
-        limit = learning_scales(args.robot).correction_limit_deg.tolist()
     with progress_bar("fleet", enabled=not quiet) as update:
         df = fleet.run(args.controller, robots=args.robots, paths=args.paths,
                        variant_seed_start=args.variant_seed_start, train_per_robot=args.train_per_robot,
                        scheduler=args.scheduler, out=args.out, n_workers=args.workers, robot=args.robot,
-                       seed=args.seed, train_mode=args.train_mode, correction_limit_deg=limit,
+                       seed=args.seed, train_mode=args.train_mode, correction_limit_deg=args.correction_limit_deg,
                        force=args.force, dashboard=args.dashboard, progress=update, on_event=on_event)
     summary, study = df.attrs["summary"], df.attrs["study"]
     if not quiet:

@@ -68,9 +68,9 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
     if not isinstance(path, Path):
         path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
     if correction_limit_deg is None:
-        from ..robot.derive import learning_scales
+        from ..robot.derive import correction_limits_deg
 
-        correction_limit_deg = learning_scales(plant.params).correction_limit_deg
+        correction_limit_deg = correction_limits_deg(plant.params.nominal())
     std = plant.run(path)
     q_c = controller.apply(path.q, limits=plant.params.limits,
                            correction_limit_rad=np.asarray(correction_limit_deg, float) * DEG_TO_RAD,

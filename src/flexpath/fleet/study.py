@@ -504,7 +504,7 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
     if correction_limit_deg is None:
         from ..robot.derive import learning_scales
 
-        correction_limit_deg = learning_scales(robot).correction_limit_deg
+        correction_limit_deg = learning_scales(base).correction_limit_deg
     options = {"correction_limit_deg": limit_value(per_joint_limit(correction_limit_deg, "correction_limit_deg")), "train_per_robot": bool(train_per_robot),
                "train_mode": mode, "train_max_iterations": int(train_max_iterations)}
     tasks = make_tasks(robots=robots, paths=paths, variant_seed_start=variant_seed_start, robot=robot, seed=seed)

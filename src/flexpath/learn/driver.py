@@ -692,7 +692,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
             h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
             theta_m = ctrl.theta.copy()
             theta_m[:, still] = 0.0
-            theta_m[:s.n_d, still] = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle)[:, still]
+            theta_m[:s.n_d, still] = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still)[:, still]
             ctrl = ctrl.with_theta(theta_m)
     if s.level3 == "direct":
         # refine the fit on the predicted error of Eq. 3: linearised about the controller that
@@ -706,10 +706,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                 theta_run[-s.n_d:] = current.coupling
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
-        rho = np.full(ctrl.theta.shape, s.direct_ridge)
-        if ctrl.coupled:
-            rho[-s.n_d:] = s.coupling_ridge
-        rho[:, still] = 1e8
+        rho = level3_ridge(s, ctrl, still)
         theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
                                    weights=mask.astype(float), rho=rho, prior=ctrl.theta)
         if np.any(still):
@@ -751,6 +748,20 @@ def still_joints(q_desired: np.ndarray, mask: np.ndarray, below_deg: float) -> n
     if below_deg <= 0 or q.shape[0] == 0:
         return np.zeros(N_JOINTS, dtype=bool)
     return np.ptp(q, axis=0) * RAD_TO_DEG < below_deg
+
+
+def level3_ridge(s: TrainSettings, ctrl: FeedforwardController, still: np.ndarray) -> np.ndarray:
+    """Ridge of Level 3's direct refinement per coefficient, shaped like ``ctrl.theta``.
+
+    ``direct_ridge`` everywhere, ``coupling_ridge`` on the coupling rows of a
+    coupled controller, and 10⁸ on the still joints (:func:`still_joints`),
+    which holds them at their model inverse.
+    """
+    rho = np.full(ctrl.theta.shape, s.direct_ridge)
+    if ctrl.coupled:
+        rho[-s.n_d:] = s.coupling_ridge
+    rho[:, still] = 1e8
+    return rho
 
 
 def convergence(prev: float, now: float, rises: int, *, tol: float) -> tuple[str, int]:

@@ -311,7 +311,7 @@ MODEL_INVERSE_BAND_HZ: float = 6.0
 MODEL_INVERSE_SAMPLES: int = 6000
 
 
-def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float) -> np.ndarray:
+def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joints: ArrayLike | None = None) -> np.ndarray:
     """Eq. 4 coefficients that invert each joint's identified response (module docstring).
 
     Parameters
@@ -322,6 +322,9 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float) -> np
         Preview length.
     cycle_s : float
         Cycle, s.
+    joints : (6,) bool array_like, optional
+        Compute only these joints' columns (the others stay 0); default all.
+        Each column depends on its own joint alone.
 
     Returns
     -------
@@ -329,7 +332,7 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float) -> np
 
     Notes
     -----
-    ``O(M n_d (n + n_d))`` for ``M`` = 6000 samples of the random motion.
+    ``O(M n_d (n + n_d))`` per joint for ``M`` = 6000 samples of the random motion.
     """
     from scipy.signal import butter, filtfilt
 
@@ -349,7 +352,8 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float) -> np
         return y
 
     r = np.zeros((n_d, N_JOINTS))
-    for j in range(N_JOINTS):
+    which = range(N_JOINTS) if joints is None else np.flatnonzero(np.asarray(joints, bool))
+    for j in which:
         U = np.stack([conv(phi[:, j, i], j) for i in range(n_d)], axis=1)[warm:]
         y = (v[:, j] - conv(v[:, j], j))[warm:]
         G = U.T @ U

@@ -355,13 +355,13 @@ def p_type_ilc(plant: Plant, path: Path, kinematics, *, gain: float | tuple[floa
     >>> res.history                                                          # doctest: +SKIP
     """
     if correction_limit_deg is None:
-        from ..robot.derive import KR6_CORRECTION_LIMIT_DEG, learning_scales
+        from ..robot.derive import KR6_CORRECTION_LIMIT_DEG, correction_limits_deg
 
         params = getattr(kinematics, "params", None)
         if params is None:
             correction_limit_deg = KR6_CORRECTION_LIMIT_DEG
         else:
-            correction_limit_deg = limit_value(learning_scales(params).correction_limit_deg)
+            correction_limit_deg = limit_value(correction_limits_deg(params.nominal()))
     if not isinstance(correction_limit_deg, (int, float)):
         correction_limit_deg = tuple(float(v) for v in correction_limit_deg)
     settings = IlcSettings(gain=gain if np.ndim(gain) == 0 else tuple(float(g) for g in gain), lead=lead,

@@ -137,15 +137,16 @@ def meta_correction_limit_rad(meta: dict[str, Any], where: str) -> np.ndarray:
     ``correction_limit_deg`` is one number in files written before per-joint
     limits (and for robots whose joints share it), six numbers in newer ones.
     Every version of the sidecar writes it; a file without it (edited by hand)
-    gets the limit of its robot type (``learning_scales``; 5° on the KR6), and
+    gets the limit of its robot type (``correction_limits_deg``; 5° on the KR6), and
     is refused if that robot cannot be loaded.
     """
     if "correction_limit_deg" not in meta:
-        from ..robot.derive import learning_scales
+        from ..robot.derive import correction_limits_deg
+        from ..robot.params import load_robot
 
         robot = meta.get("robot", "kr6")
         try:
-            return learning_scales(str(robot)).correction_limit_deg * DEG_TO_RAD
+            return correction_limits_deg(load_robot(str(robot)).nominal()) * DEG_TO_RAD
         except Exception as exc:  # a robot file that is gone or broken: no limit to fall back on
             raise LogError(f"{where}: field 'correction_limit_deg' is missing and robot {robot!r} cannot be "
                            f"loaded for its own limit ({exc}); re-export the commands") from None
@@ -275,6 +276,7 @@ def make_commands(
         exc_meta = {"seed": None if seed is None else int(seed), "rms_deg": float(s.excitation_rms_deg), "band_hz": [float(b) for b in band],
                     "limit_deg": float(s.excitation_limit_deg), "max_speed_fraction": 0.1,
                     "rms_rad": np.sqrt(np.mean(eps**2, axis=0)).tolist()}
+    ctrl_doc = ctrl.to_dict()
     meta = {
         "format": COMMANDS_FORMAT,
         "version": COMMANDS_VERSION,
@@ -286,9 +288,9 @@ def make_commands(
         "controller": {
             "file": ctrl_file.name if ctrl_file else None,
             "sha256": ctrl_sha,
-            "format_version": int(ctrl.to_dict().get("version", FORMAT_VERSION)),
+            "format_version": int(ctrl_doc.get("version", FORMAT_VERSION)),
             "standard": bool(ctrl.is_standard),
-            **json.loads(json.dumps(ctrl.to_dict(), default=str)),
+            **json.loads(json.dumps(ctrl_doc, default=str)),
         },
         "correction_limit_deg": limit_value(correction_limit_deg),
         "excitation": exc_meta,

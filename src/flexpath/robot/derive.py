@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from ..conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
+from .limits import KR6_LIMITS
 from .model import CONTINUOUS_RANGE_RAD, RobotModel, check_urdf_inertias, read_urdf
 from .params import RobotParams, RobotSpecError, _builtin_data, _validate, load_robot
 
@@ -501,8 +502,8 @@ def init_robot(urdf: str | os.PathLike[str], out: str | os.PathLike[str], *, tcp
 #: The KR6's bound on a learned correction |q_c − q_d|, deg, and on its rate, deg/s.
 KR6_CORRECTION_LIMIT_DEG: float = 5.0
 KR6_CORRECTION_RATE_DEG_S: float = 50.0
-#: The KR6's main-axis speed limit, deg/s (the rate bound's share of a joint's speed is 50/156).
-KR6_MAIN_AXIS_SPEED_DEG_S: float = 156.0
+#: The KR6's joint speed limits, deg/s; its main axes' (156 °/s) set the rate bound's share 50/156.
+KR6_JOINT_SPEED_DEG_S: tuple[float, ...] = tuple(float(v) for v in KR6_LIMITS.max_speed * RAD_TO_DEG)
 #: Margin of a joint's correction limit over its own need (see :func:`correction_limits_deg`).
 CORRECTION_MARGIN: float = 2.0
 
@@ -574,7 +575,7 @@ class LearningScales:
     mode: float = 1.0
     encoder: float = 1.0
     correction: tuple[float, ...] = (KR6_CORRECTION_LIMIT_DEG,) * 6
-    joint_speed: tuple[float, ...] = (156.0, 156.0, 156.0, 343.0, 362.0, 659.0)
+    joint_speed: tuple[float, ...] = KR6_JOINT_SPEED_DEG_S
 
     @property
     def correction_limit_deg(self) -> np.ndarray:
@@ -593,7 +594,7 @@ class LearningScales:
         link moves a slow joint no faster, relative to its speed, than the KR6's.
         """
         by_limit = self.correction_limit_deg * (KR6_CORRECTION_RATE_DEG_S / KR6_CORRECTION_LIMIT_DEG)
-        by_speed = np.asarray(self.joint_speed, float) * (KR6_CORRECTION_RATE_DEG_S / KR6_MAIN_AXIS_SPEED_DEG_S)
+        by_speed = np.asarray(self.joint_speed, float) * (KR6_CORRECTION_RATE_DEG_S / KR6_JOINT_SPEED_DEG_S[0])
         return np.minimum(by_limit, by_speed)
 
 
