@@ -349,9 +349,12 @@ def test_the_kinova_jaco_trains_on_its_reference(kinova_file, tmp_path, capsys):
     assert main(["evaluate", "--controller", str(f), "--robot", str(kinova_file), "--path", "reference",
                  "--seed", "1", "--json", "-"]) == 0
     red = json.loads(capsys.readouterr().out)["reduction"]
-    # the desired−motor lag and the dynamic deflection go; what stays is the Jaco's gravity sag, which
-    # changes with the pose along the path and which Eq. 4 (changes of q_d only) cannot express
-    assert red["desired_arm"] >= 0.35 and red["desired_motor"] >= 0.25, red
+    # most of the Jaco's error is its gears' sag under gravity, which changes with the pose: Eq. 4
+    # (changes of q_d only) cannot express it, the static compensation fitted to the calibration poses
+    # does (−45 % without it); the motors then stand off the desired path by the sag on purpose
+    assert red["desired_arm"] >= 0.65, red
+    ctrl = json.loads(f.read_text())
+    assert ctrl["version"] == 4 and ctrl["static"]["quality"]["kept"]
 
 
 def test_extra_joints_are_locked_at_their_values(erd, tmp_path, capsys):

@@ -52,12 +52,12 @@ def test_train_then_evaluate(tmp_path, capsys):
 def test_train_with_the_generalisation_structure_writes_version_3(tmp_path, capsys):
     ctrl = tmp_path / "ctrl.json"
     out = _json(capsys, ["train", "--robot", "kr6", "--path", "reference", "--max-iterations", "2",
-                         "--schedule-feature", "joint_inertia", "--model-inverse-below-deg", "15",
+                         "--schedule-feature", "joint_inertia", "--model-inverse-below-deg", "15", "--no-static",
                          "--out", str(ctrl), "--json", "-"])
     assert out["settings"]["schedule_feature"] == "joint_inertia"
-    assert out["settings"]["model_inverse_below_deg"] == 15.0
+    assert out["settings"]["model_inverse_below_deg"] == 15.0 and out["settings"]["static"] is False
     doc = json.loads(ctrl.read_text())
-    assert doc["version"] == 3 and doc["schedule"]["feature"] == "joint_inertia"
+    assert doc["version"] == 3 and doc["schedule"]["feature"] == "joint_inertia" and "static" not in doc
     ev = _json(capsys, ["evaluate", "--controller", str(ctrl), "--path", "vertical_loop", "--seed", "100",
                         "--json", "-"])
     assert ev["reduction"]["desired_arm"] > 0.3  # applied (a 2-iteration controller)

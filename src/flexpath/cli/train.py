@@ -30,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model-inverse-below-deg", type=float, default=15.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
                         "servo model (default 15: A4, A5 on reference; better on untrained paths; 0 = off)")
+    p.add_argument("--no-static", action="store_true",
+                   help="external mode: no static compensation (by default the gear sag and joint zero offsets "
+                        "that the tracker calibration's poses show are fitted and added to the commands; "
+                        "controller file version 4)")
     p.add_argument("--records", nargs="+", metavar="RUN.h5",
                    help="learn offline from recorded runs (flexpath import), oldest first: one pass of "
                         "Levels 1-3; robot and path come from the records")
@@ -79,7 +83,8 @@ def _structure(args: argparse.Namespace) -> dict:
     """The controller-structure settings of the command line (TrainSettings fields)."""
     if not args.model_inverse_below_deg >= 0:
         raise ValueError(f"--model-inverse-below-deg must be >= 0 degrees, got {args.model_inverse_below_deg}")
-    return {"schedule_feature": args.schedule_feature, "model_inverse_below_deg": args.model_inverse_below_deg}
+    return {"schedule_feature": args.schedule_feature, "model_inverse_below_deg": args.model_inverse_below_deg,
+            "static": not args.no_static}
 
 
 def _run_records(args: argparse.Namespace) -> int:

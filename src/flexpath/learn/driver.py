@@ -54,6 +54,7 @@ from ..records import Record
 from ..robot.limits import limit_value, per_joint_limit
 from .excitation import excitation
 from .feedforward import ControllerError, FeedforwardController, fit_feedforward, model_inverse_coefficients
+from .static import StaticCompensation, StaticFitError, fit_static
 from .identify import JointModel, identify
 from .direct import direct_feedforward
 from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
@@ -159,6 +160,12 @@ class TrainSettings:
         Also learn the main-axis coupling A2 ↔ A3 (each sees the other's
         preview; :mod:`flexpath.learn.feedforward`), held at 0 by the ridges
         where the training path does not excite it.
+    static : bool
+        External mode with a calibration that kept its poses: add the static
+        compensation ``δ(q_d) = κ g(q_d) + o`` fitted to the calibration's
+        residuals (:mod:`flexpath.learn.static`) to the commands from the
+        first run on, so that Eq. 4 learns the motion-dependent rest.  Off:
+        the static error stays (Eq. 4 cannot express it).
     model_inverse_below_deg : float
         Joints whose range of motion on the training path is below this
         (deg) take Eq. 4's coefficients from the inverse of their identified
@@ -250,6 +257,7 @@ class TrainSettings:
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
     model_inverse_below_deg: float = 15.0
+    static: bool = True
     correction_limit_deg: float | tuple[float, ...] = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
@@ -590,7 +598,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                delta_x: np.ndarray | None = None, compliance: Compliance | None = None,
                trained_on: dict | None = None,
                current: FeedforwardController | None = None,
-               delta_x_q: np.ndarray | None = None) -> StepResult:
+               delta_x_q: np.ndarray | None = None,
+               static: StaticCompensation | None = None) -> StepResult:
     """Levels 1–3 once: identify, optimise the commands of ``record``, fit Eq. 4.
 
     The plant-free core of :func:`train` — it also serves offline training
@@ -627,6 +636,9 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     current : FeedforwardController, optional
         The controller that ran ``record`` (prior of ``level3 = "direct"``;
         default the standard controller).
+    static : StaticCompensation, optional
+        The static compensation of the new controller (default that of
+        ``current``): Eq. 4 is fitted to ``q_c* − δ(q_d)``.
 
     Returns
     -------
@@ -677,10 +689,16 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
             f"{', coupling = True' if current.coupled else ''}")
     # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
     prior = current if current is not None and current.structure == wanted else None
-    ctrl = fit_feedforward(path.q, q_star, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
+    if static is None and current is not None:
+        static = current.static
+    # Eq. 4 is fitted to what the static compensation leaves of q_c*
+    q_fit = q_star if static is None else q_star - static.offsets(path.q, kinematics, cycle)
+    ctrl = fit_feedforward(path.q, q_fit, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
                            scheduled=s.schedule, kinematics=kinematics, prior=prior,
                            feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
                            coupling_prior_std=s.coupling_prior_std)
+    if static is not None:
+        ctrl = replace(ctrl, static=static)
     still = np.zeros(N_JOINTS, dtype=bool)
     if s.model_inverse_below_deg > 0:
         # joints the training path barely moves: the inverse of their identified response, held
@@ -716,6 +734,24 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     return StepResult(model=model, q_star=q_star, controller=ctrl,
                       error_rms_mm=et.rms_mm,
                       error_max_mm=float(err.max()) * M_TO_MM, seconds=dict(timer.totals))
+
+
+def static_from_calibration(calibration, kinematics, messages: list[str] | None = None):
+    """The static compensation fitted to ``calibration``, or None (reason appended to ``messages``)."""
+    try:
+        static = fit_static(calibration, kinematics)
+    except StaticFitError as exc:
+        msg = f"no static compensation: {exc}"
+    else:
+        q = static.quality
+        if q["kept"]:
+            return static
+        msg = (f"no static compensation: it predicts unseen calibration poses at {q['leave_one_out_rms_mm']:.3f} mm "
+               f"rms, not clearly better than none ({q['residual_rms_mm']:.3f} mm)")
+    log.warning("%s", msg)
+    if messages is not None:
+        messages.append(msg)
+    return None
 
 
 def measured_offset(record: Record, kinematics, path: Path, settings: TrainSettings):
@@ -795,7 +831,8 @@ def _best(history: list[IterationInfo]) -> int:
 
 def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | None = None,
           rng: np.random.Generator, robot_name: str | None = None,
-          on_iteration: Callable[[IterationInfo], None] | None = None) -> TrainResult:
+          on_iteration: Callable[[IterationInfo], None] | None = None,
+          calibration=None) -> TrainResult:
     """Learn a feedforward controller for ``path`` on ``plant``.
 
     Parameters
@@ -812,6 +849,9 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
         Source of the excitation.
     on_iteration : callable, optional
         Called with each :class:`IterationInfo` (the CLI prints a line).
+    calibration : Calibration, optional
+        The measuring device's calibration with its poses (external mode):
+        the static compensation is fitted to it (``settings.static``).
 
     Returns
     -------
@@ -834,13 +874,17 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     if hasattr(getattr(kinematics, "params", None), "type_id"):
         trained_on["robot_type"] = kinematics.params.type_id
     ctrl = FeedforwardController.standard(cycle_s=cycle, n_d=s.n_d)
+    messages: list[str] = []
+    if external and s.static and calibration is not None:
+        static = static_from_calibration(calibration, kinematics, messages)
+        if static is not None:
+            ctrl = replace(ctrl, static=static, trained_on=dict(trained_on))
     model: JointModel | None = None
     delta_x: np.ndarray | None = None
     compliance: Compliance | None = None
     measured = None  # encoder angles of the run Δx was measured in
     history: list[IterationInfo] = []
     controllers: list[FeedforwardController] = []
-    messages: list[str] = []
     tracker_runs = encoder_runs = 0
     rises = 0
     converged = rolled_back = False
@@ -1030,6 +1074,8 @@ def train_twin(robot: str = "kr6", path: str | Path = "reference", *, mode: str 
         path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
     s = settings or TrainSettings(mode=mode)
     rng = np.random.default_rng([seed, 1])
+    # the device is calibrated on the static poses before the first measured run, as on a cell
+    calibration = plant.calibration() if s.mode == "external" and s.static else None
     result = train(plant, path, plant.nominal_model, settings=s, rng=rng, robot_name=plant.params.name,
-                   on_iteration=on_iteration)
+                   on_iteration=on_iteration, calibration=calibration)
     return result, path

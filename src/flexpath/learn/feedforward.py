@@ -127,8 +127,12 @@ coupling is written as version 2, readable by every flexpath since the
 schedule; one with another schedule feature (``"joint_inertia"``; its
 ``psi_ref_m2`` then holds ``ψ̄`` in the feature's unit) or a ``coupling`` is
 written as version 3, which older readers refuse with "written by a newer
-flexpath; upgrade flexpath".  A version 2 file with another feature or a
-coupling is refused as edited.  Written atomically
+flexpath; upgrade flexpath"; one with a static compensation (``"static":
+{"feature": "gravity_torque", "compliance_rad_per_nm": [κ_1 … κ_6],
+"offset_rad": [o_1 … o_6], "quality": {…}}``, :mod:`flexpath.learn.static`)
+as version 4, so that no older reader drops it silently.  A file of a
+lower version with another feature, a coupling or a static block is
+refused as edited.  Written atomically
 (:func:`flexpath.io.atomic_write_text`).
 """
 
@@ -151,6 +155,7 @@ from ..io import atomic_write_text
 from ..robot.limits import JointLimits
 from ..robot.params import same_robot_type
 from .rls import RecursiveLeastSquares
+from .static import StaticCompensation
 
 if TYPE_CHECKING:
     from ..plant import Kinematics
@@ -182,8 +187,11 @@ FORMAT_VERSION: int = 2
 #: Version of the files with another schedule feature or a main-axis coupling.
 FORMAT_VERSION_FEATURES: int = 3
 
-#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling).
-READ_VERSIONS: tuple[int, ...] = (1, 2, 3)
+#: Version of the files with a static compensation (:mod:`flexpath.learn.static`).
+FORMAT_VERSION_STATIC: int = 4
+
+#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling; 4: static).
+READ_VERSIONS: tuple[int, ...] = (1, 2, 3, 4)
 
 #: Name of the (default) lever-arm scheduling feature in the file.
 SCHEDULE_FEATURE: str = "tcp_lever_arm_squared"
@@ -514,6 +522,10 @@ class FeedforwardController:
         The schedule feature (:data:`SCHEDULE_FEATURES`; used when ``s`` is set).
     coupling : (n_d, 6) ndarray or None
         ``c(i, j)`` of the main-axis coupling (module docstring); None = none.
+    static : StaticCompensation or None
+        The static compensation ``δ(q_d)`` added to the commands (gear sag
+        under gravity and joint zero offsets, fitted to the calibration
+        poses: :mod:`flexpath.learn.static`); None = none.
     """
 
     cycle_s: float
@@ -526,6 +538,7 @@ class FeedforwardController:
     psi_bounds: np.ndarray | None = None
     feature: str = SCHEDULE_FEATURE
     coupling: np.ndarray | None = None
+    static: StaticCompensation | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
@@ -582,6 +595,8 @@ class FeedforwardController:
                                       "joints' columns must be 0")
             cpl.flags.writeable = False
             object.__setattr__(self, "coupling", cpl)
+        if self.static is not None and not isinstance(self.static, StaticCompensation):
+            raise ControllerError("FeedforwardController: static must be a StaticCompensation or None")
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -600,9 +615,9 @@ class FeedforwardController:
 
     @property
     def is_standard(self) -> bool:
-        """True if all ``r`` (and ``s``) are zero."""
+        """True if all ``r`` (and ``s``, ``c``) are zero and there is no static compensation."""
         return (not np.any(self.r) and (self.s is None or not np.any(self.s))
-                and (self.coupling is None or not np.any(self.coupling)))
+                and (self.coupling is None or not np.any(self.coupling)) and self.static is None)
 
     @property
     def scheduled(self) -> bool:
@@ -721,6 +736,16 @@ class FeedforwardController:
                 qc[:, has] += self.coupling[i - 1, has] * step[:, partner[has]]
         return qc
 
+    def static_offsets(self, q_desired: ArrayLike, kinematics: "Kinematics | None") -> np.ndarray:
+        """The static part of the commands (N, 6), rad: zeros without a static compensation."""
+        qd = np.asarray(q_desired, dtype=float)
+        if self.static is None:
+            return np.zeros_like(qd)
+        try:
+            return self.static.offsets(qd, kinematics, self.cycle_s)
+        except ValueError as exc:
+            raise ControllerError(str(exc)) from None
+
     def check_robot_type(self, kinematics: "Kinematics | None") -> None:
         """Refuse to run on a robot of another type than the one this controller was trained on.
 
@@ -793,6 +818,8 @@ class FeedforwardController:
         self.check_robot_type(kinematics)
         qd = _check_joint_signal(q_desired, "q_desired")
         qc = self._eq4(qd, self.schedule(qd, kinematics=kinematics))
+        if self.static is not None:
+            qc += self.static_offsets(qd, kinematics)
         check_commands(qd, qc, limits=limits, correction_limit_rad=correction_limit_rad, cycle_s=self.cycle_s)
         return qc
 
@@ -802,7 +829,8 @@ class FeedforwardController:
         new = self.coupled or (self.scheduled and self.feature != SCHEDULE_FEATURE)
         doc = {
             "format": FORMAT_NAME,
-            "version": FORMAT_VERSION_FEATURES if new else FORMAT_VERSION,
+            "version": (FORMAT_VERSION_STATIC if self.static is not None
+                        else FORMAT_VERSION_FEATURES if new else FORMAT_VERSION),
             "cycle_s": self.cycle_s,
             "n_d": self.n_d,
             "joints": N_JOINTS,
@@ -816,6 +844,8 @@ class FeedforwardController:
         }
         if self.coupled:
             doc["coupling"] = self.coupling.tolist()
+        if self.static is not None:
+            doc["static"] = _finite_or_none(self.static.to_dict())
         doc["trained_on"] = _finite_or_none(self.trained_on)
         doc["model_quality"] = _finite_or_none(self.model_quality)
         return doc
@@ -856,7 +886,7 @@ class FeedforwardController:
         if isinstance(version, bool) or version not in READ_VERSIONS:
             hint = (
                 "it was written by a newer flexpath; upgrade flexpath"
-                if isinstance(version, int) and version > FORMAT_VERSION
+                if isinstance(version, int) and version > max(READ_VERSIONS)
                 else "retrain the controller or convert the file"
             )
             raise ControllerError(
@@ -960,6 +990,16 @@ class FeedforwardController:
                 raise ControllerError(
                     f"{source}: field 'coupling' must be null or {n_d} rows of {N_JOINTS} finite numbers, "
                     "non-zero only for A2 and A3; retrain or restore the file")
+        static = d.get("static")
+        if static is not None:
+            if version < FORMAT_VERSION_STATIC:
+                raise ControllerError(
+                    f"{source}: field 'static' is set but version {version} files have no static compensation; "
+                    f"the file was edited — set version {FORMAT_VERSION_STATIC} or restore it")
+            try:
+                static = StaticCompensation.from_dict(static, source=source)
+            except ValueError as exc:
+                raise ControllerError(f"{exc}; retrain or restore the file") from None
         extras = {}
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
@@ -969,7 +1009,7 @@ class FeedforwardController:
                 )
             extras[key] = dict(val)
         return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
-                   feature=feature, coupling=coupling, **extras)
+                   feature=feature, coupling=coupling, static=static, **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.

@@ -121,6 +121,14 @@ class Calibration:
     poorly_spread : bool
         True if the poses were too flat, too thin or too small
         (see :func:`register_frames`).
+    pose_residuals_m : (P, 3) ndarray
+        Per pose, the registered device position minus the robot's
+        (``R a_i + p − b_i``), m: after the rigid registration, what is left
+        is the arm's pose-dependent static error (gear sag under gravity,
+        joint zero errors), from which :mod:`flexpath.learn.static` fits its
+        compensation; empty when unknown (files written before it).
+    poses_q_rad : (P, 6) ndarray
+        The encoder joint angles of the poses, rad (empty when unknown).
     meta : dict
         Free metadata (TOML-serialisable values): how the clock was found,
         number of poses, dates, device …
@@ -134,6 +142,8 @@ class Calibration:
     spread_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     poorly_spread: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
+    pose_residuals_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    poses_q_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
     def __post_init__(self) -> None:
         R = _frozen_array(self.R)
@@ -149,6 +159,13 @@ class Calibration:
         object.__setattr__(self, "clock_drift", float(self.clock_drift))
         object.__setattr__(self, "poorly_spread", bool(self.poorly_spread))
         object.__setattr__(self, "meta", dict(self.meta))
+        res = _frozen_array(self.pose_residuals_m).reshape(-1, 3)
+        qs = _frozen_array(self.poses_q_rad).reshape(-1, 6)
+        if qs.shape[0] and qs.shape[0] != res.shape[0]:
+            raise ValueError(f"Calibration: poses_q_rad has {qs.shape[0]} poses but pose_residuals_m "
+                             f"{res.shape[0]}; give both for the same poses (or poses_q_rad empty)")
+        object.__setattr__(self, "pose_residuals_m", res)
+        object.__setattr__(self, "poses_q_rad", qs)
 
     # -- use -------------------------------------------------------------
 
@@ -192,6 +209,8 @@ class Calibration:
                 "poorly_spread": self.poorly_spread,
             },
             "meta": _toml_safe(self.meta, "meta"),
+            **({"poses": {"residual_m": self.pose_residuals_m.tolist(),
+                          "q_rad": self.poses_q_rad.tolist()}} if self.pose_residuals_m.size else {}),
         }
 
     def to_toml(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> None:
@@ -279,6 +298,15 @@ class Calibration:
         meta = doc.get("meta", {})
         if not isinstance(meta, dict):
             raise CalibrationError(f"{path}: field 'meta' must be a table ([meta])")
+        pose_res, pose_q = np.zeros((0, 3)), np.zeros((0, 6))
+        if "poses" in doc:  # optional (files written before flexpath kept the poses)
+            pose_res = rd.array("poses.residual_m", None, "per pose [dx, dy, dz] in m: the registered device "
+                                "minus the robot TCP", columns=3)
+            pose_q = rd.array("poses.q_rad", None, "per pose the six encoder joint angles in rad ([] if unknown)",
+                              columns=6)
+            if pose_q.size and pose_q.shape[0] != pose_res.shape[0]:
+                raise CalibrationError(f"{path}: field 'poses.q_rad' must hold six joint angles for each of the "
+                                       f"{pose_res.shape[0]} poses of 'poses.residual_m', got shape {pose_q.shape}")
         return cls(
             R=R,
             p=p,
@@ -288,6 +316,8 @@ class Calibration:
             spread_m=spread,
             poorly_spread=poorly,
             meta=meta,
+            pose_residuals_m=pose_res.reshape(-1, 3),
+            poses_q_rad=pose_q.reshape(-1, 6),
         )
 
 
@@ -315,7 +345,8 @@ class _FieldReader:
         return float(v)
 
     def array(
-        self, name: str, shape: tuple[int, ...] | None, what: str, *, allow_nan: bool = False
+        self, name: str, shape: tuple[int, ...] | None, what: str, *, allow_nan: bool = False,
+        columns: int | None = None,
     ) -> np.ndarray:
         v = self.get(name, what)
         bad = CalibrationError(
@@ -329,7 +360,13 @@ class _FieldReader:
             raise bad from None
         if _has_bool(v) or (shape is not None and arr.shape != shape):
             raise bad
-        if shape is None and arr.ndim != 1:
+        if columns is not None:
+            # a list of rows of ``columns`` numbers (may be empty)
+            if arr.size == 0:
+                return np.zeros((0, columns))
+            if arr.ndim != 2 or arr.shape[1] != columns:
+                raise bad
+        elif shape is None and arr.ndim != 1:
             raise bad
         if not allow_nan and not np.all(np.isfinite(arr)):
             raise bad
@@ -480,7 +517,8 @@ def register_frames(
     m: dict[str, Any] = {"n_poses": n_poses, "rms_residual_m": rms}
     m.update(meta or {})
     return Calibration(
-        R=R, p=p, residuals_m=residuals, spread_m=spread, poorly_spread=poorly, meta=m
+        R=R, p=p, residuals_m=residuals, spread_m=spread, poorly_spread=poorly, meta=m,
+        pose_residuals_m=a @ R.T + p - b,
     )
 
 
@@ -754,6 +792,8 @@ def calibrate_static(
             "windows_robot_s": w_robot[good].tolist(),
         },
     )
+    if q_motor is not None:
+        cal = dataclasses.replace(cal, poses_q_rad=static_means(t_robot, q_motor, w_robot)[good])
     return cal.with_clock(offset, 0.0, source="static-window pairing (coarse, ~10 ms)")
 
 
