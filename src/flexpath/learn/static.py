@@ -29,8 +29,11 @@ order, which should cancel ``r_i``, so (:func:`fit_static`)::
 a joint whose gravity torque over the poses is below 1 % of the largest
 joint's keeps ``κ_j = 0``, and so does a coefficient whose column is below
 10⁻³ of the largest of its kind (A6's zero when the TCP is on its axis).  The fit is kept only if it predicts the poses it
-did not see clearly better than no compensation (leave-one-out rms below
-90 % of the residual rms; both stored with it).
+did not see clearly better than no compensation: its leave-one-out rms must
+be below half the residual rms (both stored with it).  The half is a rule
+from five twins — KR6 0.23, its variant 3 0.33, UR3 0.36, Kinova Jaco 0.42
+kept and better on their paths; UR5 0.64, worse on its paths (−84 → −76 %
+on ``reference``), dropped — not a measured need.
 
 Applied (:meth:`StaticCompensation.offsets`) as ``w(k) δ(q_d(k))``: ``w``
 rises from 0 to 1 (raised cosine) over the path's initial standstill (over
@@ -72,7 +75,7 @@ MIN_TORQUE_FRACTION: float = 0.01
 MIN_COLUMN_FRACTION: float = 1e-3
 
 #: The fit is kept only if its leave-one-out rms is below this fraction of the residual rms.
-KEEP_FRACTION: float = 0.9
+KEEP_FRACTION: float = 0.5
 
 #: Fewest calibration poses the fit accepts (12 coefficients from 3 equations per pose).
 MIN_POSES: int = 8
