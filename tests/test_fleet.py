@@ -303,3 +303,12 @@ def test_fleet_imports_without_dask_and_asks_for_the_extra(files, monkeypatch, c
 
     assert main(["fleet", "--controller", files["controller_file"], "--robots", "1", "--out", "unused"]) == 2
     assert "flexpath[fleet]" in capsys.readouterr().err
+
+
+def test_unit_calibration_runs_each_unit_with_its_own_static_compensation(files, serial_table):
+    """Each unit's twin measures its calibration poses first; the standard runs are the same as without."""
+    df = fleet.run(files["controller"], robots=3, paths=[files["short"]], scheduler="serial", unit_calibration=True)
+    assert len(df) == 3
+    np.testing.assert_allclose(df["standard_desired_arm_rms_mm"], serial_table["standard_desired_arm_rms_mm"])
+    # the crude controller has no static compensation of its own: the units' own one is added
+    assert (df["controller_desired_arm_rms_mm"] < serial_table["controller_desired_arm_rms_mm"]).all()

@@ -91,7 +91,7 @@ def test_controller_applies_and_stores_the_static_part(kr6, tmp_path):
         ctrl.apply(path.q, limits=kr6.limits)
     f = ctrl.save(tmp_path / "c.json")
     doc = json.loads(f.read_text())
-    assert doc["version"] == 4 and doc["static"]["feature"] == "gravity_torque"
+    assert doc["version"] == 4 and doc["static"]["feature"] == "gravity_torque+placements"
     back = FeedforwardController.load(f)
     np.testing.assert_array_equal(back.static.compliance, KAPPA)
     np.testing.assert_array_equal(back.apply(path.q, limits=kr6.limits, kinematics=kr6), qc)
@@ -134,3 +134,103 @@ def test_twin_training_compensates_the_static_error():
     red_on = compare(on.controller, "kr6", "corners", seed=100).reduction["desired_arm"]
     red_off = compare(off.controller, "kr6", "corners", seed=100).reduction["desired_arm"]
     assert red_on > red_off + 0.10, (red_on, red_off)
+
+
+def test_placement_sensitivities_are_the_tcp_derivatives(kr6):
+    """Each link length's column is d x_tcp / d length (finite differences on the Pinocchio model)."""
+    q = calibration_poses(kr6)[:3]
+    S = kr6.placement_sensitivities(q)
+    labels = kr6.placement_labels()
+    assert labels == ["A2.x", "A2.z", "A3.x", "A4.y", "A5.z", "tcp.z"]  # a1, d1, a2, a3, d4, d6 + tool
+    m = kr6.model
+    for i, lab in enumerate(labels[:-1]):
+        j, c = int(lab[1]), "xyz".index(lab[-1])
+        t = m.jointPlacements[j].translation.copy()
+        x0 = kr6.fk_many(q)
+        m.jointPlacements[j].translation = t + 1e-6 * np.eye(3)[c]
+        x1 = kr6.fk_many(q)
+        m.jointPlacements[j].translation = t
+        np.testing.assert_allclose((x1 - x0) / 1e-6, S[:, i], atol=1e-6)
+
+
+def test_full_model_recovers_a_units_link_lengths(kr6):
+    """Residuals of link-length errors (after a registration) are explained by the full model only."""
+    from flexpath.measure import register_frames
+
+    q = calibration_poses(kr6)
+    beta = np.array([4e-4, 0.0, 3e-4, -2e-4, -4e-4, 2e-4])
+    x_enc = kr6.fk_many(q)
+    x_true = x_enc + np.einsum("kli,l->ki", kr6.placement_sensitivities(q), beta)
+    reg = register_frames(x_true, x_enc)
+    cal = Calibration(R=reg.R, p=reg.p, pose_residuals_m=reg.pose_residuals_m, poses_q_rad=q)
+    joints = fit_static(cal, kr6)
+    full = fit_static(cal, kr6, model="full")
+    assert full.quality["model"] == "full" and full.quality["kept"]
+    assert full.quality["leave_one_out_rms_mm"] < 0.1 * full.quality["residual_rms_mm"]
+    assert joints.quality["leave_one_out_rms_mm"] > 3 * full.quality["leave_one_out_rms_mm"]
+    # the compensated commands put the (registered) arm on the encoder TCP at poses it did not see
+    path = load_path("reference", kr6, cycle_s=CYCLE_S)
+    k = np.arange(400, path.n, 40)  # after the ramp-in of the initial standstill
+    qd = np.vstack([path.q[:1], path.q[k]])
+    dq = full.offsets(path.q, kr6, CYCLE_S)[k]
+    x_arm = (kr6.fk_many(qd[1:] + dq) + np.einsum("kli,l->ki", kr6.placement_sensitivities(qd[1:] + dq), beta))
+    err = x_arm @ reg.R.T + reg.p - kr6.fk_many(qd[1:])
+    before = (kr6.fk_many(qd[1:]) + np.einsum("kli,l->ki", kr6.placement_sensitivities(qd[1:]), beta)) @ reg.R.T \
+        + reg.p - kr6.fk_many(qd[1:])
+    assert np.sqrt(np.mean(np.sum(err**2, 1))) < 0.1 * np.sqrt(np.mean(np.sum(before**2, 1)))
+
+
+def test_a_unit_runs_the_controller_with_its_own_calibration(tmp_path, capsys):
+    """The weakest unit of the 20-robot fleet: the nominal controller, then with the unit's own static run."""
+    from flexpath.cli.main import main
+    from flexpath.evaluate.compare import compare
+
+    res, _ = train_twin("kr6", "reference", seed=0)
+    ctrl = res.controller
+    plain = compare(ctrl, "kr6:variant=1014", "reference", seed=100)
+    unit = compare(ctrl, "kr6:variant=1014", "reference", seed=100, unit_calibration="twin")
+    assert unit.standard.desired_arm.rms_mm == plain.standard.desired_arm.rms_mm  # the same standard run
+    assert plain.reduction["desired_arm"] < 0.65 and unit.reduction["desired_arm"] > 0.80
+    kin = RobotModel.from_params(load_robot("kr6"))
+    noise = synthetic_calibration(kin, np.zeros(6), np.zeros(6), noise_m=5e-5, seed=1)
+    assert ctrl.for_unit(noise, kin) is ctrl  # a calibration that explains nothing changes nothing
+    old = Calibration(R=np.eye(3), p=np.zeros(3))
+    with pytest.raises(ControllerError, match="unit calibration: the calibration has no joint angles"):
+        ctrl.for_unit(old, kin)
+    f = tmp_path / "c.json"
+    ctrl.save(f)
+    assert main(["evaluate", "--controller", str(f), "--robot", "kr6:variant=1014", "--path", "reference",
+                 "--seed", "100", "--unit-calibration", "twin", "--json", "-"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["reduction"]["desired_arm"] == pytest.approx(unit.reduction["desired_arm"], abs=1e-9)
+
+
+def test_export_for_a_unit_from_its_calibration_files(tmp_path, capsys):
+    """A cell's way: the unit's static run → flexpath calibrate → export with --unit-calibration → import."""
+    from flexpath.cli.main import main
+    from flexpath.records import load_h5
+    from flexpath.evaluate import path_metrics
+
+    res, _ = train_twin("kr6", "reference", seed=0)
+    ctrl = tmp_path / "c.json"
+    res.controller.save(ctrl)
+    d = str(tmp_path)
+    cell = ["--robot", "kr6:variant=1014", "--seed", "5"]
+    assert main(["export", "--standard", "--path", "calibration", "--out", f"{d}/cal.csv"]) == 0
+    assert main(["simulate", "--commands", f"{d}/cal.csv", *cell, "--out-joints", f"{d}/cj.csv",
+                 "--out-tracker", f"{d}/ct.csv"]) == 0
+    assert main(["calibrate", "--tracker", f"{d}/ct.csv", "--joints", f"{d}/cj.csv", "--out", f"{d}/unit.toml"]) == 0
+    assert Calibration.from_toml(f"{d}/unit.toml").poses_q_rad.shape == (14, 6)
+    errs = {}
+    for name, extra in (("nominal", []), ("unit", ["--unit-calibration", f"{d}/unit.toml"])):
+        assert main(["export", "--controller", str(ctrl), "--path", "reference", *extra,
+                     "--out", f"{d}/{name}.csv"]) == 0
+        side = json.loads((tmp_path / f"{name}.meta.json").read_text())
+        assert ("unit_calibration" in json.dumps(side)) == (name == "unit")
+        assert main(["simulate", "--commands", f"{d}/{name}.csv", *cell, "--out-joints", f"{d}/{name}_j.csv",
+                     "--out-tracker", f"{d}/{name}_t.csv"]) == 0
+        assert main(["import", "--commands", f"{d}/{name}.csv", "--joints", f"{d}/{name}_j.csv", "--tracker",
+                     f"{d}/{name}_t.csv", "--calibration", f"{d}/unit.toml", "--out", f"{d}/{name}.h5"]) == 0
+        errs[name] = path_metrics(load_h5(f"{d}/{name}.h5")).desired_external.rms_mm
+    capsys.readouterr()
+    assert errs["unit"] < 0.5 * errs["nominal"], errs  # measured by the tracker: 0.327 → 0.126 mm

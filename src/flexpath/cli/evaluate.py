@@ -16,6 +16,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--correction-limit-deg", type=float, default=None,
                    help="refuse commands that correct any axis by more than this, deg, on every joint (default: "
                         "the robot's own per joint, 5° on the KR6; see flexpath robot check)")
+    p.add_argument("--unit-calibration", metavar="TRACKER.toml|twin",
+                   help="run the controller with the static compensation of this unit's own calibration (flexpath "
+                        "calibrate on the unit; 'twin': the twin unit measures its calibration poses first)")
     add_json_arg(p)
 
 
@@ -26,7 +29,16 @@ def run(args: argparse.Namespace) -> int:
     from ..learn.refine import load_controller
 
     ctrl = load_controller(args.controller)
-    cmp_ = compare(ctrl, args.robot, args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg)
+    unit = args.unit_calibration
+    if unit is not None and unit != "twin":
+        from ..measure import Calibration
+
+        unit = Calibration.from_toml(unit)
+    if unit is not None and not hasattr(ctrl, "for_unit"):
+        raise ValueError(f"{args.controller}: --unit-calibration applies to a controller (flexpath train); path "
+                         "commands (flexpath refine) are bound to the unit they were refined on")
+    cmp_ = compare(ctrl, args.robot, args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg,
+                   unit_calibration=unit)
     out = cmp_.to_dict()
     if args.json != "-":
         table = Table(title=f"{cmp_.path} on {cmp_.robot}: standard vs {args.controller}")

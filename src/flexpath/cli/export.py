@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--correction-limit-deg", type=float, default=None,
                    help="refuse commands that correct any axis by more than this, deg, on every joint (default: "
                         "the robot's own per joint, 5° on the KR6; see flexpath robot check)")
+    p.add_argument("--unit-calibration", metavar="TRACKER.toml",
+                   help="the calibration of the robot that will run the commands (flexpath calibrate on it): the "
+                        "controller's static compensation is refitted to that unit")
     p.add_argument("--deg", action="store_true", help="write the joint commands in degrees (default radians)")
     p.add_argument("--out", required=True, metavar="COMMANDS.csv", help="command file to write (+ .meta.json sidecar)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--seed is the excitation's seed; add --excitation (or drop --seed)")
     commands = make_commands(args.path, robot=args.robot, controller=None if args.standard else args.controller,
                              excite=args.excitation, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
-                             correction_limit_deg=args.correction_limit_deg)
+                             correction_limit_deg=args.correction_limit_deg, unit_calibration=args.unit_calibration)
     csv_path, meta_path = write_commands(commands, args.out, deg=args.deg, overwrite=args.force)
     meta = commands.meta
     exc = meta["excitation"]

@@ -29,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="kr6", help="base robot whose variants form the fleet (default kr6)")
     p.add_argument("--train-per-robot", action="store_true",
                    help="also train a controller on each robot × path and evaluate it (≈10× slower)")
+    p.add_argument("--unit-calibration", action="store_true",
+                   help="each unit runs the controller with the static compensation of its own calibration run "
+                        "(the twin unit's tracker measures the static poses first), as after a per-unit "
+                        "calibration at commissioning")
     p.add_argument("--train-mode", choices=["external", "internal"], default=None,
                    help="training mode with --train-per-robot (default: the controller's own)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
@@ -120,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
                        variant_seed_start=args.variant_seed_start, train_per_robot=args.train_per_robot,
                        scheduler=args.scheduler, out=args.out, n_workers=args.workers, robot=args.robot,
                        seed=args.seed, train_mode=args.train_mode, correction_limit_deg=args.correction_limit_deg,
-                       force=args.force, dashboard=args.dashboard, progress=update, on_event=on_event)
+                       force=args.force, dashboard=args.dashboard, unit_calibration=args.unit_calibration,
+                       progress=update, on_event=on_event)
     summary, study = df.attrs["summary"], df.attrs["study"]
     if not quiet:
         console.print(f"{study['n_tasks']} tasks: {study['n_resumed']} finished before, {study['n_run']} run, "

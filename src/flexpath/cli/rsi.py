@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s = sub.add_parser("serve", help="answer a robot's RSI telegrams with the learned corrections")
     s.add_argument("--controller", required=True,
                    help="controller JSON (flexpath learn), or 'standard' for no modification")
+    s.add_argument("--unit-calibration", metavar="TRACKER.toml",
+                   help="this robot's own calibration (flexpath calibrate on it): the controller's static "
+                        "compensation is refitted to this unit")
     s.add_argument("--path", help=PATH_SPEC_HELP + ". Without --path (with --controller standard and --record): "
                    "nothing is corrected and the robot's own path (ASPos) is recorded, the path spec of the next "
                    "runs")
@@ -150,6 +153,13 @@ def _serve(args: argparse.Namespace) -> int:
         want = check_cycle(args.cycle_ms / 1e3) if args.cycle_ms else None
         controller = load_controller(args.controller, expect_cycle_s=want)  # or path commands (refine)
         cycle_s = check_cycle(controller.cycle_s)
+        if args.unit_calibration:
+            from ..measure import Calibration
+
+            if not isinstance(controller, FeedforwardController):
+                raise ValueError(f"{args.controller}: --unit-calibration applies to a controller (flexpath train); "
+                                 "path commands (flexpath refine) are bound to the unit they were refined on")
+            controller = controller.for_unit(Calibration.from_toml(args.unit_calibration), model)
     if args.path is None:
         if args.controller != "standard" or not args.record or args.stream != "corrections":
             raise ValueError("--path missing: give the path to correct, or record the robot's own path with "

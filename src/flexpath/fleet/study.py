@@ -379,7 +379,7 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
         train_per_robot: bool = False, scheduler=None, out=None, n_workers: int | None = None,
         robot: str = "kr6", seed: int = 0, train_mode: str | None = None, train_max_iterations: int = 8,
         correction_limit_deg: float | Sequence[float] | None = None, force: bool = False, dashboard: bool = False, figures: bool = True,
-        progress: Callable[[int, int], None] | None = None,
+        unit_calibration: bool = False, progress: Callable[[int, int], None] | None = None,
         on_event: Callable[[str, dict[str, Any]], None] | None = None):
     """How a controller trained on one robot does on a fleet of others.
 
@@ -428,6 +428,11 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
         own (``learning_scales(robot).correction_limit_deg``; 5° on the KR6).
     force : bool
         Start over in an ``out`` that holds a study with other settings.
+    unit_calibration : bool
+        Each unit runs the controller with the static compensation of its own
+        calibration run (its twin's device measures the static poses first:
+        :meth:`~flexpath.learn.feedforward.FeedforwardController.for_unit`),
+        as a cell that calibrates every robot at commissioning would.
     dashboard : bool
         Serve the Dask dashboard of the local cluster (localhost:8787).
     figures : bool
@@ -506,7 +511,8 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
 
         correction_limit_deg = learning_scales(base).correction_limit_deg
     options = {"correction_limit_deg": limit_value(per_joint_limit(correction_limit_deg, "correction_limit_deg")), "train_per_robot": bool(train_per_robot),
-               "train_mode": mode, "train_max_iterations": int(train_max_iterations)}
+               "train_mode": mode, "train_max_iterations": int(train_max_iterations),
+               "unit_calibration": bool(unit_calibration)}
     tasks = make_tasks(robots=robots, paths=paths, variant_seed_start=variant_seed_start, robot=robot, seed=seed)
     sources = _path_sources(paths)
 
@@ -518,6 +524,8 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
             "robot": robot, "robot_source": base.source, "seed": int(seed),
             "correction_limit_deg": options["correction_limit_deg"], "train_per_robot": bool(train_per_robot),
         }
+        if unit_calibration:
+            settings["unit_calibration"] = True
         if train_per_robot:
             settings.update(train_mode=mode, train_max_iterations=int(train_max_iterations))
         path_files = {spec: src["sha256"] for spec, src in sources.items() if src is not None}

@@ -152,7 +152,9 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
         The fleet controller's JSON document (:meth:`FeedforwardController.to_dict`).
     options : dict
         ``correction_limit_deg`` (float, or six per joint), ``train_per_robot`` (bool),
-        ``train_mode`` (``"external"`` / ``"internal"``), ``train_max_iterations`` (int).
+        ``train_mode`` (``"external"`` / ``"internal"``), ``train_max_iterations`` (int),
+        ``unit_calibration`` (bool: each unit runs the controller with the static compensation of
+        its own calibration run, :meth:`FeedforwardController.for_unit`).
     path_source : dict, optional
         The path file's bytes (see :func:`_local_path_file`); None for built-in paths.
 
@@ -179,7 +181,8 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
     params = load_robot(task.robot)
     path = _load_task_path(task.path, path_source, RobotModel.from_params(params.nominal()), ctrl.cycle_s)
     limit = per_joint_limit(options["correction_limit_deg"], "fleet option 'correction_limit_deg'")
-    cmp_ = compare(ctrl, task.robot, path, seed=task.run_seed, correction_limit_deg=limit)
+    cmp_ = compare(ctrl, task.robot, path, seed=task.run_seed, correction_limit_deg=limit,
+                   unit_calibration="twin" if options.get("unit_calibration") else None)
     out: dict[str, Any] = {"path_name": path.name}
     out.update(_flat("standard", cmp_.standard))
     out.update(_flat("controller", cmp_.controller))

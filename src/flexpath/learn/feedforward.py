@@ -736,6 +736,43 @@ class FeedforwardController:
                 qc[:, has] += self.coupling[i - 1, has] * step[:, partner[has]]
         return qc
 
+    def for_unit(self, calibration, kinematics: "Kinematics") -> "FeedforwardController":
+        """This controller on another unit of its type, with that unit's own static compensation.
+
+        The static compensation is refitted, with the full model (joint terms,
+        link lengths, the registration's rigid motion:
+        :func:`flexpath.learn.static.fit_static`), to the unit's own
+        calibration run (static poses measured by the device: ``flexpath
+        calibrate`` on that unit); Eq. 4's coefficients stay.  When the fit
+        is not kept (it does not predict left-out poses) the controller is
+        returned unchanged and a warning is logged.
+
+        Parameters
+        ----------
+        calibration : Calibration
+            The unit's calibration, with its poses.
+        kinematics : RobotModel
+            Nominal model of the robot type.
+
+        Raises
+        ------
+        ControllerError
+            The unit is of another robot type, or its calibration has no poses.
+        """
+        from .static import StaticFitError, fit_static
+
+        self.check_robot_type(kinematics)
+        try:
+            st = fit_static(calibration, kinematics, model="full")
+        except StaticFitError as exc:
+            raise ControllerError(f"unit calibration: {exc}") from None
+        if not st.kept:
+            logger.warning("the unit's calibration does not give a static compensation (left-out poses %.3f mm "
+                           "against %.3f mm without): the controller keeps its own",
+                           st.quality["leave_one_out_rms_mm"], st.quality["residual_rms_mm"])
+            return self
+        return replace(self, static=st, trained_on={**self.trained_on, "unit_calibration": dict(st.quality)})
+
     def static_offsets(self, q_desired: ArrayLike, kinematics: "Kinematics | None") -> np.ndarray:
         """The static part of the commands (N, 6), rad: zeros without a static compensation."""
         qd = np.asarray(q_desired, dtype=float)

@@ -167,6 +167,7 @@ def make_commands(
     settings: Any = None,
     cycle_s: float = CYCLE_S,
     correction_limit_deg: float | Any = None,
+    unit_calibration: Any = None,
 ) -> CommandSet:
     """The command trajectory of a controller for a path, optionally with excitation.
 
@@ -196,6 +197,11 @@ def make_commands(
         Bound on ``|q_c − q_d|`` that the controller's commands must respect,
         deg, one for all joints or one per joint; default the robot type's
         (:func:`flexpath.robot.derive.correction_limits_deg`).
+    unit_calibration : Calibration or str or PathLike, optional
+        The unit's own calibration (``flexpath calibrate`` on the robot that
+        will run the commands): the controller's static compensation is
+        refitted to it (:meth:`~flexpath.learn.feedforward.FeedforwardController.for_unit`);
+        the sidecar keeps the controller as applied.
 
     Returns
     -------
@@ -245,6 +251,16 @@ def make_commands(
         ctrl_file = Path(controller)
         ctrl_sha = _sha256(ctrl_file.read_bytes())
         ctrl = load_controller(ctrl_file, expect_cycle_s=cycle_s)  # a controller or path commands
+    if unit_calibration is not None:
+        from ..learn.feedforward import ControllerError
+        from ..measure import Calibration
+
+        if not isinstance(ctrl, FeedforwardController) or ctrl.is_standard:
+            raise ControllerError("a unit calibration applies to a learned controller (flexpath train), not to the "
+                                  "standard controller or to path commands (bound to the unit they were refined on)")
+        if not isinstance(unit_calibration, Calibration):
+            unit_calibration = Calibration.from_toml(unit_calibration)
+        ctrl = ctrl.for_unit(unit_calibration, model)
     if abs(ctrl.cycle_s - cycle_s) > 1e-12:
         from ..learn.feedforward import ControllerError
 

@@ -396,6 +396,43 @@ class RobotModel:
             out[k] = pin.computeFrameJacobian(m, d, Q[k], fid, pin.LOCAL_WORLD_ALIGNED)
         return out
 
+    def placement_labels(self) -> list[str]:
+        """Names of the link lengths of :meth:`placement_sensitivities`: ``"A2.x"``, …, ``"tcp.z"``.
+
+        The non-zero components of the joint placements (the translation of
+        joint ``Aj``'s frame in that of its parent) and of the TCP frame in
+        the last joint's: the lengths a robot's manufacturing scatters
+        (``kr6:variant=SEED`` draws them).
+        """
+        return [lab for lab, _, _ in self._placements()]
+
+    def _placements(self) -> list[tuple[str, int, int]]:
+        out = []
+        m = self.model
+        for j in range(1, m.njoints):
+            t = m.jointPlacements[j].translation
+            out += [(f"A{j}.{'xyz'[c]}", m.parents[j], c) for c in range(3) if abs(t[c]) > 1e-9]
+        f = m.frames[self.tcp_id]
+        out += [(f"tcp.{'xyz'[c]}", f.parentJoint, c) for c in range(3) if abs(f.placement.translation[c]) > 1e-9]
+        return out
+
+    def placement_sensitivities(self, Q: np.ndarray) -> np.ndarray:
+        """TCP displacement per metre of each link length (N, L, 3), base frame.
+
+        A length along axis ``c`` of the frame of joint ``p`` (the parent)
+        moves the TCP by that frame's axis ``c`` at the pose: ``R_p(q) e_c``
+        (universe: the base axes).  Order of :meth:`placement_labels`.
+        """
+        Q = np.asarray(Q, float)
+        pl = self._placements()
+        out = np.empty((Q.shape[0], len(pl), 3))
+        m, d = self.model, self.data
+        for k in range(Q.shape[0]):
+            pin.forwardKinematics(m, d, Q[k])
+            for i, (_, parent, c) in enumerate(pl):
+                out[k, i] = d.oMi[parent].rotation[:, c]
+        return out
+
     # --- dynamics ---------------------------------------------------------
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """Joint torques (6,) N·m that hold the arm still at ``q`` against gravity."""
