@@ -22,7 +22,7 @@ $FP calibrate --tracker cal_tracker.csv --joints cal_joints.csv --out tracker.to
 $FP export --standard --path reference --excitation --out c0.csv --force
 $FP simulate --commands c0.csv $CELL --out-joints j0.csv --out-tracker t0.csv --force
 $FP import --commands c0.csv --joints j0.csv --tracker t0.csv --calibration tracker.toml --out run0.h5 --force
-$FP train --records run0.h5 --mode external --out ctrl1.json --force
+$FP train --records run0.h5 --mode external --calibration tracker.toml --out ctrl1.json --force
 records="run0.h5"
 
 # 3. encoder-only rounds: run the new controller, import, learn again from all runs
@@ -31,7 +31,7 @@ for i in $(seq 1 "$ROUNDS"); do
   $FP simulate --commands "c$i.csv" $CELL --out-joints "j$i.csv" --force
   $FP import --commands "c$i.csv" --joints "j$i.csv" --out "run$i.h5" --force
   records="$records run$i.h5"
-  $FP train --records $records --mode external --out "ctrl$((i + 1)).json" --force
+  $FP train --records $records --mode external --calibration tracker.toml --out "ctrl$((i + 1)).json" --force
 done
 
 # 4. how good is the last controller (on the twin; on a cell: one more measured run)

@@ -24,7 +24,7 @@ $FP export --standard --path reference --excitation --out c0.csv --force
 $FP simulate --commands c0.csv $CELL --out-bag bag0 --bag-tracker-topic $TRACKER --force
 $FP import --commands c0.csv --bag bag0 --joints-topic /joint_states --tracker-topic $TRACKER \
     --calibration tracker.toml --out run0.h5 --force
-$FP train --records run0.h5 --mode external --out ctrl1.json --force
+$FP train --records run0.h5 --mode external --calibration tracker.toml --out ctrl1.json --force
 records="run0.h5"
 
 # 3. joints-only rounds: run the new controller, import its bag, learn again from all runs
@@ -33,7 +33,7 @@ for i in $(seq 1 "$ROUNDS"); do
   $FP simulate --commands "c$i.csv" $CELL --out-bag "bag$i" --force
   $FP import --commands "c$i.csv" --bag "bag$i" --joints-topic /joint_states --out "run$i.h5" --force
   records="$records run$i.h5"
-  $FP train --records $records --mode external --out "ctrl$((i + 1)).json" --force
+  $FP train --records $records --mode external --calibration tracker.toml --out "ctrl$((i + 1)).json" --force
 done
 
 # 4. how good is the last controller (on the twin; on a cell: one more measured run)

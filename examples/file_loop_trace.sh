@@ -22,7 +22,7 @@ $FP calibrate --tracker cal_tracker.csv --joints cal_trace/trace.dat --out track
 $FP export --standard --path reference --excitation --out c0.csv --force
 $FP simulate --commands c0.csv $CELL --out-trace trace0 --out-tracker t0.csv --force
 $FP import --commands c0.csv --joints trace0/trace.dat --tracker t0.csv --calibration tracker.toml --out run0.h5 --force
-$FP train --records run0.h5 --mode external --out ctrl1.json --force
+$FP train --records run0.h5 --mode external --calibration tracker.toml --out ctrl1.json --force
 records="run0.h5"
 
 # 3. trace-only rounds: run the new controller, import its trace, learn again from all runs
@@ -31,7 +31,7 @@ for i in $(seq 1 "$ROUNDS"); do
   $FP simulate --commands "c$i.csv" $CELL --out-trace "trace$i" --force
   $FP import --commands "c$i.csv" --joints "trace$i/trace.dat" --out "run$i.h5" --force
   records="$records run$i.h5"
-  $FP train --records $records --mode external --out "ctrl$((i + 1)).json" --force
+  $FP train --records $records --mode external --calibration tracker.toml --out "ctrl$((i + 1)).json" --force
 done
 
 # 4. how good is the last controller (on the twin; on a cell: one more measured run)

@@ -93,3 +93,20 @@ def test_pairwise_gram_equals_the_full_response_matrix():
     scale = np.repeat(per_joint, n_p)
     ref = np.linalg.solve(G / np.outer(scale, scale) + 1e-2 * np.eye(6 * n_p), b / scale) / scale
     np.testing.assert_allclose(theta, ref.reshape(6, n_p).T, rtol=1e-8, atol=1e-12 * np.abs(ref).max())
+
+
+def test_command_effect_removes_the_predicted_change():
+    """``e − A (h ∗ dq)``: a pure delay of one cycle and an identity Jacobian shift dq by one sample."""
+    from flexpath.learn.direct import command_effect
+
+    n = 50
+    rng = np.random.default_rng(0)
+    A = np.zeros((n, 6, 6))
+    A[:, np.arange(6), np.arange(6)] = 1.0
+    h = np.zeros((3, 6))
+    h[0] = 1.0  # the joint follows its command one cycle later
+    e = rng.standard_normal((n, 6))
+    dq = rng.standard_normal((n, 6))
+    (_, _, e2), = command_effect([(A, h, e)], dq)
+    np.testing.assert_allclose(e2[1:], e[1:] - dq[:-1])
+    np.testing.assert_allclose(e2[0], e[0])

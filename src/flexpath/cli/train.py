@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="external mode: no static compensation (by default the gear sag and joint zero offsets "
                         "that the tracker calibration's poses show are fitted and added to the commands; "
                         "controller file version 4)")
+    p.add_argument("--calibration", metavar="TRACKER.toml",
+                   help="with --records in external mode: the tracker calibration (flexpath calibrate), whose poses "
+                        "give the static compensation")
     p.add_argument("--records", nargs="+", metavar="RUN.h5",
                    help="learn offline from recorded runs (flexpath import), oldest first: one pass of "
                         "Levels 1-3; robot and path come from the records")
@@ -50,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
                          "that the tracker measures")
     if args.records:
         return _run_records(args)
+    if args.calibration:
+        raise ValueError("--calibration applies to --records (on the twin the calibration is made by the twin)")
     if not args.path:
         raise ValueError("--path is required (or learn offline from imported runs with --records)")
     args.robot = args.robot or "kr6"
@@ -94,6 +99,11 @@ def _run_records(args: argparse.Namespace) -> int:
     from ..logs import load_records, nominal_model, train_records
 
     records = load_records(args.records)
+    calibration = None
+    if args.calibration:
+        from ..measure import Calibration
+
+        calibration = Calibration.from_toml(args.calibration)
     robot = args.robot or records[-1].meta.get("robot")
     if not robot:
         raise ValueError(f"{args.records[-1]}: no robot in the record's meta; pass --robot")
@@ -103,7 +113,7 @@ def _run_records(args: argparse.Namespace) -> int:
 
         path = load_path(args.path, nominal_model(robot), cycle_s=records[-1].cycle_s)
     result = train_records(records, settings=TrainSettings(mode=args.mode, frame=args.frame, **_structure(args)),
-                           robot=robot, path=path,
+                           robot=robot, path=path, calibration=calibration,
                            names=[Path(f).name for f in args.records])
     result.controller.save(args.out, overwrite=args.force)
     if args.json != "-":

@@ -38,6 +38,20 @@ import numpy as np
 from ..conventions import N_JOINTS
 
 
+def command_effect(terms, dq: np.ndarray) -> list:
+    """The terms with the predicted effect of a command change ``dq`` (N, 6) removed: ``e − A (h ∗ dq)``.
+
+    For a change that the run did not carry (e.g. a static compensation
+    added after it), so that the refinement does not answer to an error that
+    change already removes.
+    """
+    out = []
+    for A, h, e in terms:
+        u = _responses(h, np.asarray(dq, float)[:, :, None])[:, :, 0]
+        out.append((A, h, np.asarray(e, float) - np.einsum("kpj,kj->kp", A, u)))
+    return out
+
+
 def _responses(h: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """``u[k, j, i] = Σ_t h[t−1, j] basis[k−t, j, i]`` (t = 1..n_s): (N, 6, P)."""
     n = basis.shape[0]

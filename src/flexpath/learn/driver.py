@@ -54,9 +54,9 @@ from ..records import Record
 from ..robot.limits import limit_value, per_joint_limit
 from .excitation import excitation
 from .feedforward import ControllerError, FeedforwardController, fit_feedforward, model_inverse_coefficients
-from .static import StaticCompensation, StaticFitError, fit_static
+from .static import StaticCompensation, StaticFitError, fit_static, same_static
 from .identify import JointModel, identify
-from .direct import direct_feedforward
+from .direct import command_effect, direct_feedforward
 from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
 from .optimize import predict_error_change, solve_terms
 
@@ -689,8 +689,9 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
             f"{', coupling = True' if current.coupled else ''}")
     # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
     prior = current if current is not None and current.structure == wanted else None
-    if static is None and current is not None:
-        static = current.static
+    static_run = current.static if current is not None else None
+    if static is None:
+        static = static_run
     # Eq. 4 is fitted to what the static compensation leaves of q_c*
     q_fit = q_star if static is None else q_star - static.offsets(path.q, kinematics, cycle)
     ctrl = fit_feedforward(path.q, q_fit, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
@@ -724,6 +725,14 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                 theta_run[-s.n_d:] = current.coupling
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
+        if not same_static(static, static_run):
+            # a static compensation the run did not carry (offline training with a calibration): the
+            # refinement sees the error it leaves, not the part it removes
+            dq_s = np.zeros_like(path.q)
+            for st, sign in ((static, 1.0), (static_run, -1.0)):
+                if st is not None:
+                    dq_s += sign * st.offsets(path.q, kinematics, cycle)
+            weighted = command_effect(weighted, dq_s)
         rho = level3_ridge(s, ctrl, still)
         theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
                                    weights=mask.astype(float), rho=rho, prior=ctrl.theta)

@@ -117,7 +117,7 @@ def _vector(v: Any, n: int, name: str) -> np.ndarray:
     return arr
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class StaticCompensation:
     """``δ(q)`` of the module docstring.
 
@@ -206,9 +206,11 @@ class StaticCompensation:
         """Read the ``"static"`` block; ``ValueError`` naming ``source`` and the field."""
         if not isinstance(d, Mapping):
             raise ValueError(f"{source}: field 'static' must be an object (or null)")
-        if d.get("feature") != STATIC_FEATURE:
+        if d.get("feature") not in (STATIC_FEATURE, "gravity_torque"):
             raise ValueError(f"{source}: field 'static.feature' is {d.get('feature')!r}; this flexpath knows "
                              f"{STATIC_FEATURE!r}")
+        if d.get("feature") == "gravity_torque":  # the joint terms alone (the first files of version 4)
+            d = {"frame": [0.0] * 6, **d}
         out: dict[str, Any] = {}
         for key, name, n in (("compliance_rad_per_nm", "compliance", N_JOINTS), ("offset_rad", "offset", N_JOINTS),
                              ("frame", "frame", 6)):
@@ -227,6 +229,14 @@ class StaticCompensation:
             raise ValueError(f"{source}: field 'static.placements_m' must map link-length names to finite numbers (m)")
         q = d.get("quality", {})
         return cls(placements=dict(pl), quality=q if isinstance(q, Mapping) else {}, **out)
+
+
+def same_static(a: "StaticCompensation | None", b: "StaticCompensation | None") -> bool:
+    """True if ``a`` and ``b`` give the same commands (both None, or equal terms)."""
+    if a is None or b is None:
+        return a is b
+    return (np.array_equal(a.compliance, b.compliance) and np.array_equal(a.offset, b.offset)
+            and a.placements == b.placements and np.array_equal(a.frame, b.frame))
 
 
 def ramp_in(q_desired: np.ndarray, cycle_s: float) -> np.ndarray:

@@ -148,6 +148,7 @@ def train_records(
     robot: str | None = None,
     path: Path | None = None,
     names: Sequence[str] | None = None,
+    calibration=None,
 ) -> OfflineResult:
     """Learn the next controller from recorded runs of one path (Levels 1–3 once).
 
@@ -166,6 +167,11 @@ def train_records(
         path the records were made on).
     names : sequence of str, optional
         Names of the records (file names) for messages and ``trained_on``.
+    calibration : Calibration, optional
+        External mode: the tracker calibration with its poses (``flexpath
+        calibrate``): the controller gets the static compensation fitted to it
+        (``settings.static``); without it, that of the controller that ran the
+        last record is kept.
 
     Returns
     -------
@@ -254,7 +260,12 @@ def train_records(
         messages.append(f"{_name(last, len(records) - 1, names)} does not say which controller ran it: assumed "
                         "the standard one (import runs from flexpath export to keep that information)")
         logger.warning(messages[-1])
-    step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model,
+    static = None
+    if external and s.static and calibration is not None:
+        from ..learn.driver import static_from_calibration
+
+        static = static_from_calibration(calibration, kin, messages)
+    step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model, static=static,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
                       trained_on=trained_on, current=ran,
                       delta_x_q=None if dx_idx is None else records[dx_idx].q_motor)
