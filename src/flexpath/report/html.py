@@ -210,7 +210,10 @@ external measurements.</li>
 (from the nominal Jacobian): the servo lag and the gear deflection grow with the inertia a joint moves, and that
 changes with the arm's reach. Level 3 is refined directly on the error Level 2 predicts normal to the motion.
 A compliance model identified from the measured run carries Δx to each later encoder-only run, and only the
-first run carries excitation, so later errors are not blurred by what the model mispredicts of it.</li>
+first run carries excitation, so later errors are not blurred by what the model mispredicts of it.
+The explicitly learned controller also carries a <b>static compensation</b>: the gear sag under gravity and the joint
+zero offsets that the calibration poses show (κ<sub>j</sub> g<sub>j</sub>(q) + o<sub>j</sub>, fitted to their residuals),
+which Eq. 4 — a combination of the coming changes of q<sub>d</sub> — cannot express.</li>
 </ol>
 <p>Table 1 reports, for each case, the rms and the maximum of the length of the 2-DOF difference normal to the desired
 motion (Eq. 6) for the three pairs of signals. Here they are computed sample by sample over the motion (plus 0.25 s
