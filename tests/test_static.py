@@ -193,7 +193,9 @@ def test_a_unit_runs_the_controller_with_its_own_calibration(tmp_path, capsys):
     assert plain.reduction["desired_arm"] < 0.65 and unit.reduction["desired_arm"] > 0.80
     kin = RobotModel.from_params(load_robot("kr6"))
     noise = synthetic_calibration(kin, np.zeros(6), np.zeros(6), noise_m=5e-5, seed=1)
-    assert ctrl.for_unit(noise, kin) is ctrl  # a calibration that explains nothing changes nothing
+    dropped = ctrl.for_unit(noise, kin)  # a calibration that explains nothing: no static compensation at all
+    assert dropped.static is None and not dropped.trained_on["unit_calibration"]["kept"]
+    np.testing.assert_array_equal(dropped.r, ctrl.r)
     old = Calibration(R=np.eye(3), p=np.zeros(3))
     with pytest.raises(ControllerError, match="unit calibration: the calibration has no joint angles"):
         ctrl.for_unit(old, kin)
@@ -234,3 +236,43 @@ def test_export_for_a_unit_from_its_calibration_files(tmp_path, capsys):
         errs[name] = path_metrics(load_h5(f"{d}/{name}.h5")).desired_external.rms_mm
     capsys.readouterr()
     assert errs["unit"] < 0.5 * errs["nominal"], errs  # measured by the tracker: 0.327 → 0.126 mm
+
+
+def test_the_ramp_spreads_the_static_part_over_at_least_ramp_s():
+    q = np.zeros((100, 6))
+    q[2:, 1] = np.linspace(1e-3, 0.1, 98)  # a standstill of two cycles only
+    w = ramp_in(q, CYCLE_S)
+    k = int(round(RAMP_S / CYCLE_S))
+    assert w[0] == 0.0 and np.all(np.diff(w[: k + 1]) > 0) and np.max(np.diff(w)) < 2.5 / k
+
+
+def test_near_a_singularity_the_cartesian_terms_stay_small(kr6):
+    """The arm stretched (A3 close to its singular angle): 0.5 mm of unit geometry is not degrees of command."""
+    st = StaticCompensation(compliance=np.zeros(6), offset=np.zeros(6), frame=[5e-4, 0, 0, 0, 0, 0])
+    scan = calibration_poses(kr6)[:1].repeat(2001, axis=0)
+    scan[:, 2] = np.linspace(-3.0, 3.0, 2001)
+    sigma = np.linalg.svd(kr6.jacobians(scan)[:, :3, :3], compute_uv=False)[:, -1]
+    a3_sing = scan[np.argmin(sigma), 2]  # the main axes' position Jacobian is singular here (arm stretched)
+    assert sigma.min() < 1e-2
+    q = scan[:1].repeat(40, axis=0)
+    q[:, 2] = a3_sing + np.linspace(-0.05, 0.05, 40)
+    d = st.offsets(np.vstack([q[:1], q]), kr6, CYCLE_S)[1:] / ramp_in(np.vstack([q[:1], q]), CYCLE_S)[1:, None]
+    assert np.all(np.isfinite(d)) and np.abs(d).max() < np.deg2rad(0.2), np.rad2deg(np.abs(d).max())
+
+
+def test_offline_training_keeps_no_static_when_told(kr6):
+    """train_records with static off or in internal mode does not carry the run's static compensation."""
+    from flexpath.learn.driver import learn_step
+    from flexpath.robot.twin import TwinPlant
+
+    plant = TwinPlant("kr6", seed=2)
+    path = load_path("reference", plant.nominal_model, cycle_s=CYCLE_S)
+    st = StaticCompensation(compliance=KAPPA, offset=OFFSET)
+    ran = FeedforwardController(cycle_s=CYCLE_S, n_d=15, r=np.zeros((15, 6)), static=st,
+                                trained_on={"robot_type": plant.params.type_id})
+    qc = ran.apply(path.q, limits=plant.params.limits, kinematics=plant.nominal_model)
+    rec = plant.run(path, qc)
+    for static, carried in (("run", True), (None, False)):
+        out = learn_step(path, plant.nominal_model, rec, settings=TrainSettings(mode="internal"),
+                         id_runs=((qc, rec.q_motor),), current=ran, static=static)
+        assert (out.controller.static is not None) == carried

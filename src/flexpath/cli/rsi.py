@@ -147,6 +147,8 @@ def _serve(args: argparse.Namespace) -> int:
     params = load_robot(args.robot).nominal()
     model = RobotModel.from_params(params)
     if args.controller == "standard":
+        if args.unit_calibration:
+            raise ValueError("--unit-calibration applies to a learned controller, not to --controller standard")
         cycle_s = check_cycle((args.cycle_ms or 12.0) / 1e3)
         controller = FeedforwardController.standard(cycle_s=cycle_s)
     else:

@@ -514,7 +514,8 @@ class ErrorTerms:
 def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settings: TrainSettings,
                 delta_x: np.ndarray | None = None, compliance: Compliance | None = None,
                 delta_x_q: np.ndarray | None = None, excitation_in_record: np.ndarray | None = None,
-                T_p: np.ndarray | None = None, mask: np.ndarray | None = None) -> ErrorTerms:
+                T_p: np.ndarray | None = None, mask: np.ndarray | None = None,
+                static_offsets: np.ndarray | None = None) -> ErrorTerms:
     """The error of a run (Eq. 2 / Eq. 6) as the terms Level 2 minimises.
 
     Parameters
@@ -533,6 +534,12 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
         is another run and ``settings.carry_offset``).
     excitation_in_record : (N, 6) ndarray, optional
         Excitation in ``record.q_command``: its predicted effect is added back.
+    static_offsets : (N, 6) ndarray, optional
+        The static compensation ``δ(q_d)`` of the controller being learned
+        (:mod:`flexpath.learn.static`): the motors are meant to stand off
+        ``q_d`` by it, so the encoder along-track row aims at ``x_d + J_p δ``
+        instead of removing it.  The weak joint term keeps aiming at ``q_d``
+        (measured: see the comment there).
 
     Returns
     -------
@@ -552,6 +559,12 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
                                         (record.q_motor, _tcp_jacobians(kinematics, record.q_motor)), cycle)
     e, A = cartesian_error(record, kinematics, mode=s.mode, frame=s.frame,
                            along_track=s.along_track, delta_x=delta_x, T_p=T_p, pose_length_m=s.pose_length_m)
+    if static_offsets is not None and external:
+        if s.along_track:
+            # e_t = t·(x_d + J_p δ − x_motor): the motor TCP is meant to be off the path by J_p δ
+            t_dir = np.cross(T_p[:, 0, :], T_p[:, 1, :])
+            e = e.copy()
+            e[:, 2] += np.einsum("ki,kij,kj->k", t_dir, _tcp_jacobians(kinematics, record.q_motor), static_offsets)
     # error terms, each with the taps of what it measures (motor or arm side) and
     # its weight in the direct refinement of Level 3
     if external:
@@ -567,6 +580,8 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
     if s.joint_weight > 0:
         # weak joint-space term: pins the directions the cartesian rows leave free
         mu = np.sqrt(s.joint_weight)
+        # (it aims at q_d, not q_d + δ: a regulariser of the directions the path leaves free — aimed at
+        # q_d + δ it cost 2–3 points on vertical_loop and corners, training seeds 0 and 3, the same elsewhere)
         terms.append((np.broadcast_to(mu * np.eye(6), (path.n, 6, 6)), h, mu * (path.q - record.q_motor)))
         w3.append(s.direct_joint_weight)
     if excitation_in_record is not None:
@@ -599,7 +614,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                trained_on: dict | None = None,
                current: FeedforwardController | None = None,
                delta_x_q: np.ndarray | None = None,
-               static: StaticCompensation | None = None) -> StepResult:
+               static: StaticCompensation | None | str = "run") -> StepResult:
     """Levels 1–3 once: identify, optimise the commands of ``record``, fit Eq. 4.
 
     The plant-free core of :func:`train` — it also serves offline training
@@ -636,9 +651,10 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     current : FeedforwardController, optional
         The controller that ran ``record`` (prior of ``level3 = "direct"``;
         default the standard controller).
-    static : StaticCompensation, optional
-        The static compensation of the new controller (default that of
-        ``current``): Eq. 4 is fitted to ``q_c* − δ(q_d)``.
+    static : StaticCompensation or None or "run"
+        The static compensation of the new controller: ``"run"`` (default)
+        that of ``current``, None none.  Eq. 4 is fitted to ``q_c* − δ(q_d)``
+        and the along-track row aims at ``x_d + J_p δ`` (:func:`error_terms`).
 
     Returns
     -------
@@ -663,8 +679,14 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     h = model.fir_taps()
     # ---- error of this run (Eq. 2 / Eq. 6) ----
     t0 = time.perf_counter()
+    static_run = getattr(current, "static", None)
+    if isinstance(static, str):
+        if static != "run":
+            raise ValueError(f"learn_step: static={static!r}; give a StaticCompensation, None or 'run'")
+        static = static_run
+    static_q = static.offsets(path.q, kinematics, cycle) if static is not None else None
     et = error_terms(path, kinematics, record, h, settings=s, delta_x=delta_x, compliance=compliance,
-                     delta_x_q=delta_x_q, excitation_in_record=eps_rec, T_p=T_p, mask=mask)
+                     delta_x_q=delta_x_q, excitation_in_record=eps_rec, T_p=T_p, mask=mask, static_offsets=static_q)
     terms, w3, w, err = et.terms, et.level3_weights, et.weights, et.normal_error
     # ---- Level 2: optimal commands for this path ----
     dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), w) for A_t, h_t, e_t in terms],
@@ -689,11 +711,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
             f"{', coupling = True' if current.coupled else ''}")
     # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
     prior = current if current is not None and current.structure == wanted else None
-    static_run = current.static if current is not None else None
-    if static is None:
-        static = static_run
     # Eq. 4 is fitted to what the static compensation leaves of q_c*
-    q_fit = q_star if static is None else q_star - static.offsets(path.q, kinematics, cycle)
+    q_fit = q_star if static_q is None else q_star - static_q
     ctrl = fit_feedforward(path.q, q_fit, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
                            scheduled=s.schedule, kinematics=kinematics, prior=prior,
                            feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
@@ -728,10 +747,9 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         if not same_static(static, static_run):
             # a static compensation the run did not carry (offline training with a calibration): the
             # refinement sees the error it leaves, not the part it removes
-            dq_s = np.zeros_like(path.q)
-            for st, sign in ((static, 1.0), (static_run, -1.0)):
-                if st is not None:
-                    dq_s += sign * st.offsets(path.q, kinematics, cycle)
+            dq_s = np.zeros_like(path.q) if static_q is None else static_q.copy()
+            if static_run is not None:
+                dq_s -= static_run.offsets(path.q, kinematics, cycle)
             weighted = command_effect(weighted, dq_s)
         rho = level3_ridge(s, ctrl, still)
         theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,

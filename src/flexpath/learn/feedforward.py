@@ -128,8 +128,9 @@ schedule; one with another schedule feature (``"joint_inertia"``; its
 ``psi_ref_m2`` then holds ``ψ̄`` in the feature's unit) or a ``coupling`` is
 written as version 3, which older readers refuse with "written by a newer
 flexpath; upgrade flexpath"; one with a static compensation (``"static":
-{"feature": "gravity_torque", "compliance_rad_per_nm": [κ_1 … κ_6],
-"offset_rad": [o_1 … o_6], "quality": {…}}``, :mod:`flexpath.learn.static`)
+{"feature": "gravity_torque+placements", "compliance_rad_per_nm": [κ_1 … κ_6],
+"offset_rad": [o_1 … o_6], "placements_m": {"A2.x": β, …}, "frame": [t, ω],
+"quality": {…}}``, :mod:`flexpath.learn.static`)
 as version 4, so that no older reader drops it silently.  A file of a
 lower version with another feature, a coupling or a static block is
 refused as edited.  Written atomically
@@ -744,8 +745,9 @@ class FeedforwardController:
         :func:`flexpath.learn.static.fit_static`), to the unit's own
         calibration run (static poses measured by the device: ``flexpath
         calibrate`` on that unit); Eq. 4's coefficients stay.  When the fit
-        is not kept (it does not predict left-out poses) the controller is
-        returned unchanged and a warning is logged.
+        is not kept (it does not predict left-out poses) the controller runs
+        without a static compensation — the training unit's zeros are not this
+        unit's — and a warning is logged.
 
         Parameters
         ----------
@@ -768,9 +770,9 @@ class FeedforwardController:
             raise ControllerError(f"unit calibration: {exc}") from None
         if not st.kept:
             logger.warning("the unit's calibration does not give a static compensation (left-out poses %.3f mm "
-                           "against %.3f mm without): the controller keeps its own",
+                           "against %.3f mm without): the controller runs without one",
                            st.quality["leave_one_out_rms_mm"], st.quality["residual_rms_mm"])
-            return self
+            return replace(self, static=None, trained_on={**self.trained_on, "unit_calibration": dict(st.quality)})
         return replace(self, static=st, trained_on={**self.trained_on, "unit_calibration": dict(st.quality)})
 
     def static_offsets(self, q_desired: ArrayLike, kinematics: "Kinematics | None") -> np.ndarray:

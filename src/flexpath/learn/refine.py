@@ -500,6 +500,8 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     else:
         raise TypeError(f"start must be a TrainResult or a FeedforwardController, got {type(start).__name__}")
     q_c = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr, kinematics=kinematics)
+    # the motors follow q_d plus the controller's static compensation on purpose: the encoder rows aim there
+    static_q = ctrl.static_offsets(path.q, kinematics) if ctrl.static is not None else None
     tracker = encoder = 0
     history: list[RefineRun] = []
     best_q, best_rms = q_c, math.inf
@@ -531,7 +533,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
             rec = plant.run(path, q_c)
             encoder += 1
         et = error_terms(path, kinematics, rec, h, settings=s, delta_x=delta_x, compliance=compliance,
-                         delta_x_q=dx_q, excitation_in_record=eps, T_p=T_p, mask=mask)
+                         delta_x_q=dx_q, excitation_in_record=eps, T_p=T_p, mask=mask, static_offsets=static_q)
         # ---- Level 2 on this run: the increment of the commands ----
         dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), et.weights)
                           for A_t, h_t, e_t in et.terms], lam0=s.lam0, lam1=s.lam1)
@@ -638,8 +640,9 @@ def refine_twin(robot: str = "kr6", path: str | Path = "reference", *, controlle
     trained = None
     start = controller
     if controller is None:
+        calibration = plant.calibration() if rs.train.mode == "external" and rs.train.static else None
         trained = train(plant, path, plant.nominal_model, settings=rs.train, rng=rng, robot_name=plant.params.name,
-                        on_iteration=on_iteration)
+                        on_iteration=on_iteration, calibration=calibration)
         start = trained
     result = refine(plant, path, plant.nominal_model, start, settings=rs, rng=rng, robot_name=plant.params.name,
                     on_run=on_run)

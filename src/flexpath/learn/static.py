@@ -40,13 +40,19 @@ residual rms (both stored with it; a rule, not a measured need).
 
 Applied (:meth:`StaticCompensation.offsets`) as joint commands::
 
-    δ(q) = κ ⊙ g(q) + o + J₁₂₃ᵀ (J₁₂₃ J₁₂₃ᵀ + μ² I)⁻¹ c(q),    c(q) = Σ_l S_l(q) β_l + t + ω × x(q)
+    δ(q) = κ ⊙ g(q) + o + J_pᵀ (J_p J_pᵀ + μ² I)⁻¹ c(q),    c(q) = Σ_l S_l(q) β_l + t + ω × x(q)
 
-the joint terms directly, the Cartesian ones through the main axes' position
-Jacobian (damped, μ = 10⁻³ m), times ``w(k)``, which rises from 0 to 1
-(raised cosine) over the path's initial standstill (over :data:`RAMP_S` when
-it starts moving at once), so that the first command is ``q_d(0)`` — where
-the robot stands.  ``O(N)``: one gravity torque, one Jacobian and one
+the joint terms directly, the Cartesian ones through the TCP position
+Jacobian of all six joints, damped (μ = 0.03 m: near a singularity the gain
+stays below 1/(2μ) ≈ 17 rad/m, so 0.1 mm never becomes more than 0.2°),
+times ``w(k)``, which rises from 0 to 1 (raised cosine) over the path's
+initial standstill, and over at least :data:`RAMP_S` (into the motion when
+the standstill is shorter), so that the first command is ``q_d(0)`` — where
+the robot stands — and no cycle takes more than a small part of ``δ``.
+At the end the commands keep ``δ(q_d(N−1))``: the robot stops with the arm,
+not the motors, on the final pose (an RSI session fades the correction
+out; a next program that starts from the commanded final pose starts ``δ``
+away from it).  ``O(N)``: one gravity torque, one Jacobian and one
 forward kinematics per sample.
 
 Two models.  Training fits the joint terms only (``model="joints"``): the
@@ -101,8 +107,8 @@ KEEP_FRACTION: float = 0.5
 #: Fewest calibration poses the fit accepts.
 MIN_POSES: int = 8
 
-#: Damping of the main axes' position-Jacobian solve of the Cartesian terms, m.
-DAMPING_M: float = 1e-3
+#: Damping of the position-Jacobian solve of the Cartesian terms, m.
+DAMPING_M: float = 0.03
 
 
 class StaticFitError(ValueError):
@@ -174,9 +180,9 @@ class StaticCompensation:
         delta = g * self.compliance + self.offset
         if self.placements or np.any(self.frame):
             c = self._cartesian(qd, kinematics)
-            J = kinematics.jacobians(qd)[:, :3, :3]  # main axes, position rows
+            J = kinematics.jacobians(qd)[:, :3, :]  # position rows, all six joints
             JJ = np.einsum("kij,klj->kil", J, J) + DAMPING_M**2 * np.eye(3)
-            delta[:, :3] += np.einsum("kji,kj->ki", J, np.linalg.solve(JJ, c[:, :, None])[:, :, 0])
+            delta += np.einsum("kji,kj->ki", J, np.linalg.solve(JJ, c[:, :, None])[:, :, 0])
         return ramp_in(qd, cycle_s)[:, None] * delta
 
     def _cartesian(self, qd: np.ndarray, kinematics) -> np.ndarray:
@@ -240,15 +246,14 @@ def same_static(a: "StaticCompensation | None", b: "StaticCompensation | None") 
 
 
 def ramp_in(q_desired: np.ndarray, cycle_s: float) -> np.ndarray:
-    """``w(k)``: 0 → 1 (raised cosine) over the initial standstill of ``q_desired`` (N,)."""
+    """``w(k)``: 0 → 1 (raised cosine) over the initial standstill of ``q_desired``, at least :data:`RAMP_S` (N,)."""
     n = q_desired.shape[0]
     w = np.ones(n)
     if n == 0:
         return w
     moved = np.any(np.abs(q_desired - q_desired[0]) > 1e-9, axis=1)
     k0 = int(np.argmax(moved)) if moved.any() else n
-    if k0 < 2:
-        k0 = min(n, max(2, int(round(RAMP_S / cycle_s))))
+    k0 = min(n, max(k0, 2, int(round(RAMP_S / cycle_s))))
     k = np.arange(k0)
     w[:k0] = 0.5 - 0.5 * np.cos(np.pi * k / k0)
     return w

@@ -260,7 +260,9 @@ def train_records(
         messages.append(f"{_name(last, len(records) - 1, names)} does not say which controller ran it: assumed "
                         "the standard one (import runs from flexpath export to keep that information)")
         logger.warning(messages[-1])
-    static = None
+    # the static compensation: fitted to the calibration, else that of the controller that ran the
+    # record ("run"); none with static off or in internal mode (the encoders alone cannot see it)
+    static = "run" if external and s.static else None
     if external and s.static and calibration is not None:
         from ..learn.driver import static_from_calibration
 

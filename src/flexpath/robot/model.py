@@ -409,10 +409,13 @@ class RobotModel:
     def _placements(self) -> list[tuple[str, int, int]]:
         out = []
         m = self.model
+        f = m.frames[self.tcp_id]
+        ancestors = set(m.supports[f.parentJoint])  # the joints between the base and the TCP
         for j in range(1, m.njoints):
+            if j not in ancestors:
+                continue  # a placement after the TCP's link does not move it
             t = m.jointPlacements[j].translation
             out += [(f"A{j}.{'xyz'[c]}", m.parents[j], c) for c in range(3) if abs(t[c]) > 1e-9]
-        f = m.frames[self.tcp_id]
         out += [(f"tcp.{'xyz'[c]}", f.parentJoint, c) for c in range(3) if abs(f.placement.translation[c]) > 1e-9]
         return out
 
