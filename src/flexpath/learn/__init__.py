@@ -7,6 +7,8 @@
 * :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 (optionally scheduled on
   the lever arms or the joint inertias, optionally A2/A3 coupled) and its JSON file;
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
+* :mod:`.static` — the static compensation (gear sag, joint zeros, a unit's link lengths) from
+  the calibration poses, which Eq. 4 cannot express;
 * :mod:`.driver` — the training driver (internal / external mode) over any plant;
 * :mod:`.refine` — path mode: the command trajectory of one path, learned to the end;
 * :mod:`.ilc` — the textbook P-type ILC, the baseline of ``benchmarks``.
@@ -19,6 +21,7 @@ from .ilc import IlcResult, p_type_ilc
 from .optimize import dense_solve, solve_commands, solve_terms
 from .driver import TrainResult, TrainSettings, cartesian_error, learn_step, train, train_twin
 from .refine import PathCommands, RefineSettings, load_controller, refine_twin  # (refine(): flexpath.learn.refine.refine)
+from .static import StaticCompensation, fit_static
 
 __all__ = [
     "ControllerError",
@@ -27,11 +30,13 @@ __all__ = [
     "JointModel",
     "PathCommands",
     "RefineSettings",
+    "StaticCompensation",
     "TrainResult",
     "TrainSettings",
     "cartesian_error",
     "dense_solve",
     "fit_feedforward",
+    "fit_static",
     "identify",
     "learn_step",
     "load_controller",
