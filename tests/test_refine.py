@@ -196,13 +196,15 @@ def test_cli_evaluate_export_take_it_and_refuse_it_elsewhere(tmp_path, capsys):
 
 def test_model_and_preview_lengths_are_set_in_seconds():
     assert (TrainSettings().for_cycle(0.012).n_s, TrainSettings().for_cycle(0.012).n_d) == (10, 15)
-    assert (TrainSettings().for_cycle(0.004).n_s, TrainSettings().for_cycle(0.004).n_d) == (30, 45)
+    assert (TrainSettings().for_cycle(0.004).n_s, TrainSettings().for_cycle(0.004).n_d) == (30, 30)  # max_preview
+    assert TrainSettings(max_preview=45).for_cycle(0.004).n_d == 45
+    assert TrainSettings(n_d=45).for_cycle(0.004).n_d == 45
     assert TrainSettings(n_s=12).for_cycle(0.004).n_s == 12  # given ones are kept
     with pytest.raises(ValueError, match="n_d"):
         TrainSettings(n_d=0)
 
 
-@pytest.mark.parametrize("cycle_s, n_d", [(0.012, 15), (0.004, 45)])
+@pytest.mark.parametrize("cycle_s, n_d", [(0.012, 15), (0.004, 30)])
 def test_4ms_and_12ms_controllers_load_and_apply(tmp_path, cycle_s, n_d):
     from flexpath.learn import FeedforwardController
 

@@ -99,6 +99,16 @@ class TrainSettings:
         14 Hz main-axis mode, and the preview 60 ms instead of 180 ms
         (``reference`` at 4 ms, seed 1: 0.150 mm desired−arm rms with 10/15
         cycles, 0.137 mm with 30/45; README).
+    max_preview : int
+        At most this many preview coefficients per joint (``n_d`` from
+        ``preview_s`` is capped; a given ``n_d`` is kept): 30, so 0.12 s at
+        4 ms, 0.18 s (15) at 12 ms.  What one training path can tell apart:
+        at 4 ms with the static compensation, 30 instead of 45 gave over
+        training seeds 0, 1, 3 ``reference`` +0.5 / −1.3 / +0.8 points,
+        ``circles`` +2.5 / +2.0 / +3.6, ``vertical_loop`` +10.0 / +6.9 /
+        +19.9, ``corners`` +2.8 / +2.3 / +6.4, ``kr6:variant=3`` +1.3 / +0.3 /
+        +1.9 (evaluation seed 100); at 12 ms 10 instead of 15 was mixed
+        (``corners`` −2…−4, ``vertical_loop`` +2), so 12 ms keeps 15.
     max_iterations : int
         Runs with the robot at most (after the first).
     tol : float
@@ -237,6 +247,7 @@ class TrainSettings:
     n_d: int | None = None
     model_s: float = 0.12
     preview_s: float = 0.18
+    max_preview: int = 30
     max_iterations: int = 8
     tol: float = 0.02
     excitation_rms_deg: float = 0.05
@@ -319,6 +330,8 @@ class TrainSettings:
             raise ValueError(f"coupling_prior_std must be > 0, got {self.coupling_prior_std!r}")
         if not self.pose_length_m > 0:
             raise ValueError(f"pose_length_m must be > 0 m, got {self.pose_length_m!r}")
+        if isinstance(self.max_preview, bool) or not isinstance(self.max_preview, int) or self.max_preview < 1:
+            raise ValueError(f"max_preview must be an integer >= 1, got {self.max_preview!r}")
         for name in ("n_s", "n_d"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
@@ -334,12 +347,12 @@ class TrainSettings:
     def for_cycle(self, cycle_s: float) -> "TrainSettings":
         """These settings with ``n_s`` and ``n_d`` in cycles of ``cycle_s`` (given ones are kept).
 
-        ``n_s = round(model_s / T)``, ``n_d = round(preview_s / T)``.
+        ``n_s = round(model_s / T)``, ``n_d = min(round(preview_s / T), max_preview)``.
         """
         if self.n_s is not None and self.n_d is not None:
             return self
         return replace(self, n_s=self.n_s or max(1, int(round(self.model_s / cycle_s))),
-                       n_d=self.n_d or max(1, int(round(self.preview_s / cycle_s))))
+                       n_d=self.n_d or max(1, min(self.max_preview, int(round(self.preview_s / cycle_s)))))
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
