@@ -29,16 +29,8 @@ def run(args: argparse.Namespace) -> int:
     from ..learn.refine import load_controller
 
     ctrl = load_controller(args.controller)
-    unit = args.unit_calibration
-    if unit is not None and unit != "twin":
-        from ..measure import Calibration
-
-        unit = Calibration.from_toml(unit)
-    if unit is not None and not hasattr(ctrl, "for_unit"):
-        raise ValueError(f"{args.controller}: --unit-calibration applies to a controller (flexpath train); path "
-                         "commands (flexpath refine) are bound to the unit they were refined on")
     cmp_ = compare(ctrl, args.robot, args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg,
-                   unit_calibration=unit)
+                   unit_calibration=args.unit_calibration)
     out = cmp_.to_dict()
     if args.json != "-":
         table = Table(title=f"{cmp_.path} on {cmp_.robot}: standard vs {args.controller}")

@@ -147,21 +147,16 @@ def _serve(args: argparse.Namespace) -> int:
     params = load_robot(args.robot).nominal()
     model = RobotModel.from_params(params)
     if args.controller == "standard":
-        if args.unit_calibration:
-            raise ValueError("--unit-calibration applies to a learned controller, not to --controller standard")
         cycle_s = check_cycle((args.cycle_ms or 12.0) / 1e3)
         controller = FeedforwardController.standard(cycle_s=cycle_s)
     else:
         want = check_cycle(args.cycle_ms / 1e3) if args.cycle_ms else None
         controller = load_controller(args.controller, expect_cycle_s=want)  # or path commands (refine)
         cycle_s = check_cycle(controller.cycle_s)
-        if args.unit_calibration:
-            from ..measure import Calibration
+    if args.unit_calibration:
+        from ..learn.refine import for_unit
 
-            if not isinstance(controller, FeedforwardController):
-                raise ValueError(f"{args.controller}: --unit-calibration applies to a controller (flexpath train); "
-                                 "path commands (flexpath refine) are bound to the unit they were refined on")
-            controller = controller.for_unit(Calibration.from_toml(args.unit_calibration), model)
+        controller = for_unit(controller, args.unit_calibration, model)
     if args.path is None:
         if args.controller != "standard" or not args.record or args.stream != "corrections":
             raise ValueError("--path missing: give the path to correct, or record the robot's own path with "

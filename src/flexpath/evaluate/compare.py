@@ -54,10 +54,10 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
         Bound on |q_c − q_d| that ``controller.apply`` enforces, deg, one for
         all joints or one per joint; default the robot type's own per joint
         (5° on the KR6: :func:`flexpath.robot.derive.correction_limits_deg`).
-    unit_calibration : Calibration or "twin", optional
+    unit_calibration : Calibration, str or PathLike, optional
         Run the controller with this unit's own static compensation
-        (:meth:`~flexpath.learn.feedforward.FeedforwardController.for_unit`):
-        a calibration of the unit, or ``"twin"`` — the twin unit's device
+        (:func:`flexpath.learn.refine.for_unit`): a calibration of the unit or
+        its TOML file, or ``"twin"`` — the twin unit's device
         measures the static ``calibration`` path first (its own scatter, so
         the two runs compared are the same as without it).
 
@@ -78,11 +78,11 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
 
         correction_limit_deg = correction_limits_deg(plant.params.nominal())
     if unit_calibration is not None:
-        if isinstance(unit_calibration, str):
-            if unit_calibration != "twin":
-                raise ValueError(f"unit_calibration {unit_calibration!r}: give a Calibration or 'twin'")
+        from ..learn.refine import for_unit
+
+        if isinstance(unit_calibration, str) and unit_calibration == "twin":
             unit_calibration = TwinPlant(robot, cycle_s=cycle_s, seed=seed + 1_000_003).calibration()
-        controller = controller.for_unit(unit_calibration, plant.nominal_model)
+        controller = for_unit(controller, unit_calibration, plant.nominal_model)
     std = plant.run(path)
     q_c = controller.apply(path.q, limits=plant.params.limits,
                            correction_limit_rad=np.asarray(correction_limit_deg, float) * DEG_TO_RAD,

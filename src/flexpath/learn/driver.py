@@ -776,19 +776,29 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                       error_max_mm=float(err.max()) * M_TO_MM, seconds=dict(timer.totals))
 
 
+def twin_calibration(plant, settings: TrainSettings):
+    """The twin's device calibration that training fits the static compensation to, or None.
+
+    External mode with ``settings.static``: the device is calibrated on the
+    static poses before the first measured run, as on a cell.
+    """
+    return plant.calibration() if settings.mode == "external" and settings.static else None
+
+
 def static_from_calibration(calibration, kinematics, messages: list[str] | None = None):
     """The static compensation fitted to ``calibration``, or None (reason appended to ``messages``)."""
     try:
         static = fit_static(calibration, kinematics)
     except StaticFitError as exc:
         msg = f"no static compensation: {exc}"
+        log.warning("%s", msg)
     else:
         q = static.quality
         if q["kept"]:
             return static
+        # (fit_static has logged the dropped fit)
         msg = (f"no static compensation: it predicts unseen calibration poses at {q['leave_one_out_rms_mm']:.3f} mm "
                f"rms, not clearly better than none ({q['residual_rms_mm']:.3f} mm)")
-    log.warning("%s", msg)
     if messages is not None:
         messages.append(msg)
     return None
@@ -1114,8 +1124,6 @@ def train_twin(robot: str = "kr6", path: str | Path = "reference", *, mode: str 
         path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
     s = settings or TrainSettings(mode=mode)
     rng = np.random.default_rng([seed, 1])
-    # the device is calibrated on the static poses before the first measured run, as on a cell
-    calibration = plant.calibration() if s.mode == "external" and s.static else None
     result = train(plant, path, plant.nominal_model, settings=s, rng=rng, robot_name=plant.params.name,
-                   on_iteration=on_iteration, calibration=calibration)
+                   on_iteration=on_iteration, calibration=twin_calibration(plant, s))
     return result, path

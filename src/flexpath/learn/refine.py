@@ -64,7 +64,7 @@ from ..io import atomic_write_text
 from ..paths.path import Path
 from ..robot.params import same_robot_type
 from ..plant import Plant
-from .driver import TrainResult, TrainSettings, error_terms, measured_offset, normal_rms_mm
+from .driver import TrainResult, TrainSettings, error_terms, measured_offset, normal_rms_mm, twin_calibration
 from .excitation import excitation
 from .feedforward import (FORMAT_NAME as CONTROLLER_FORMAT, ControllerError, FeedforwardController,
                           _check_joint_signal, check_commands)
@@ -339,6 +339,32 @@ def load_controller(path: str | os.PathLike[str], *, expect_cycle_s: float | Non
     if kinds is not None and not isinstance(out, kinds):
         raise ControllerError(f"{p}: holds a {type(out).__name__}, expected {' or '.join(k.__name__ for k in kinds)}")
     return out
+
+
+def for_unit(controller, calibration, kinematics):
+    """``controller`` on the unit whose ``calibration`` (a Calibration or its TOML file) is given.
+
+    A learned controller gets that unit's own static compensation
+    (:meth:`FeedforwardController.for_unit`); path commands (bound to the unit
+    they were refined on) and the standard controller are refused.
+
+    Raises
+    ------
+    ControllerError
+        Path commands, the standard controller, another robot type, a
+        calibration without poses; CalibrationError for an unreadable file.
+    """
+    if not isinstance(controller, FeedforwardController):
+        raise ControllerError("a unit calibration applies to a learned controller (flexpath train); path commands "
+                              "(flexpath refine) are bound to the unit they were refined on")
+    if controller.is_standard:
+        raise ControllerError("a unit calibration applies to a learned controller (flexpath train), not to the "
+                              "standard controller")
+    from ..measure import Calibration
+
+    if not isinstance(calibration, Calibration):
+        calibration = Calibration.from_toml(calibration)
+    return controller.for_unit(calibration, kinematics)
 
 
 # ---------------------------------------------------------------------------
@@ -640,9 +666,8 @@ def refine_twin(robot: str = "kr6", path: str | Path = "reference", *, controlle
     trained = None
     start = controller
     if controller is None:
-        calibration = plant.calibration() if rs.train.mode == "external" and rs.train.static else None
         trained = train(plant, path, plant.nominal_model, settings=rs.train, rng=rng, robot_name=plant.params.name,
-                        on_iteration=on_iteration, calibration=calibration)
+                        on_iteration=on_iteration, calibration=twin_calibration(plant, rs.train))
         start = trained
     result = refine(plant, path, plant.nominal_model, start, settings=rs, rng=rng, robot_name=plant.params.name,
                     on_run=on_run)

@@ -252,15 +252,9 @@ def make_commands(
         ctrl_sha = _sha256(ctrl_file.read_bytes())
         ctrl = load_controller(ctrl_file, expect_cycle_s=cycle_s)  # a controller or path commands
     if unit_calibration is not None:
-        from ..learn.feedforward import ControllerError
-        from ..measure import Calibration
+        from ..learn.refine import for_unit
 
-        if not isinstance(ctrl, FeedforwardController) or ctrl.is_standard:
-            raise ControllerError("a unit calibration applies to a learned controller (flexpath train), not to the "
-                                  "standard controller or to path commands (bound to the unit they were refined on)")
-        if not isinstance(unit_calibration, Calibration):
-            unit_calibration = Calibration.from_toml(unit_calibration)
-        ctrl = ctrl.for_unit(unit_calibration, model)
+        ctrl = for_unit(ctrl, unit_calibration, model)
     if abs(ctrl.cycle_s - cycle_s) > 1e-12:
         from ..learn.feedforward import ControllerError
 

@@ -373,11 +373,12 @@ class StreamPlan:
         # the robot's command with the ramped modification: q_d + s·m, within its limits and speeds
         cmd = qd + mod * DEG_TO_RAD
         _check_command(cmd, qd[0], joint_limits, T)
-        info = {"cycle_s": controller.cycle_s, "n_d": controller.n_d,
-                "trained_on": dict(controller.trained_on), "standard": controller.is_standard}
         if isinstance(controller, FeedforwardController) and not controller.is_standard:
             # the whole (small) document, so that train --records can rebuild what ran (its static part too)
             info = {**controller.to_dict(), "standard": False}
+        else:
+            info = {"cycle_s": controller.cycle_s, "n_d": controller.n_d,
+                    "trained_on": dict(controller.trained_on), "standard": controller.is_standard}
         for a in (qc, s, base, mod, units):
             a.flags.writeable = False
         if max_shift_s is None:
