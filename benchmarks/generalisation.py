@@ -50,6 +50,8 @@ VARIANTS: dict[str, tuple[dict, str]] = {
     "defaults": ({}, "the default settings"),
     "no_schedule": ({"schedule": False}, "the paper's constant r (schedule = False)"),
     "no_static": ({"static": False}, "no static compensation (Eq. 4 alone; the calibration poses unused)"),
+    "no_model_prior": ({"model_prior": 0.0},
+                       "Level 3 without the model prior (unexcited directions at the fit of q_c*, the default before)"),
     "no_clip": ({"schedule_clip": False}, "lever-arm schedule extrapolated beyond the training range"),
     "joint_inertia": ({"schedule_feature": "joint_inertia"}, "scheduled on the joint inertias M_jj(q)"),
     "joint_inertia_no_model_inverse": ({"schedule_feature": "joint_inertia", "model_inverse_below_deg": 0.0},

@@ -110,3 +110,33 @@ def test_command_effect_removes_the_predicted_change():
     (_, _, e2), = command_effect([(A, h, e)], dq)
     np.testing.assert_allclose(e2[1:], e[1:] - dq[:-1])
     np.testing.assert_allclose(e2[0], e[0])
+
+
+def test_model_prior_keeps_what_the_data_do_not_see_at_the_model():
+    from flexpath.learn.feedforward import model_inverse_coefficients
+
+    q_d, A, h = _problem()
+    n = len(q_d)
+    phi = preview_regressors(q_d, 15)
+    r_true = np.zeros((15, 6))
+    r_true[0] = [0.3, 0.25, 0.2, 0.0, 0.15, 0.1]
+    e = predict_error_change(A, h, np.einsum("kji,ij->kj", phi, r_true))
+    r_m, M = model_inverse_coefficients(h, n_d=15, cycle_s=0.012, gram=True)
+    np.testing.assert_allclose(r_m, model_inverse_coefficients(h, n_d=15, cycle_s=0.012))
+    assert np.allclose(M, np.transpose(M, (0, 2, 1))) and np.all(np.linalg.eigvalsh(M) > -1e-12)
+    M[5] = 0.0  # A6 without a model prior
+    r0 = np.zeros((15, 6))
+    plain = direct_feedforward([(A, h, e)], phi, r0, weights=np.ones(n), rho=1e-10)
+    kw = dict(weights=np.ones(n), rho=1e-10, metric=M, metric_centre=r_m)
+    np.testing.assert_allclose(direct_feedforward([(A, h, e)], phi, r0, metric_weight=0.0, **kw), plain)
+    # weak: the data still win where they are (the error is explained) …
+    weak = direct_feedforward([(A, h, e)], phi, r0, metric_weight=1e-6, **kw)
+    resid = e - predict_error_change(A, h, np.einsum("kji,ij->kj", phi, weak))
+    assert np.sqrt(np.mean(resid**2)) < 1e-2 * np.sqrt(np.mean(e**2))
+    # … but not where they are not: the unexcited directions moved to the model
+    assert np.abs(weak[:, 0] - plain[:, 0]).max() > 1e-3
+    # strong: the model wins on the joints that have it, a joint without a metric is not touched
+    strong = direct_feedforward([(A, h, e)], phi, r0, metric_weight=1e8, **kw)
+    np.testing.assert_allclose(strong[:, [0, 1, 2, 4]], r_m[:, [0, 1, 2, 4]], atol=1e-3)
+    np.testing.assert_allclose(strong[:, 3], r0[:, 3], atol=1e-9)  # A4 has no data: μ = 0, its ridge prior
+    assert np.abs(strong[:, 5] - r_m[:, 5]).max() > 0.01

@@ -246,3 +246,23 @@ def test_training_gives_still_joints_the_model_inverse():
     off, _ = train_twin("kr6", "reference", seed=0,
                         settings=TrainSettings(max_iterations=2, model_inverse_below_deg=0.0))  # 0: off
     assert np.abs(off.controller.r[:, 4] - r_m[:, 4]).max() > 0.05
+
+
+def test_model_prior_pulls_the_moving_joints_towards_their_model_inverse():
+    from flexpath.learn import train_twin
+    from flexpath.learn.elastic import arm_taps
+    from flexpath.learn.feedforward import model_inverse_coefficients
+
+    assert TrainSettings().model_prior == 3e-4  # the default
+    dist = {}
+    for w in (0.0, 3e-4, 0.1):
+        res, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2, model_prior=w))
+        assert len(res.history) == 2  # no rollback
+        r_m = model_inverse_coefficients(arm_taps(res.model.fir_taps(), res.compliance.c, CYCLE_S),
+                                         n_d=res.controller.n_d, cycle_s=CYCLE_S)
+        dist[w] = np.abs(res.controller.r[:, :3] - r_m[:, :3]).max(axis=0)  # the main axes
+    # the stronger the prior, the nearer the main axes' coefficients are to their model inverse
+    assert np.all(dist[0.1] < dist[3e-4]) and np.all(dist[3e-4] < dist[0.0])
+    assert np.all(dist[0.1] < 0.8 * dist[0.0])
+    with pytest.raises(ValueError, match="model_prior"):
+        TrainSettings(model_prior=-1.0)

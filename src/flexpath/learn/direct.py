@@ -19,6 +19,21 @@ prior: the paper's Level 3, Eq. 4 fitted to Level 2's optimal commands
 of that joint, so directions the training path does not excite stay at the
 fit of ``q_c*``.
 
+Model prior (beyond the paper).  A smooth training path excites only a few
+combinations of the ``n_d`` nearly collinear regressors; the uniform ridge
+leaves the others where the fit of ``q_c*`` put them, and a path with sharper
+motion (``vertical_loop``) sees them.  With ``metric`` the objective gains,
+per joint, the inverse of the joint's identified response as a coarse model::
+
+    + Σ_j μ_j (r_j − r_m,j)ᵀ M_j (r_j − r_m,j),     μ_j = λ tr(G_jj) / tr(M_j)
+
+``r_m`` and ``M_j`` from :func:`~flexpath.learn.feedforward.model_inverse_coefficients`
+(``M_j`` = the Gram of the regressors' responses on broad-band motion), ``G_jj``
+the joint's block of the error's Gram matrix below, so ``λ``
+(``metric_weight``) is relative: where the path's data are strong they win,
+elsewhere the model does (a joint without any data has ``μ_j = 0`` and keeps
+its ridge prior; the driver holds such joints at the model inverse anyway).
+
 Cost: the response of joint ``j``'s command to basis column ``i`` is the
 joint's FIR taps convolved with it, ``u_ji = h_j ∗ φ_ji`` (``O(N n_s)``); the
 error rows see it through the Jacobian, ``A[k, :, j] u_ji(k)``.  So the Gram
@@ -62,7 +77,9 @@ def _responses(h: np.ndarray, basis: np.ndarray) -> np.ndarray:
 
 
 def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
-                       rho: float | np.ndarray = 1e-4, prior: np.ndarray | None = None) -> np.ndarray:
+                       rho: float | np.ndarray = 1e-4, prior: np.ndarray | None = None,
+                       metric: np.ndarray | None = None, metric_centre: np.ndarray | None = None,
+                       metric_weight: float = 1.0) -> np.ndarray:
     """Coefficients (P, 6) of the controller minimising the predicted error terms.
 
     Parameters
@@ -86,6 +103,13 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     prior : (P, 6) ndarray, optional
         Centre of the ridge (e.g. the fit of Eq. 4 to Level 2's ``q_c*``);
         default ``r0``.  The error change is always linearised about ``r0``.
+    metric : (6, P, P) ndarray, optional
+        Per joint, the metric ``M_j`` of the model prior (module docstring);
+        a joint whose metric is zero has none.
+    metric_centre : (P, 6) ndarray, optional
+        Its centre ``r_m`` (default ``r0``).
+    metric_weight : float
+        ``λ``: the model prior's weight relative to each joint's data.
 
     Returns
     -------
@@ -118,6 +142,17 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
                 G[n_p * j:n_p * (j + 1), n_p * m:n_p * (m + 1)] += blk
                 if m != j:
                     G[n_p * m:n_p * (m + 1), n_p * j:n_p * (j + 1)] += blk.T
+    if metric is not None and metric_weight > 0:
+        # + μ_j (r_j − r_m,j)ᵀ M_j (r_j − r_m,j),  μ_j = λ tr(G_jj) / tr(M_j)
+        centre = r0 if metric_centre is None else np.asarray(metric_centre, float)
+        for j in range(N_JOINTS):
+            sl = slice(n_p * j, n_p * (j + 1))
+            tr = np.trace(metric[j])
+            if not tr > 0:
+                continue
+            Mj = metric[j] * (metric_weight * np.trace(G[sl, sl]) / tr)
+            G[sl, sl] += Mj
+            b[sl] += Mj @ (centre[:, j] - r0[:, j])
     dg = np.sqrt(np.maximum(np.diag(G), 0.0)) + 1e-300
     # per-joint scale, floored: a joint the path does not move (tiny regressors)
     # must stay at its prior instead of being blown up to unit scale

@@ -19,7 +19,9 @@ One iteration ``i`` (the paper's Levels 1–3, repeated)::
               q_c* = FF_i(q_d) + Δq_c
     Level 3 : FF_{i+1} ← fit of Eq. 4 (lever-arm scheduled) to (q_d, q_c*), refined on the
               predicted error of the metric (``level3 = "direct"``: external mode's normal
-              error; the other terms only as a weak regulariser)
+              error; the other terms only as a weak regulariser), the directions the path
+              does not excite held at the inverse of each joint's identified response
+              (``model_prior``; the joints the path barely moves take that inverse outright)
 
 Only the first run carries excitation (``excited_runs``): in external mode it
 is also the measured run, with its excitation above the Δx low-pass.  Later
@@ -189,6 +191,20 @@ class TrainSettings:
         generalisation`` and ``compare(…, seed=100)``); seed 3 converges after
         3 encoder runs either way.  The held joints stay at the model inverse
         while the others are refined (a ridge of 10⁸).
+    model_prior : float
+        Level 3's model prior (:mod:`flexpath.learn.direct`): the directions
+        of the coefficients the training path does not excite are pulled
+        towards the inverse of each moving joint's identified response
+        (the arm-side taps), in the metric of that inverse on broad-band
+        motion, with this weight relative to the joint's data; 0 = off (they
+        stay at the fit of ``q_c*``, the default before).  With 3·10⁻⁴ against
+        0 (12 ms, training seeds 0, 1, 3, ``compare(…, seed=100)``):
+        ``vertical_loop`` +6.7 / +6.2 / +5.7 points, ``corners`` +1.2 / +1.1 /
+        +1.4, ``inclined_circle`` +1.3 / +1.5 / +1.3, ``reference`` +0.4 / +0.6
+        / +0.3, ``circles`` −0.5 / −0.2 / −0.4, variant 3 and
+        ``vertical_circle`` within 0.2; 10⁻⁴ and 10⁻³ gave less on the loop
+        (seed 0: −76.0 / −77.1 % against −77.6 %).  At 4 ms (seed 1):
+        ``reference`` +0.8, ``circles`` −1.0, the others within 0.8.
     coupling_ridge, coupling_prior_std : float
         Ridges of the coupling coefficients: of the direct refinement (as
         ``direct_ridge``) and ``σ_r`` of the fit of Eq. 4 (rad/rad).  On a path
@@ -268,6 +284,7 @@ class TrainSettings:
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
     model_inverse_below_deg: float = 15.0
+    model_prior: float = 3e-4
     static: bool = True
     correction_limit_deg: float | tuple[float, ...] = 5.0
     delta_x_tol_mm: float = 0.1
@@ -340,7 +357,7 @@ class TrainSettings:
             raise ValueError(f"model_s and preview_s must be > 0 s, got {self.model_s!r}, {self.preview_s!r}")
         for name in ("excited_runs", "remeasure_after", "max_measured_runs",
                      "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge",
-                     "coupling_ridge", "model_inverse_below_deg"):
+                     "coupling_ridge", "model_inverse_below_deg", "model_prior"):
             if not getattr(self, name) >= 0:  # NaN fails too
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -734,20 +751,24 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         ctrl = replace(ctrl, static=static)
     still = np.zeros(N_JOINTS, dtype=bool)
     if s.model_inverse_below_deg > 0:
-        # joints the training path barely moves: the inverse of their identified response, held
-        # there while the other joints are refined (they answer to the error with it in place)
         still = still_joints(path.q, mask, s.model_inverse_below_deg)
-        if np.any(still):
-            # a still joint's compliance cannot be identified on this path (no acceleration to fit
-            # it from): invert its motor-side response (c_j = 0) rather than a fitted noise
-            h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
-            theta_m = ctrl.theta.copy()
-            theta_m[:, still] = 0.0
-            theta_m[:s.n_d, still] = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still)[:, still]
-            ctrl = ctrl.with_theta(theta_m)
+    moving = ~still if s.level3 == "direct" and s.model_prior > 0 else np.zeros(N_JOINTS, dtype=bool)
+    if np.any(still | moving):
+        # Level 1's response inverted on broad-band motion (the arm-side taps; a still joint's
+        # compliance cannot be identified on this path, no acceleration to fit it from: its
+        # motor-side response, c_j = 0, rather than a fitted noise)
+        h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
+        r_m, grams = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still | moving, gram=True)
+    if np.any(still):
+        # joints the training path barely moves: the model inverse, held there while the other
+        # joints are refined (they answer to the error with it in place)
+        theta_m = ctrl.theta.copy()
+        theta_m[:, still] = 0.0
+        theta_m[:s.n_d, still] = r_m[:, still]
+        ctrl = ctrl.with_theta(theta_m)
     if s.level3 == "direct":
         # refine the fit on the predicted error of Eq. 3: linearised about the controller that
-        # ran (its commands produced e), ridge towards the fit of q_c*
+        # ran (its commands produced e), ridge towards the fit of q_c*, model prior towards r_m
         theta_run = np.zeros_like(ctrl.theta)
         if current is not None:
             theta_run[:s.n_d] = current.r
@@ -764,9 +785,14 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
             if static_run is not None:
                 dq_s -= static_run.offsets(path.q, kinematics, cycle)
             weighted = command_effect(weighted, dq_s)
-        rho = level3_ridge(s, ctrl, still)
+        metric = centre = None
+        if np.any(moving):
+            # the directions the path does not excite stay at the model inverse
+            psi = ctrl.schedule(path.q, kinematics=kinematics)
+            metric, centre = model_prior_metric(ctrl, r_m, grams, psi, mask, moving)
         theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
-                                   weights=mask.astype(float), rho=rho, prior=ctrl.theta)
+                                   weights=mask.astype(float), rho=level3_ridge(s, ctrl, still), prior=ctrl.theta,
+                                   metric=metric, metric_centre=centre, metric_weight=s.model_prior)
         if np.any(still):
             theta[:, still] = theta_m[:, still]  # exactly (the ridge held them to ~1e-8)
         ctrl = ctrl.with_theta(theta)
@@ -848,6 +874,28 @@ def level3_ridge(s: TrainSettings, ctrl: FeedforwardController, still: np.ndarra
         rho[-s.n_d:] = s.coupling_ridge
     rho[:, still] = 1e8
     return rho
+
+
+def model_prior_metric(ctrl: FeedforwardController, r_m: np.ndarray, grams: np.ndarray, psi: np.ndarray | None,
+                       mask: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Metric and centre of Level 3's model prior (:mod:`flexpath.learn.direct`), shaped for ``ctrl.theta``.
+
+    For each of ``joints``: the model inverse's metric ``M_j`` on ``r`` and,
+    when scheduled, ``mean ψ̃_j² · M_j`` on ``s`` (the schedule's spread on
+    the training path), centred at ``r_m`` and ``s = 0`` (the inverse is
+    unscheduled); nothing on the coupling or on the other joints.
+    """
+    n_d = ctrl.n_d
+    P = ctrl.theta.shape[0]
+    metric = np.zeros((N_JOINTS, P, P))
+    centre = ctrl.theta.copy()
+    for j in np.flatnonzero(joints):
+        metric[j, :n_d, :n_d] = grams[j]
+        centre[:, j] = 0.0
+        centre[:n_d, j] = r_m[:, j]
+        if ctrl.scheduled and psi is not None:
+            metric[j, n_d:2 * n_d, n_d:2 * n_d] = float(np.mean(psi[mask, j] ** 2)) * grams[j]
+    return metric, centre
 
 
 def convergence(prev: float, now: float, rises: int, *, tol: float) -> tuple[str, int]:

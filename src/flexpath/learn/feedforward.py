@@ -74,6 +74,14 @@ mean regressor energy; ``h_j`` may be the arm-side taps
 (:func:`flexpath.learn.elastic.arm_taps`).  The driver uses it for the joints
 whose range on the training path is below ``model_inverse_below_deg``.
 
+The same regression gives a *metric* for the joints the path does move
+(``gram=True``): with ``u_k = [Σ_t h_j,t φ_k−t,i(v)]_i`` the responses of the
+regressors on that broad-band motion, ``M_j = mean_k u_k u_kᵀ`` measures how
+far other coefficients send the joint's response from the inverse's on *any*
+motion in the band, and ``(r − r_m)ᵀ M_j (r − r_m)`` is the prior that keeps
+the directions a smooth training path does not excite at the model's inverse
+(:mod:`flexpath.learn.direct`, ``TrainSettings.model_prior``).
+
 Fitting (:func:`fit_feedforward`)
 ---------------------------------
 The ``r(i, j)`` are fitted to the optimal commands ``q_c*`` of Level 2 with
@@ -320,7 +328,8 @@ MODEL_INVERSE_BAND_HZ: float = 6.0
 MODEL_INVERSE_SAMPLES: int = 6000
 
 
-def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joints: ArrayLike | None = None) -> np.ndarray:
+def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joints: ArrayLike | None = None,
+                               gram: bool = False):
     """Eq. 4 coefficients that invert each joint's identified response (module docstring).
 
     Parameters
@@ -334,10 +343,14 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joint
     joints : (6,) bool array_like, optional
         Compute only these joints' columns (the others stay 0); default all.
         Each column depends on its own joint alone.
+    gram : bool
+        Also return each joint's metric ``M_j`` (module docstring).
 
     Returns
     -------
     (n_d, 6) ndarray
+        ``r_m``; with ``gram``, ``(r_m, M)`` with ``M`` of shape
+        ``(6, n_d, n_d)`` (rad², zero for the joints not computed).
 
     Notes
     -----
@@ -361,13 +374,15 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joint
         return y
 
     r = np.zeros((n_d, N_JOINTS))
+    grams = np.zeros((N_JOINTS, n_d, n_d))
     which = range(N_JOINTS) if joints is None else np.flatnonzero(np.asarray(joints, bool))
     for j in which:
         U = np.stack([conv(phi[:, j, i], j) for i in range(n_d)], axis=1)[warm:]
         y = (v[:, j] - conv(v[:, j], j))[warm:]
         G = U.T @ U
+        grams[j] = G / U.shape[0]  # M_j = mean u uᵀ
         r[:, j] = np.linalg.solve(G + 1e-6 * np.trace(G) / n_d * np.eye(n_d), U.T @ y)
-    return r
+    return (r, grams) if gram else r
 
 
 def coupled_regressors(phi: np.ndarray) -> np.ndarray:
