@@ -53,8 +53,8 @@ def test_train_with_the_generalisation_structure_writes_version_3(tmp_path, caps
     ctrl = tmp_path / "ctrl.json"
     out = _json(capsys, ["train", "--robot", "kr6", "--path", "reference", "--max-iterations", "2",
                          "--schedule-feature", "joint_inertia", "--model-inverse-below-deg", "15", "--no-static",
-                         "--out", str(ctrl), "--json", "-"])
-    assert out["settings"]["schedule_feature"] == "joint_inertia"
+                         "--model-prior", "1e-3", "--out", str(ctrl), "--json", "-"])
+    assert out["settings"]["schedule_feature"] == "joint_inertia" and out["settings"]["model_prior"] == 1e-3
     assert out["settings"]["model_inverse_below_deg"] == 15.0 and out["settings"]["static"] is False
     doc = json.loads(ctrl.read_text())
     assert doc["version"] == 3 and doc["schedule"]["feature"] == "joint_inertia" and "static" not in doc
@@ -70,6 +70,7 @@ def test_train_with_the_generalisation_structure_writes_version_3(tmp_path, caps
     (["train", "--path", "reference", "--frame", "pose", "--out", "never.json"], "--frame applies to --mode internal"),
     (["train", "--path", "reference", "--model-inverse-below-deg", "-1", "--out", "never.json"],
      "--model-inverse-below-deg must be >= 0"),
+    (["train", "--path", "reference", "--model-prior", "-1", "--out", "never.json"], "--model-prior must be >= 0"),
 ])
 def test_bad_input_gives_a_clear_error(capsys, argv, needle):
     assert main(argv) == 2

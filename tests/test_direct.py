@@ -133,10 +133,47 @@ def test_model_prior_keeps_what_the_data_do_not_see_at_the_model():
     weak = direct_feedforward([(A, h, e)], phi, r0, metric_weight=1e-6, **kw)
     resid = e - predict_error_change(A, h, np.einsum("kji,ij->kj", phi, weak))
     assert np.sqrt(np.mean(resid**2)) < 1e-2 * np.sqrt(np.mean(e**2))
-    # … but not where they are not: the unexcited directions moved to the model
+    # … but not where they are not: the unexcited directions moved to the model (nearer r_m in its metric)
     assert np.abs(weak[:, 0] - plain[:, 0]).max() > 1e-3
+    for j in (0, 1, 2, 4):
+        dist = [float((r[:, j] - r_m[:, j]) @ M[j] @ (r[:, j] - r_m[:, j])) for r in (weak, plain)]
+        assert dist[0] < 0.5 * dist[1]
     # strong: the model wins on the joints that have it, a joint without a metric is not touched
     strong = direct_feedforward([(A, h, e)], phi, r0, metric_weight=1e8, **kw)
     np.testing.assert_allclose(strong[:, [0, 1, 2, 4]], r_m[:, [0, 1, 2, 4]], atol=1e-3)
     np.testing.assert_allclose(strong[:, 3], r0[:, 3], atol=1e-9)  # A4 has no data: μ = 0, its ridge prior
     assert np.abs(strong[:, 5] - r_m[:, 5]).max() > 0.01
+
+
+def test_model_prior_metric_fits_the_layout_of_theta():
+    from flexpath.learn.driver import model_prior_metric
+    from flexpath.learn.feedforward import FeedforwardController
+
+    n_d, n = 4, 50
+    rng = np.random.default_rng(3)
+    z = np.zeros((n_d, 6))
+    ctrl = FeedforwardController(cycle_s=0.012, n_d=n_d, r=np.full((n_d, 6), 0.1), s=z + 0.2, psi_ref=np.ones(6),
+                                 coupling=z, psi_bounds=None)
+    grams = np.stack([np.eye(n_d) * (j + 1) for j in range(6)])
+    r_m = rng.standard_normal((n_d, 6))
+    psi = 0.5 + rng.standard_normal((n, 6))
+    mask = np.ones(n, bool)
+    joints = np.array([True, True, True, False, False, True])
+    metric, centre = model_prior_metric(ctrl, r_m, grams, psi, mask, joints)
+    assert metric.shape == (6, 3 * n_d, 3 * n_d) and centre.shape == ctrl.theta.shape == (3 * n_d, 6)
+    m1, m2 = psi.mean(axis=0), (psi**2).mean(axis=0)
+    for j in range(6):
+        if not joints[j]:
+            assert not metric[j].any()
+            np.testing.assert_array_equal(centre[:, j], ctrl.theta[:, j])
+            continue
+        np.testing.assert_allclose(metric[j, :n_d, :n_d], grams[j])
+        np.testing.assert_allclose(metric[j, :n_d, n_d:2 * n_d], m1[j] * grams[j])
+        np.testing.assert_allclose(metric[j, n_d:2 * n_d, n_d:2 * n_d], m2[j] * grams[j])
+        assert not metric[j, 2 * n_d:].any() and not metric[j, :, 2 * n_d:].any()  # not on the coupling
+        np.testing.assert_allclose(centre[:n_d, j], r_m[:, j])
+        assert not centre[n_d:, j].any()  # s and c centred at 0
+        # the metric of r + s ψ̃ averaged over the path: θᵀ metric θ = mean_k (r + s ψ̃_k)ᵀ M (r + s ψ̃_k)
+        th = rng.standard_normal(2 * n_d)
+        direct = np.mean([(th[:n_d] + th[n_d:] * p) @ grams[j] @ (th[:n_d] + th[n_d:] * p) for p in psi[:, j]])
+        np.testing.assert_allclose(th @ metric[j, :2 * n_d, :2 * n_d] @ th, direct)

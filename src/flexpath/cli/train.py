@@ -30,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model-inverse-below-deg", type=float, default=15.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
                         "servo model (default 15: A4, A5 on reference; better on untrained paths; 0 = off)")
+    p.add_argument("--model-prior", type=float, default=3e-4, metavar="W",
+                   help="weight of Level 3's model prior, relative to each joint's data: what the training path "
+                        "does not excite is held at the inverse of the joint's identified response (default 3e-4; "
+                        "0 = off)")
     p.add_argument("--no-static", action="store_true",
                    help="external mode: no static compensation (by default the gear sag and joint zero offsets "
                         "that the tracker calibration's poses show are fitted and added to the commands; "
@@ -88,8 +92,10 @@ def _structure(args: argparse.Namespace) -> dict:
     """The controller-structure settings of the command line (TrainSettings fields)."""
     if not args.model_inverse_below_deg >= 0:
         raise ValueError(f"--model-inverse-below-deg must be >= 0 degrees, got {args.model_inverse_below_deg}")
+    if not args.model_prior >= 0:
+        raise ValueError(f"--model-prior must be >= 0, got {args.model_prior}")
     return {"schedule_feature": args.schedule_feature, "model_inverse_below_deg": args.model_inverse_below_deg,
-            "static": not args.no_static}
+            "model_prior": args.model_prior, "static": not args.no_static}
 
 
 def _run_records(args: argparse.Namespace) -> int:

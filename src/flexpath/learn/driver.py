@@ -195,7 +195,7 @@ class TrainSettings:
         Level 3's model prior (:mod:`flexpath.learn.direct`): the directions
         of the coefficients the training path does not excite are pulled
         towards the inverse of each moving joint's identified response
-        (the arm-side taps), in the metric of that inverse on broad-band
+        (the arm-side taps; motor-side in internal mode), in the metric of that inverse on broad-band
         motion, with this weight relative to the joint's data; 0 = off (they
         stay at the fit of ``q_c*``, the default before).  With 3·10⁻⁴ against
         0 (12 ms, training seeds 0, 1, 3, ``compare(…, seed=100)``):
@@ -752,13 +752,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     still = np.zeros(N_JOINTS, dtype=bool)
     if s.model_inverse_below_deg > 0:
         still = still_joints(path.q, mask, s.model_inverse_below_deg)
-    moving = ~still if s.level3 == "direct" and s.model_prior > 0 else np.zeros(N_JOINTS, dtype=bool)
-    if np.any(still | moving):
-        # Level 1's response inverted on broad-band motion (the arm-side taps; a still joint's
-        # compliance cannot be identified on this path, no acceleration to fit it from: its
-        # motor-side response, c_j = 0, rather than a fitted noise)
-        h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
-        r_m, grams = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still | moving, gram=True)
+    r_m, grams, moving = model_inverse(s, h, compliance, still, cycle)
     if np.any(still):
         # joints the training path barely moves: the model inverse, held there while the other
         # joints are refined (they answer to the error with it in place)
@@ -876,14 +870,37 @@ def level3_ridge(s: TrainSettings, ctrl: FeedforwardController, still: np.ndarra
     return rho
 
 
+def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray,
+                  cycle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Level 1's response inverted on broad-band motion, for Level 3: ``(r_m, M, moving)``.
+
+    ``r_m`` (n_d, 6) and the metrics ``M`` (6, n_d, n_d) of
+    :func:`~flexpath.learn.feedforward.model_inverse_coefficients`, computed for the
+    ``still`` joints and, with the model prior (``level3 = "direct"``,
+    ``model_prior > 0``), for the ``moving`` ones (the others); zero elsewhere.
+    The taps are arm-side (:func:`~flexpath.learn.elastic.arm_taps`) with the
+    identified compliance, motor-side without one (internal mode); a still
+    joint's compliance cannot be identified on the path (no acceleration to
+    fit it from), so it gets ``c_j = 0`` rather than a fitted noise.
+    """
+    moving = ~still if s.level3 == "direct" and s.model_prior > 0 else np.zeros(N_JOINTS, dtype=bool)
+    if not np.any(still | moving):
+        return np.zeros((s.n_d, N_JOINTS)), np.zeros((N_JOINTS, s.n_d, s.n_d)), moving
+    h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
+    r_m, grams = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still | moving, gram=True)
+    return r_m, grams, moving
+
+
 def model_prior_metric(ctrl: FeedforwardController, r_m: np.ndarray, grams: np.ndarray, psi: np.ndarray | None,
                        mask: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Metric and centre of Level 3's model prior (:mod:`flexpath.learn.direct`), shaped for ``ctrl.theta``.
 
     For each of ``joints``: the model inverse's metric ``M_j`` on ``r`` and,
-    when scheduled, ``mean ψ̃_j² · M_j`` on ``s`` (the schedule's spread on
-    the training path), centred at ``r_m`` and ``s = 0`` (the inverse is
-    unscheduled); nothing on the coupling or on the other joints.
+    when scheduled, the expectation over the training path's ``ψ̃_j`` of the
+    metric of ``r + s ψ̃`` — ``[[M, m₁ M], [m₁ M, m₂ M]]`` with ``m₁ = mean ψ̃_j``
+    (0 when ``ψ̄`` is this path's mean) and ``m₂ = mean ψ̃_j²`` — centred at
+    ``r_m`` and ``s = 0`` (the inverse is unscheduled); nothing on the coupling
+    or on the other joints.
     """
     n_d = ctrl.n_d
     P = ctrl.theta.shape[0]
@@ -893,8 +910,10 @@ def model_prior_metric(ctrl: FeedforwardController, r_m: np.ndarray, grams: np.n
         metric[j, :n_d, :n_d] = grams[j]
         centre[:, j] = 0.0
         centre[:n_d, j] = r_m[:, j]
-        if ctrl.scheduled and psi is not None:
-            metric[j, n_d:2 * n_d, n_d:2 * n_d] = float(np.mean(psi[mask, j] ** 2)) * grams[j]
+        if ctrl.scheduled:
+            m1, m2 = float(np.mean(psi[mask, j])), float(np.mean(psi[mask, j] ** 2))
+            metric[j, :n_d, n_d:2 * n_d] = metric[j, n_d:2 * n_d, :n_d] = m1 * grams[j]
+            metric[j, n_d:2 * n_d, n_d:2 * n_d] = m2 * grams[j]
     return metric, centre
 
 
