@@ -247,6 +247,33 @@ def test_train_per_robot_evaluates_the_robots_own_controller(files, monkeypatch)
     assert "trained" in df.attrs["summary"]
 
 
+def test_train_per_robot_study_keeps_every_training_setting(files, tmp_path, monkeypatch):
+    import json
+
+    from flexpath.learn import driver as train_mod
+
+    class Result:
+        controller, converged, tracker_runs, encoder_runs = files["controller"], True, 2, 5
+
+    monkeypatch.setattr(train_mod, "train_twin", lambda robot, path, *, seed, settings: (Result(), path))
+    out = tmp_path / "study"
+    kw = dict(robots=1, paths=[files["short"]], scheduler="serial", out=out, figures=False, train_per_robot=True)
+    fleet.run(files["controller"], **kw)
+    doc = json.loads((out / "study.json").read_text())
+    stored = doc["settings"]["train_settings"]
+    assert stored["model_prior"] == train_mod.TrainSettings().model_prior and stored["static"] is True
+    fleet.run(files["controller"], **kw)  # the same defaults: resumes
+    # a study whose units were trained with other defaults (an earlier flexpath) is not mixed in
+    doc["settings"]["train_settings"]["model_prior"] = 0.0
+    (out / "study.json").write_text(json.dumps(doc))
+    with pytest.raises(fleet.StudySettingsError, match=r"train_settings\.model_prior = 0\.0, now 0\.0003"):
+        fleet.run(files["controller"], **kw)
+    del doc["settings"]["train_settings"]
+    (out / "study.json").write_text(json.dumps(doc))
+    with pytest.raises(fleet.StudySettingsError, match="train_settings not stored"):
+        fleet.run(files["controller"], **kw)
+
+
 # --------------------------------------------------------------------------- pieces
 def test_robot_deviations_follow_the_drawn_scatter():
     nominal = load_robot("kr6")

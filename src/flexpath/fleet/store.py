@@ -11,9 +11,10 @@ Layout of ``DIR``::
 A restart skips every task whose file exists.  The task *set* may change
 between runs (more robots, another path: only the new tasks run), but the
 settings that change a task's numbers — controller, base robot, seeds,
-training options, the content of a path file used before — may not: a
-restart with other settings is refused unless ``force`` discards the
-finished tasks.
+training options (with per-robot training every ``TrainSettings`` field,
+defaults included, so a flexpath with other defaults does not mix its units
+in), the content of a path file used before — may not: a restart with other
+settings is refused unless ``force`` discards the finished tasks.
 """
 
 from __future__ import annotations
@@ -34,6 +35,16 @@ __all__ = ["StudySettingsError", "StudyStore", "STUDY_FORMAT", "TASK_FORMAT"]
 STUDY_FORMAT = "flexpath-fleet-study"
 TASK_FORMAT = "flexpath-fleet-task"
 FORMAT_VERSION = 1
+
+
+def _differences(key: str, old: Any, new: Any) -> list[str]:
+    """``key = old, now new`` for a changed setting; per field for a group (a dict) of them."""
+    if isinstance(new, dict) and old is None:
+        return [f"{key} not stored (a study of an earlier flexpath)"]
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [f"{key}.{k} = {old.get(k)!r}, now {new.get(k)!r}"
+                for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    return [] if old == new else [f"{key} = {old!r}, now {new!r}"]
 
 
 class StudySettingsError(ValueError):
@@ -96,8 +107,7 @@ class StudyStore:
         self.tasks_dir.mkdir(parents=True, exist_ok=True)
         stored = self._read_settings()
         if stored is not None and not force:
-            diffs = [f"{k} = {stored['settings'].get(k)!r}, now {v!r}"
-                     for k, v in settings.items() if stored["settings"].get(k) != v]
+            diffs = [d for k, v in settings.items() for d in _differences(k, stored["settings"].get(k), v)]
             diffs += [f"{k} = {v!r} (stored setting not given now)"
                       for k, v in stored["settings"].items() if k not in settings]
             old_files = stored.get("path_files", {})

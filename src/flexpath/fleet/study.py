@@ -527,7 +527,13 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
         if unit_calibration:
             settings["unit_calibration"] = True
         if train_per_robot:
-            settings.update(train_mode=mode, train_max_iterations=int(train_max_iterations))
+            from ..learn.driver import TrainSettings
+
+            # every training setting, defaults included: a restart by a flexpath whose defaults
+            # changed (e.g. the static compensation, the model prior) must not mix its units in
+            train = TrainSettings(mode=mode, max_iterations=int(train_max_iterations)).to_dict()
+            settings.update(train_mode=mode, train_max_iterations=int(train_max_iterations),
+                            train_settings=json.loads(json.dumps(train)))
         path_files = {spec: src["sha256"] for spec, src in sources.items() if src is not None}
         store = StudyStore(out)
         store.open(settings, path_files, force=force, path_slugs={p: _slug(p) for p in paths}, run_info={
