@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -229,6 +230,10 @@ def test_export_for_a_unit_from_its_calibration_files(tmp_path, capsys):
                      "--out", f"{d}/{name}.csv"]) == 0
         side = json.loads((tmp_path / f"{name}.meta.json").read_text())
         assert ("unit_calibration" in json.dumps(side)) == (name == "unit")
+        assert side["controller"]["sha256"] == hashlib.sha256(ctrl.read_bytes()).hexdigest()  # the file's
+        if name == "unit":  # … and which calibration refitted the embedded controller
+            assert side["controller"]["unit_calibration"] == {
+                "file": "unit.toml", "sha256": hashlib.sha256((tmp_path / "unit.toml").read_bytes()).hexdigest()}
         assert main(["simulate", "--commands", f"{d}/{name}.csv", *cell, "--out-joints", f"{d}/{name}_j.csv",
                      "--out-tracker", f"{d}/{name}_t.csv"]) == 0
         assert main(["import", "--commands", f"{d}/{name}.csv", "--joints", f"{d}/{name}_j.csv", "--tracker",

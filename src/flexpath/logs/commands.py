@@ -17,8 +17,13 @@ values written with ``repr`` so that they read back bit for bit.
      "units": {"t": "s", "q": "rad"}, "cycle_s": 0.012, "n": 560,
      "robot": "kr6", "path": "reference", "path_name": "reference",
      "controller": {"file": "ctrl.json", "sha256": "…", "format_version": 2, "standard": false,
-                    … the controller file's fields: "format", "version", "cycle_s", "n_d",
+                    ["unit_calibration": {"file": "unit.toml", "sha256": "…"},]
+                    … the controller's fields: "format", "version", "cycle_s", "n_d",
                     "joints", "r", "schedule", "trained_on", "model_quality"},
+
+(``file`` and ``sha256`` are those of the controller file; with
+``unit_calibration`` the fields after it are the controller refitted to that
+unit's calibration, :func:`flexpath.learn.refine.for_unit`, which ran.)
      "correction_limit_deg": 5.0,        (one number for all joints, or six: [A1, …, A6])
      "excitation": {"seed": 7, "rms_deg": 0.05, "band_hz": [6.0, 25.0], "limit_deg": 0.2,
                     "max_speed_fraction": 0.1, "rms_rad": [...]} | null,
@@ -124,7 +129,8 @@ def controller_from_meta(meta: dict[str, Any] | None):
     if not meta:
         return None
     if "format" in meta:  # the controller file's own document
-        doc = {k: v for k, v in meta.items() if k not in ("file", "sha256", "format_version", "standard")}
+        doc = {k: v for k, v in meta.items()
+               if k not in ("file", "sha256", "format_version", "standard", "unit_calibration")}
         return controller_from_dict(doc, source="the sidecar's controller block")
     # written before the sidecar held the whole controller (plain Eq. 4)
     return FeedforwardController(cycle_s=float(meta["cycle_s"]), n_d=int(meta["n_d"]),
@@ -251,10 +257,16 @@ def make_commands(
         ctrl_file = Path(controller)
         ctrl_sha = _sha256(ctrl_file.read_bytes())
         ctrl = load_controller(ctrl_file, expect_cycle_s=cycle_s)  # a controller or path commands
+    unit_meta = None
     if unit_calibration is not None:
         from ..learn.refine import for_unit
 
         ctrl = for_unit(ctrl, unit_calibration, model)
+        # the block below embeds the controller *refitted to this unit*; its file and sha256 stay
+        # those of the controller file, and this says which calibration made the difference
+        unit_file = Path(unit_calibration) if isinstance(unit_calibration, (str, os.PathLike)) else None
+        unit_meta = {"file": unit_file.name if unit_file else None,
+                     "sha256": _sha256(unit_file.read_bytes()) if unit_file else None}
     if abs(ctrl.cycle_s - cycle_s) > 1e-12:
         from ..learn.feedforward import ControllerError
 
@@ -300,6 +312,7 @@ def make_commands(
             "sha256": ctrl_sha,
             "format_version": int(ctrl_doc.get("version", FORMAT_VERSION)),
             "standard": bool(ctrl.is_standard),
+            **({"unit_calibration": unit_meta} if unit_meta is not None else {}),
             **json.loads(json.dumps(ctrl_doc, default=str)),
         },
         "correction_limit_deg": limit_value(correction_limit_deg),
