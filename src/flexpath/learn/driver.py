@@ -151,8 +151,9 @@ class TrainSettings:
         −85.3 % instead of −84.4 % on ``circles``, seed 0) while the
         along-track error it buys stays ≈ 0.2 mm either way.  The joint-space
         term stays as a weak regulariser of the directions the training path
-        leaves free: without it ``circles`` falls to −20 % and the along-track
-        error grows from 0.2 to 5.9 mm; at full weight
+        leaves free: without it ``circles`` fell to −20 % and the along-track
+        error grew from 0.2 to 5.9 mm before the model prior (with it: −85.2 %
+        instead of −86.2 %, 0.69 mm); at full weight
         (both 1) the controller trades normal error for motor tracking
         (−74 % on ``reference``).
     schedule : bool
