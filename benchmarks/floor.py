@@ -83,9 +83,8 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     """The floor decomposition at one cycle (module docstring); a JSON-serialisable dict."""
     from flexpath.conventions import DEG_TO_RAD, M_TO_MM
     from flexpath.evaluate.metrics import motion_frame, motion_mask
-    from flexpath.learn.direct import direct_feedforward
-    from flexpath.learn.driver import (TrainSettings, error_terms, learn_step, level3_ridge, measured_offset,
-                                       model_inverse, model_prior_metric, still_joints, train)
+    from flexpath.learn.driver import (TrainSettings, error_terms, learn_step, level3_direct, measured_offset,
+                                       model_inverse, still_joints, train)
     from flexpath.learn.feedforward import fit_feedforward
     from flexpath.learn.optimize import predict_error_change, solve_terms
     from flexpath.learn.refine import RefineSettings, refine
@@ -148,12 +147,8 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
                 for (A, hh, e), w in zip(terms_pm.terms, terms_pm.level3_weights) if w > 0]
     # as training's Level 3: the still joints held, the model prior on the others
     still = still_joints(path.q, mask, s.model_inverse_below_deg)
-    r_m, grams, moving = model_inverse(s, h, res.compliance, still, cycle_s)
-    metric, centre = (model_prior_metric(ctrl, r_m, grams, ctrl.schedule(path.q, kinematics=kin), mask, moving)
-                      if np.any(moving) else (None, None))
-    theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kin), ctrl.theta,
-                               weights=mask.astype(float), rho=level3_ridge(s, ctrl, still), prior=ctrl.theta,
-                               metric=metric, metric_centre=centre, metric_weight=s.model_prior)
+    theta = level3_direct(s, path, kin, ctrl, weighted, ctrl.theta, mask, still,
+                          model_inverse(s, h, res.compliance, still, cycle_s))
     direct = ctrl.with_theta(theta)
     q_dir = direct.apply(path.q, limits=kin.limits, correction_limit_rad=corr, kinematics=kin)
     A0, h0, e0 = terms_pm.terms[0]

@@ -780,17 +780,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
             if static_run is not None:
                 dq_s -= static_run.offsets(path.q, kinematics, cycle)
             weighted = command_effect(weighted, dq_s)
-        metric = centre = None
-        if np.any(moving):
-            # the directions the path does not excite stay at the model inverse
-            psi = ctrl.schedule(path.q, kinematics=kinematics)
-            metric, centre = model_prior_metric(ctrl, r_m, grams, psi, mask, moving)
-        theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics), theta_run,
-                                   weights=mask.astype(float), rho=level3_ridge(s, ctrl, still), prior=ctrl.theta,
-                                   metric=metric, metric_centre=centre, metric_weight=s.model_prior)
-        if np.any(still):
-            theta[:, still] = theta_m[:, still]  # exactly (the ridge held them to ~1e-8)
-        ctrl = ctrl.with_theta(theta)
+        ctrl = ctrl.with_theta(level3_direct(s, path, kinematics, ctrl, weighted, theta_run, mask, still,
+                                             (r_m, grams, moving)))
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,
                       error_rms_mm=et.rms_mm,
@@ -869,6 +860,28 @@ def level3_ridge(s: TrainSettings, ctrl: FeedforwardController, still: np.ndarra
         rho[-s.n_d:] = s.coupling_ridge
     rho[:, still] = 1e8
     return rho
+
+
+def level3_direct(s: TrainSettings, path: Path, kinematics, ctrl: FeedforwardController, weighted: list,
+                  theta_run: np.ndarray, mask: np.ndarray, still: np.ndarray, inverse) -> np.ndarray:
+    """Level 3's direct refinement of ``ctrl`` (the fit of ``q_c*``, still joints at their model inverse).
+
+    ``weighted``: the error terms at their Level-3 weights, measured with the
+    commands of ``theta_run``; ``inverse``: :func:`model_inverse`'s
+    ``(r_m, M, moving)``.  The ridge (:func:`level3_ridge`) pulls towards
+    ``ctrl``, the model prior (:func:`model_prior_metric`) the moving joints
+    towards ``r_m``; the still joints keep ``ctrl``'s coefficients exactly.
+    Returns the coefficients, shaped like ``ctrl.theta``.
+    """
+    r_m, grams, moving = inverse
+    psi = ctrl.schedule(path.q, kinematics=kinematics)  # once, for the basis and the model prior
+    metric, centre = (model_prior_metric(ctrl, r_m, grams, psi, mask, moving) if np.any(moving)
+                      else (None, None))
+    theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics, schedule=psi), theta_run,
+                               weights=mask.astype(float), rho=level3_ridge(s, ctrl, still), prior=ctrl.theta,
+                               metric=metric, metric_centre=centre, metric_weight=s.model_prior)
+    theta[:, still] = ctrl.theta[:, still]  # exactly (the ridge of 10⁸ held them to ~1e-8)
+    return theta
 
 
 def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray,

@@ -711,7 +711,8 @@ class FeedforwardController:
             psi = np.clip(psi, self.psi_bounds[0], self.psi_bounds[1])
         return psi
 
-    def basis(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray:
+    def basis(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None,
+              schedule: np.ndarray | None = None) -> np.ndarray:
         """Regressors of the controller: ``q_c − q_d = Σ_p basis[:, :, p] · theta[p]`` per joint.
 
         Parameters
@@ -720,6 +721,8 @@ class FeedforwardController:
             Desired joint angles, rad.
         kinematics : Kinematics, optional
             Nominal kinematics (required when scheduled).
+        schedule : (N, 6) ndarray, optional
+            ``ψ̃`` along ``q_desired`` when already computed (:meth:`schedule`).
 
         Returns
         -------
@@ -730,7 +733,7 @@ class FeedforwardController:
         """
         qd = np.asarray(q_desired, dtype=float)
         phi = preview_regressors(qd, self.n_d)
-        psi = self.schedule(qd, kinematics=kinematics)
+        psi = self.schedule(qd, kinematics=kinematics) if schedule is None or self.s is None else schedule
         blocks = [phi] + ([phi * psi[:, :, None]] if psi is not None else []) + (
             [coupled_regressors(phi)] if self.coupling is not None else [])
         return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
@@ -787,8 +790,8 @@ class FeedforwardController:
             logger.warning("the unit's calibration does not give a static compensation (left-out poses %.3f mm "
                            "against %.3f mm without): the controller runs without one",
                            st.quality["leave_one_out_rms_mm"], st.quality["residual_rms_mm"])
-            return replace(self, static=None, trained_on={**self.trained_on, "unit_calibration": dict(st.quality)})
-        return replace(self, static=st, trained_on={**self.trained_on, "unit_calibration": dict(st.quality)})
+        return replace(self, static=st if st.kept else None,
+                       trained_on={**self.trained_on, "unit_calibration": dict(st.quality)})
 
     def static_offsets(self, q_desired: ArrayLike, kinematics: "Kinematics | None") -> np.ndarray:
         """The static part of the commands (N, 6), rad: zeros without a static compensation."""
