@@ -23,7 +23,9 @@ the same twin) on
   reduction.
 
 Figures: the desired−arm rms (Table 1's real TCP error, mm) of the standard
-controller and of the learned one, and the reduction ``1 − learned/standard``.
+controller and of the learned one, and the reduction ``1 − learned/standard``;
+the learned one's error is also split at 6 Hz into its slow part and its
+vibration (:func:`flexpath.evaluate.band_split`).
 The baselines beside them: the standard controller itself, and (unless
 ``--generalisation-no-self``) the upper bound of a controller trained with
 the default settings on that path (or robot) itself, same seed, evaluated the
@@ -78,6 +80,9 @@ GOALS = {"test_path_min": 0.78, "fleet_p5_min": 0.70, "fleet_worst_min": 0.65}
 FLEET_SEED0 = 1000
 #: Evaluation seed = training seed + this (seed 0 → 100, the README's ablation).
 EVAL_OFFSET = 100
+
+#: Frequency at which the learned controller's error is split into its slow part and its vibration, Hz.
+SPLIT_HZ = 6.0
 
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
@@ -141,11 +146,13 @@ def _train(robot: str, path, settings, seed: int) -> tuple[object, float]:
 
 
 def _eval(controller, robot: str, path, seed: int) -> dict:
-    from flexpath.evaluate import compare
+    from flexpath.evaluate import band_split, compare
 
-    c = compare(controller, robot, path, seed=seed + EVAL_OFFSET)
+    c = compare(controller, robot, path, seed=seed + EVAL_OFFSET, keep_records=True)
+    low, high = band_split(c.controller_record, cutoff_hz=SPLIT_HZ)
     return {"robot": robot, "path": c.path, "standard_mm": c.standard.desired_arm.rms_mm,
             "controller_mm": c.controller.desired_arm.rms_mm,
+            "controller_below_split_mm": low.rms_mm, "controller_above_split_mm": high.rms_mm,
             "standard_motor_arm_mm": c.standard.motor_arm.rms_mm,
             "controller_motor_arm_mm": c.controller.motor_arm.rms_mm,
             "reduction": float(c.reduction["desired_arm"])}
@@ -231,7 +238,8 @@ def print_table(result: dict) -> None:
     up = result["upper_bound"]
     print(f"Controller trained on {result['trained_on']}, variant {first['variant']!r}; evaluation twin "
           f"seed {result['evaluation_seed']}; desired−arm rms, mm")
-    header = f"{'robot / path':<28} {'standard':>9} {'learned':>9} {'reduction':>10} {'self-trained':>13}"
+    header = (f"{'robot / path':<28} {'standard':>9} {'learned':>9} {'reduction':>10} {'self-trained':>13} "
+              f"{f'<{SPLIT_HZ:g} Hz':>8} {f'>{SPLIT_HZ:g} Hz':>8}")
     print(header)
     print("-" * len(header))
     for r in first["rows"]:
@@ -239,8 +247,11 @@ def print_table(result: dict) -> None:
         u = up.get(key)
         label = r["path"] if r["robot"] == "kr6" else f"{r['robot']} {r['path']}"
         print(f"{label:<28} {r['standard_mm']:>9.3f} {r['controller_mm']:>9.3f} {_pct(r['reduction']):>10} "
-              f"{_pct(u['reduction']) if u else '-':>13}")
+              f"{_pct(u['reduction']) if u else '-':>13} {r['controller_below_split_mm']:>8.3f} "
+              f"{r['controller_above_split_mm']:>8.3f}")
     f = first["fleet"]
+    print(f"(<{SPLIT_HZ:g} Hz / >{SPLIT_HZ:g} Hz: the learned controller's desired−arm rms split into its slow part and "
+          "its vibration, flexpath.evaluate.band_split)")
     print(f"fleet {result['fleet_robots']} ({f['robots']} robots), reference: median {_pct(f['median'])}, "
           f"5th percentile {_pct(f['p5'])}, worst {_pct(f['worst'])}")
     g = result["goals"]

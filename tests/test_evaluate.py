@@ -9,6 +9,7 @@ from flexpath.conventions import CYCLE_S, N_JOINTS
 from flexpath.evaluate import (
     ErrorStats,
     PathMetrics,
+    band_split,
     error_stats,
     iso9283_path,
     motion_direction,
@@ -341,6 +342,36 @@ def test_path_metrics_falls_back_to_external():
     assert set(pm_none.to_dict()) == {"desired_motor"}
     with pytest.raises(ValueError, match="selects no sample"):
         path_metrics(rec, mask=np.zeros(rec.n, bool))
+
+
+def test_band_split_separates_slow_error_from_vibration():
+    # a long horizontal circle; the arm is off the path vertically by 0.3 mm at 0.5 Hz plus a
+    # 0.1 mm vibration at 14 Hz (a main-axis mode), whose amplitude decays after the first half
+    n = 1500
+    x_d = circle(n, r=0.2, v=0.5)
+    t = np.arange(n) * T
+    slow = 0.3e-3 * np.sin(2 * np.pi * 0.5 * t)
+    fast = 0.1e-3 * np.sin(2 * np.pi * 14.0 * t) * (t < t[-1] / 2)
+    x_arm = x_d + np.stack([np.zeros(n), np.zeros(n), slow + fast], axis=1)
+    rec = make_record(x_d, x_d, x_arm=x_arm)
+    mask = np.ones(n, bool)
+    mask[:100] = mask[-100:] = False  # away from the filter's ends
+    low, high = band_split(rec, cutoff_hz=6.0, mask=mask)
+    assert low.rms_mm == pytest.approx(1e3 * np.sqrt(np.mean(slow[mask] ** 2)), rel=0.01)
+    assert high.rms_mm == pytest.approx(1e3 * np.sqrt(np.mean(fast[mask] ** 2)), rel=0.03)
+    # the two parts add up to the error sample by sample: their squares to the whole rms here
+    whole = path_metrics(rec, mask=mask).desired_arm.rms_mm
+    assert np.hypot(low.rms_mm, high.rms_mm) == pytest.approx(whole, rel=0.01)
+    # missing device samples (no x_arm): interpolated for the filter, not counted
+    ext = x_arm.copy()
+    ext[::7] = np.nan
+    low_e, high_e = band_split(make_record(x_d, x_d, x_external=ext), cutoff_hz=6.0, mask=mask)
+    assert low_e.n_skipped == (mask & (np.arange(n) % 7 == 0)).sum()
+    assert low_e.rms_mm == pytest.approx(low.rms_mm, rel=0.02)
+    with pytest.raises(ValueError, match="Nyquist"):
+        band_split(rec, cutoff_hz=50.0)
+    with pytest.raises(ValueError, match="neither x_arm nor x_external"):
+        band_split(make_record(x_d, x_d))
 
 
 def _pm(row):

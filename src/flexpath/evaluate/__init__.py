@@ -1,7 +1,8 @@
 """Path errors in the coordinate system of motion, Table 1 metrics, ISO 9283.
 
 * :mod:`.metrics` — ``T_p`` (Figure 6, Eq. 5–6), the motion mask, the 2-DOF
-  path error and the rms / max statistics of Table 1 (``path_metrics``);
+  path error and the rms / max statistics of Table 1 (``path_metrics``), the
+  error split into its slow part and its vibration (``band_split``);
 * :mod:`.iso9283` — path accuracy ``AT_p`` and repeatability ``RT_p``.
 """
 
@@ -12,6 +13,7 @@ from .metrics import (
     V_MIN_M_S,
     ErrorStats,
     PathMetrics,
+    band_split,
     error_stats,
     motion_direction,
     motion_frame,
@@ -29,6 +31,7 @@ __all__ = [
     "ErrorStats",
     "PathMetrics",
     "Iso9283Result",
+    "band_split",
     "error_stats",
     "iso9283_path",
     "motion_direction",

@@ -46,6 +46,7 @@ __all__ = [
     "error_stats",
     "PathMetrics",
     "path_metrics",
+    "band_split",
     "reduction",
 ]
 
@@ -609,6 +610,76 @@ def path_metrics(record: "Record", *, mask: np.ndarray | None = None) -> PathMet
         arm_source=arm_source,
         n_mask=int(mask.sum()),
     )
+
+
+def band_split(record: "Record", *, cutoff_hz: float = 6.0,
+               mask: np.ndarray | None = None) -> tuple[ErrorStats, ErrorStats]:
+    """The desired−arm path error split at a frequency: what is slow and what vibrates.
+
+    The path error ``e_p`` (Eq. 6, desired − arm) is split into its
+    zero-phase low-pass part (4th-order Butterworth at ``cutoff_hz``, run
+    forwards and backwards) and the rest, ``e_p = e_low + e_high`` sample by
+    sample::
+
+        e_low = filtfilt(LP_fc, e_p),   e_high = e_p − e_low
+
+    Above a few Hz the error is the arm's vibration in its gear elasticity
+    (main-axis modes of 11–22 Hz on the KR6 twin): the part that the tracker
+    data of training, low-passed at ``TrainSettings.offset_cutoff_hz``
+    (4 Hz), do not show, and that the quasi-static compliance model of
+    :mod:`flexpath.learn.elastic` does not predict.
+
+    Parameters
+    ----------
+    record : Record
+        One run with ``x_arm`` (the twin's truth) or ``x_external``.
+    cutoff_hz : float, keyword-only
+        Split frequency, Hz (below the Nyquist frequency of the cycle).
+    mask : (N,) ndarray of bool, optional, keyword-only
+        Samples that enter the statistics (default :func:`motion_mask`); the
+        filter runs over the whole record.
+
+    Returns
+    -------
+    (ErrorStats, ErrorStats)
+        rms and max of ``e_low`` and of ``e_high``, mm.
+
+    Raises
+    ------
+    ValueError
+        No arm position in the record, a cut-off at or above the Nyquist
+        frequency, or a record too short for the filter.
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    cycle_s = record.cycle_s
+    nyquist = 0.5 / cycle_s
+    if not 0.0 < cutoff_hz < nyquist:
+        raise ValueError(f"cutoff_hz must be in (0, {nyquist:g}) Hz (the Nyquist frequency of the "
+                         f"{cycle_s * 1e3:g} ms cycle), got {cutoff_hz!r}")
+    x_arm = record.x_arm if record.x_arm is not None else record.x_external
+    if x_arm is None:
+        raise ValueError("band_split needs the arm's position: the record has neither x_arm nor x_external")
+    T_p = motion_frame(record.x_desired, cycle_s)
+    e = path_error(record.x_desired, x_arm, T_p)
+    good = np.all(np.isfinite(e), axis=1)
+    sos = butter(4, cutoff_hz, fs=1.0 / cycle_s, output="sos")
+    if e.shape[0] <= 3 * (2 * sos.shape[0] + 1):
+        raise ValueError(f"band_split: {e.shape[0]} samples are too few for the filter")
+    # missing device samples: filled by linear interpolation for the filter, not counted
+    filled = e.copy()
+    if not good.all():
+        if not good.any():
+            raise ValueError("band_split: the record has no finite arm position")
+        idx = np.arange(e.shape[0])
+        for c in range(e.shape[1]):
+            filled[:, c] = np.interp(idx, idx[good], e[good, c])
+    low = sosfiltfilt(sos, filled, axis=0)
+    high = filled - low
+    low[~good] = np.nan
+    high[~good] = np.nan
+    mask = motion_mask(record.x_desired, cycle_s) if mask is None else np.asarray(mask, dtype=bool)
+    return error_stats(low, mask=mask), error_stats(high, mask=mask)
 
 
 def reduction(

@@ -354,9 +354,10 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joint
 
     Notes
     -----
-    ``O(M n_d (n + n_d))`` per joint for ``M`` = 6000 samples of the random motion.
+    ``O(M n_d (n + n_d))`` per joint for ``M`` = 6000 samples of the random motion
+    (one array operation per tap and joint).
     """
-    from scipy.signal import butter, filtfilt
+    from scipy.signal import butter, filtfilt, lfilter
 
     h = np.asarray(h, dtype=float)
     rng = np.random.default_rng(1999)
@@ -367,17 +368,14 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joint
     warm = 4 * n_d  # leave out the start-up of the filter
 
     def conv(x: np.ndarray, j: int) -> np.ndarray:
-        # Σ_t h_j,t x(k−t), at rest before k = 0
-        y = np.zeros_like(x)
-        for lag in range(1, min(h.shape[0], x.shape[0] - 1) + 1):
-            y[lag:] += h[lag - 1, j] * x[:-lag]
-        return y
+        # Σ_t h_j,t x(k−t), at rest before k = 0 (x: (M,) or (M, n_d), along axis 0)
+        return lfilter(np.r_[0.0, h[: x.shape[0] - 1, j]], [1.0], x, axis=0)
 
     r = np.zeros((n_d, N_JOINTS))
     grams = np.zeros((N_JOINTS, n_d, n_d))
     which = range(N_JOINTS) if joints is None else np.flatnonzero(np.asarray(joints, bool))
     for j in which:
-        U = np.stack([conv(phi[:, j, i], j) for i in range(n_d)], axis=1)[warm:]
+        U = conv(phi[:, j, :], j)[warm:]  # the responses of all n_d regressors at once
         y = (v[:, j] - conv(v[:, j], j))[warm:]
         G = U.T @ U
         grams[j] = G / U.shape[0]  # M_j = mean u uᵀ
