@@ -81,9 +81,6 @@ FLEET_SEED0 = 1000
 #: Evaluation seed = training seed + this (seed 0 → 100, the README's ablation).
 EVAL_OFFSET = 100
 
-#: Frequency at which the learned controller's error is split into its slow part and its vibration, Hz.
-SPLIT_HZ = 6.0
-
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--generalisation-variants", default="defaults", metavar="V1,V2,…",
@@ -149,7 +146,7 @@ def _eval(controller, robot: str, path, seed: int) -> dict:
     from flexpath.evaluate import band_split, compare
 
     c = compare(controller, robot, path, seed=seed + EVAL_OFFSET, keep_records=True)
-    low, high = band_split(c.controller_record, cutoff_hz=SPLIT_HZ)
+    low, high = band_split(c.controller_record)  # at BAND_SPLIT_HZ, as flexpath evaluate
     return {"robot": robot, "path": c.path, "standard_mm": c.standard.desired_arm.rms_mm,
             "controller_mm": c.controller.desired_arm.rms_mm,
             "controller_below_split_mm": low.rms_mm, "controller_above_split_mm": high.rms_mm,
@@ -218,7 +215,10 @@ def run(args: argparse.Namespace) -> dict:
         res, _ = _train("kr6:variant=3", planned["reference"], _settings("defaults"), seed)
         upper["kr6:variant=3"] = _eval(res.controller, "kr6:variant=3", planned["reference"], seed)
     first = variants[0]
+    from flexpath.evaluate.metrics import BAND_SPLIT_HZ
+
     return {
+        "split_hz": BAND_SPLIT_HZ,
         "trained_on": f"kr6, reference, external mode, seed {seed}", "evaluation_seed": seed + EVAL_OFFSET,
         "fleet_robots": fleet_robots[0] + " … " + fleet_robots[-1],
         "worst_test_path_reduction": first["worst_test_path"],
@@ -236,10 +236,11 @@ def print_table(result: dict) -> None:
     """The per-path table of the first variant, then the ablation over the variants."""
     first = result["variants"][0]
     up = result["upper_bound"]
+    split = result["split_hz"]
     print(f"Controller trained on {result['trained_on']}, variant {first['variant']!r}; evaluation twin "
           f"seed {result['evaluation_seed']}; desired−arm rms, mm")
     header = (f"{'robot / path':<28} {'standard':>9} {'learned':>9} {'reduction':>10} {'self-trained':>13} "
-              f"{f'<{SPLIT_HZ:g} Hz':>8} {f'>{SPLIT_HZ:g} Hz':>8}")
+              f"{f'<{split:g} Hz':>8} {f'>{split:g} Hz':>8}")
     print(header)
     print("-" * len(header))
     for r in first["rows"]:
@@ -250,7 +251,7 @@ def print_table(result: dict) -> None:
               f"{_pct(u['reduction']) if u else '-':>13} {r['controller_below_split_mm']:>8.3f} "
               f"{r['controller_above_split_mm']:>8.3f}")
     f = first["fleet"]
-    print(f"(<{SPLIT_HZ:g} Hz / >{SPLIT_HZ:g} Hz: the learned controller's desired−arm rms split into its slow part and "
+    print(f"(<{split:g} Hz / >{split:g} Hz: the learned controller's desired−arm rms split into its slow part and "
           "its vibration, flexpath.evaluate.band_split)")
     print(f"fleet {result['fleet_robots']} ({f['robots']} robots), reference: median {_pct(f['median'])}, "
           f"5th percentile {_pct(f['p5'])}, worst {_pct(f['worst'])}")

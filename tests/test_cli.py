@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from flexpath.cli.main import main
@@ -44,6 +45,11 @@ def test_train_then_evaluate(tmp_path, capsys):
                         "--json", "-"])
     assert set(ev) >= {"standard", "controller", "reduction"}
     assert ev["reduction"]["desired_motor"] > 0.5
+    split = ev["band_split"]
+    assert split["split_hz"] == 6.0
+    for who in ("standard", "controller"):  # the two parts make up the desired−arm rms
+        parts = np.hypot(split[who]["below_rms_mm"], split[who]["above_rms_mm"])
+        assert parts == pytest.approx(ev[who]["desired_arm"]["rms_mm"], rel=0.1)
     # an existing controller file is not overwritten
     assert main(["train", "--path", "reference", "--out", str(ctrl)]) == 2
     assert "exists" in capsys.readouterr().err

@@ -26,12 +26,18 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from ..evaluate.compare import compare
+    from ..evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ, band_split
     from ..learn.refine import load_controller
 
     ctrl = load_controller(args.controller)
     cmp_ = compare(ctrl, args.robot, args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg,
-                   unit_calibration=args.unit_calibration)
+                   unit_calibration=args.unit_calibration, keep_records=True)
     out = cmp_.to_dict()
+    # desired−arm below and above the split: the slow error and the arm's vibration
+    out["band_split"] = {"split_hz": SPLIT_HZ}
+    for name, rec in (("standard", cmp_.standard_record), ("controller", cmp_.controller_record)):
+        low, high = band_split(rec, cutoff_hz=SPLIT_HZ)
+        out["band_split"][name] = {"below_rms_mm": low.rms_mm, "above_rms_mm": high.rms_mm}
     if args.json != "-":
         table = Table(title=f"{cmp_.path} on {cmp_.robot}: standard vs {args.controller}")
         for col in ("path difference", "standard rms", "max", "controller rms", "max", "reduction"):
@@ -41,5 +47,9 @@ def run(args: argparse.Namespace) -> int:
             table.add_row(key.replace("_", "−"), f"{s['rms_mm']:.3f}", f"{s['max_mm']:.3f}",
                           f"{c['rms_mm']:.3f}", f"{c['max_mm']:.3f}", f"{-100 * out['reduction'][key]:+.0f} %")
         console.print(table)
+        b = out["band_split"]
+        console.print(f"desired−arm rms below / above {SPLIT_HZ:g} Hz (slow error / vibration): standard "
+                      f"{b['standard']['below_rms_mm']:.3f} / {b['standard']['above_rms_mm']:.3f} mm, controller "
+                      f"{b['controller']['below_rms_mm']:.3f} / {b['controller']['above_rms_mm']:.3f} mm")
     write_json(args.json, out)
     return 0

@@ -46,6 +46,7 @@ __all__ = [
     "error_stats",
     "PathMetrics",
     "path_metrics",
+    "BAND_SPLIT_HZ",
     "band_split",
     "reduction",
 ]
@@ -612,7 +613,11 @@ def path_metrics(record: "Record", *, mask: np.ndarray | None = None) -> PathMet
     )
 
 
-def band_split(record: "Record", *, cutoff_hz: float = 6.0,
+#: Default frequency of :func:`band_split`, Hz: above the slow error of the path, below the main-axis modes.
+BAND_SPLIT_HZ: float = 6.0
+
+
+def band_split(record: "Record", *, cutoff_hz: float = BAND_SPLIT_HZ,
                mask: np.ndarray | None = None) -> tuple[ErrorStats, ErrorStats]:
     """The desired−arm path error split at a frequency: what is slow and what vibrates.
 
