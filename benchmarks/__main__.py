@@ -36,6 +36,7 @@ REGISTRY: dict[str, str] = {
     "training": "benchmarks.training",
     "generalisation": "benchmarks.generalisation",
     "floor": "benchmarks.floor",
+    "vibration": "benchmarks.vibration",
 }
 
 #: Top-level JSON key reserved for the environment description.

@@ -196,11 +196,68 @@ def test_generalisation_benchmark_runs_in_a_tiny_configuration(monkeypatch):
     for r in rows:
         assert r["controller_mm"] < r["standard_mm"]
         assert r["reduction"] == pytest.approx(1 - r["controller_mm"] / r["standard_mm"], rel=1e-9)
+        # the split's parts make up the learned error (band_split: they add up sample by sample)
+        assert np.hypot(r["controller_below_split_mm"], r["controller_above_split_mm"]) == pytest.approx(
+            r["controller_mm"], rel=0.1)
+    loop = rows[1]
+    assert loop["controller_above_split_mm"] > 0.5 * loop["controller_below_split_mm"]  # the loop vibrates
     assert res["variants"][0]["fleet"]["robots"] == 1
     assert res["variants"][0]["fleet_rows"][0]["robot"] == "kr6:variant=1000"
     g.print_table(res)
     with pytest.raises(ValueError, match="unknown"):
         g.run(argparse.Namespace(**{**vars(args), "generalisation_variants": "nope"}))
+
+
+def test_elastic_arm_models_of_the_vibration_benchmark():
+    """The per-joint model's frequency response and the coupled model's rest at the static deflection."""
+    from benchmarks.vibration import arm_angles
+    from flexpath.robot.twin import TwinPlant
+
+    nominal = TwinPlant("kr6", seed=0).nominal_model
+    K = np.array([1.65e5, 2.4e5, 1.35e5, 2.25e4, 1.8e4, 1.2e4])
+    D = np.array([120.0, 160.0, 90.0, 12.0, 10.0, 6.0])
+    T = 0.012
+    n = 1500
+    q0 = np.array([0.0, -1.6, 1.6, 0.0, 0.5, 0.0])
+    # a small 8 Hz motion of A2 about a pose: the arm answers with |K + iωD| / |K − M ω² + iωD|
+    f = 8.0
+    theta = np.tile(q0, (n, 1))
+    theta[:, 1] += 1e-4 * np.sin(2 * np.pi * f * np.arange(n) * T)
+    q = arm_angles(theta, nominal, K, D, T, coupled=False)
+    import pinocchio as pin
+
+    m = pin.crba(nominal.model, nominal.data, q0)[1, 1]
+    w = 2 * np.pi * f
+    gain = abs(K[1] + 1j * w * D[1]) / abs(K[1] - m * w**2 + 1j * w * D[1])
+    tk = np.arange(n)[n // 2:] * T
+    basis = np.stack([np.sin(w * tk), np.cos(w * tk), np.ones_like(tk)], axis=1)
+    amp = [np.hypot(*np.linalg.lstsq(basis, x[n // 2:, 1], rcond=None)[0][:2]) for x in (q, theta)]
+    # θ is linear between the cycles: its fundamental is the sampled sine's times sinc²(f T)
+    hold = np.sinc(f * T) ** 2
+    assert amp[0] / amp[1] == pytest.approx(gain * hold, rel=0.005)
+    assert gain > 1.3  # near the mode: a quasi-static model would not amplify
+    # the coupled arm held by its gears at a pose stays at the static deflection K (θ − q) = g(q)
+    still = np.tile(q0, (200, 1))
+    qc = arm_angles(still, nominal, K, D, T, coupled=True)
+    g = pin.computeGeneralizedGravity(nominal.model, nominal.data, qc[-1])
+    np.testing.assert_allclose(K * (q0 - qc[-1]), g, atol=1e-3 * np.abs(g).max())
+    assert np.abs(qc - qc[0]).max() < 1e-7
+
+
+def test_vibration_benchmark_quick_sees_the_loop_vibrate():
+    """--quick: reference and vertical_loop; the coupled model predicts most of the loop's deflection."""
+    from benchmarks import vibration as v
+
+    res = v.run(argparse.Namespace(quick=True, vibration_seed=0))
+    rows = {r["path"]: r for r in res["rows"]}
+    assert set(rows) == {"reference", "vertical_loop"}
+    loop = rows["vertical_loop"]
+    assert loop["above_split_mm"] > loop["below_split_mm"] * 0.8
+    assert loop["coupled_left_mm"] < 0.3 * loop["arm_deflection_above_mm"]
+    assert loop["per_joint_left_mm"] < loop["arm_deflection_above_mm"]
+    # the quasi-static compliance (low-passed like Δx) predicts nothing above the split
+    assert loop["quasi_static_left_mm"] > 0.9 * loop["arm_deflection_above_mm"]
+    v.print_table(res)
 
 
 def test_model_inverse_of_a_delay_is_the_lead_that_cancels_it():
