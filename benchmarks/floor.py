@@ -84,7 +84,7 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     from flexpath.conventions import DEG_TO_RAD, M_TO_MM
     from flexpath.evaluate.metrics import motion_frame, motion_mask
     from flexpath.learn.driver import (TrainSettings, error_terms, learn_step, level3_direct, measured_offset,
-                                       model_inverse, still_joints, train)
+                                       model_inverse, still_joints, train, twin_calibration)
     from flexpath.learn.feedforward import fit_feedforward
     from flexpath.learn.optimize import predict_error_change, solve_terms
     from flexpath.learn.refine import RefineSettings, refine
@@ -96,7 +96,9 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     kin = plant.nominal_model
     path = load_path(path_name, kin, cycle_s=cycle_s)
     rng = np.random.default_rng([seed, 1])  # as train_twin
-    res = train(plant, path, kin, settings=TrainSettings(), rng=rng, robot_name=plant.params.name)
+    # as train_twin: the device calibrated on the static poses first (the static compensation)
+    res = train(plant, path, kin, settings=TrainSettings(), rng=rng, robot_name=plant.params.name,
+                calibration=twin_calibration(plant, TrainSettings()))
     s = res.settings
     ctrl, chk = res.controller, res.check_record
     if chk is None:
@@ -119,7 +121,10 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     row("controller", ctrl, others=True, tracker_runs=res.tracker_runs, encoder_runs=res.encoder_runs)
     # ---- Level 2 once from the check run: its terms, Δx model, true Δx ----
     rs = RefineSettings()
-    s_pm = replace(s, joint_weight=rs.joint_weight, along_track=rs.along_track)
+    # path mode's terms as path mode takes them when it continues training (its arm model too), in the
+    # units training used
+    s_pm = replace(s, **{k: getattr(rs.level2_settings(continues_training=True), k)
+                         for k in ("joint_weight", "along_track", "arm_model")})
     dx10, comp10 = measured_offset(chk, kin, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
     terms_pm = None
     for name, dx, comp, ss in (("Level 2 once, training's terms (Δx 4 Hz)", res.delta_x, res.compliance, s),

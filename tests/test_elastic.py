@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from flexpath.conventions import CYCLE_S
 from flexpath.learn.elastic import fit_compliance, smooth_offset
@@ -67,3 +68,48 @@ def test_compliance_is_bounded_by_the_lowest_plausible_mode():
     dx = smooth_offset(_deformation(q, J), CYCLE_S, cutoff_hz=4.0)
     comp = fit_compliance(q, dx, J, CYCLE_S, cutoff_hz=4.0)
     assert np.all(comp.c <= 1.0 / (2 * np.pi * 2.0) ** 2 + 1e-12)
+
+
+def _freq_response(taps: np.ndarray, f_hz: float, cycle_s: float) -> np.ndarray:
+    """Σ_t taps[t−1] e^{−iωtT} per joint."""
+    lags = np.arange(1, taps.shape[0] + 1)
+    return np.exp(-2j * np.pi * f_hz * cycle_s * lags) @ taps
+
+
+def test_resonant_arm_taps_are_the_gear_mode_times_the_motor_response():
+    from flexpath.learn.elastic import arm_taps, resonant_arm_taps
+
+    T = CYCLE_S
+    h = np.zeros((10, 6))
+    h[1], h[2] = 0.6, 0.4  # the motor follows the command two to three cycles late
+    M, K = np.full(6, 30.0), np.full(6, 1.65e5)  # a 11.8 Hz mode
+    w_n = np.sqrt(K[0] / M[0])
+    damped = None
+    for zeta, ring in ((0.7, 0.5), (0.03, 3.0)):
+        D = np.full(6, 2 * zeta * np.sqrt(K[0] * M[0]))
+        taps = resonant_arm_taps(h, M, K, D, T, ring_s=ring)
+        damped = taps if damped is None else damped
+        assert taps.shape == (10 + round(ring / T), 6)
+        for f in (0.5, 5.0, 11.0, 20.0):
+            z = np.exp(2j * np.pi * f * T)
+            s = 2 / T * (z - 1) / (z + 1)  # the bilinear map the taps were discretised with
+            G = (D[0] * s + K[0]) / (M[0] * s**2 + D[0] * s + K[0])
+            np.testing.assert_allclose(_freq_response(taps, f, T), G * _freq_response(h, f, T),
+                                       rtol=2e-3 if zeta > 0.5 else 5e-2)
+    # lightly damped: the arm rings at the mode; the quasi-static model only grows like 1 + (f/f_n)²
+    f_n = w_n / (2 * np.pi)
+    qs = arm_taps(h, M / K, T)
+    peak = abs(_freq_response(taps, f_n, T)[0] / _freq_response(h, f_n, T)[0])
+    assert peak > 5 and abs(_freq_response(qs, f_n, T)[0] / _freq_response(h, f_n, T)[0]) < 2.1
+    # slowly, both models agree: the arm lags the motor by (M/K) q̈ (the damped gear: its response has
+    # died out within the taps)
+    for f in (0.2, 0.5):
+        d_res = _freq_response(damped, f, T) - _freq_response(h, f, T)
+        d_qs = _freq_response(qs, f, T) - _freq_response(h, f, T)
+        np.testing.assert_allclose(d_res, d_qs, rtol=0.05)
+    # a stiff gear is no gear (in the band that matters; its mode is far above the Nyquist frequency)
+    stiff = resonant_arm_taps(h, M, 1e6 * K, D, T, ring_s=0.24)
+    for f in (0.5, 5.0, 20.0):
+        np.testing.assert_allclose(_freq_response(stiff, f, T), _freq_response(h, f, T), atol=1e-3)
+    with pytest.raises(ValueError, match="stiffness must be > 0"):
+        resonant_arm_taps(h, M, 0 * K, D, T)

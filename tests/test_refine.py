@@ -259,3 +259,21 @@ def test_cli_refine_from_a_controller_file_internal_mode(tmp_path, capsys):
     cmds = load_controller(out)
     assert cmds.path_name == "reference" and cmds.trained_on["mode"] == "internal"
     assert main(["refine", "--path", "reference", "--out", str(out)]) == 2  # never overwritten
+
+
+def test_resonant_arm_model_ends_below_the_quasi_static_one(refined):
+    """Path mode's default arm model (the gears' modes) against the identified quasi-static compliance."""
+    trained, res, path, records, twin = refined
+    plant = RecordingPlant(TwinPlant("kr6", seed=3))
+    plant.plant.rng = np.random.default_rng(99)  # (another scatter than the fixture's runs)
+    qs = refine(plant, path, twin.nominal_model, trained, settings=RefineSettings(arm_model="quasi_static"),
+                robot_name="kr6")
+    # "auto": the resonant arm when continuing training
+    assert res.settings.arm_model == "auto" and res.commands.trained_on["arm_model"] == "resonant"
+    assert qs.commands.trained_on["arm_model"] == "quasi_static"
+    assert res.commands.trained_on["runs_in_all"] == qs.commands.trained_on["runs_in_all"]  # the same budget
+    on_twin = {name: compare(r.commands, "kr6", path, seed=101).controller.desired_arm.rms_mm
+               for name, r in (("resonant", res), ("quasi_static", qs))}
+    assert on_twin["resonant"] < 0.99 * on_twin["quasi_static"]  # 0.061 against 0.062 mm here
+    with pytest.raises(ValueError, match="arm_model"):
+        RefineSettings(arm_model="rigid")

@@ -23,6 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "internal: encoders only. Default external")
     p.add_argument("--max-encoder-runs", type=int, default=6,
                    help="encoder-only runs in all, training's included (default 6)")
+    p.add_argument("--arm-model", choices=["auto", "resonant", "quasi_static"], default="auto",
+                   help="Level 2's model of the arm on its gears: one mass per joint with the robot file's gear "
+                        "stiffness and damping (resonant), or the identified quasi-static compliance; auto "
+                        "(default): resonant when training first, quasi-static from --controller")
     p.add_argument("--out", required=True, metavar="REFINED.json", help="path-commands file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     add_json_arg(p)
@@ -53,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
                           f"{info.predicted_rms_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
                           f"{info.encoder_runs} encoder")
 
-    settings = RefineSettings(train=TrainSettings(mode=args.mode), max_encoder_runs=args.max_encoder_runs)
+    settings = RefineSettings(train=TrainSettings(mode=args.mode), max_encoder_runs=args.max_encoder_runs,
+                              arm_model=args.arm_model)
     result, trained, path = refine_twin(args.robot, args.path, controller=ctrl, seed=args.seed, cycle_s=cycle_s,
                                         settings=settings, on_iteration=train_line, on_run=run_line)
     result.commands.save(args.out, overwrite=args.force)

@@ -59,13 +59,16 @@ from .feedforward import ControllerError, FeedforwardController, fit_feedforward
 from .static import StaticCompensation, StaticFitError, fit_static, same_static
 from .identify import JointModel, identify
 from .direct import command_effect, direct_feedforward
-from .elastic import Compliance, arm_taps, fit_compliance, smooth_offset
+from .elastic import Compliance, arm_taps, fit_compliance, resonant_arm_taps, smooth_offset
 from .optimize import predict_error_change, solve_terms
 
 log = logging.getLogger(__name__)
 
 MODES = ("internal", "external")
 FRAMES = ("position", "motion", "pose")
+
+#: Models of the arm on its gears for Level 2's arm-side response (:mod:`flexpath.learn.elastic`).
+ARM_MODELS = ("quasi_static", "resonant")
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,22 @@ class TrainSettings:
         External mode: also identify the joint compliances from the measured
         run (:mod:`flexpath.learn.elastic`) so that Level 2 predicts how its
         corrections change the deformation; off = the paper's constant Δx.
+    arm_model : {"quasi_static", "resonant"}
+        External mode, with ``compliance``: how Level 2 predicts the arm's
+        answer to a command change.  ``"quasi_static"`` (training's default):
+        ``q_a = q − c ∘ q̈`` with the identified ``c``.  ``"resonant"`` (path
+        mode's when it continues training, :class:`~flexpath.learn.refine.RefineSettings`): one
+        mass per joint on its gear, the robot file's gear stiffness and damping
+        and the nominal joint inertia averaged over the path
+        (:func:`~flexpath.learn.elastic.resonant_arm_taps`), so the main axes'
+        modes are seen.  For the controller of Eq. 4 it is worse (2026-12-17,
+        seed 0, 12 ms: ``reference`` −82.5 %, ``vertical_loop`` −51.4 %,
+        ``corners`` −27.6 %): the preview of the desired path cannot follow
+        the mode's frequency from path to path.
+    arm_ring_s : float
+        ``"resonant"``: how long the arm's ringing is followed beyond the
+        motor's response, s (0.24 s: 20 taps at 12 ms; 0.48 s gave the same
+        path-mode figures within 0.4 points).
     level3 : {"direct", "fit"}
         ``fit``: the paper's Level 3 — Eq. 4 fitted to ``q_c*`` by the
         recursive Kalman filter (continuing from the controller that ran).
@@ -274,6 +293,8 @@ class TrainSettings:
     lam1: float = 1e-1
     joint_weight: float = 0.1
     compliance: bool = True
+    arm_model: str = "quasi_static"
+    arm_ring_s: float = 0.24
     level3: str = "direct"
     direct_ridge: float = 1e-6
     direct_along_weight: float = 0.0
@@ -339,6 +360,10 @@ class TrainSettings:
         if self.schedule_feature not in SCHEDULE_FEATURES:
             raise ValueError(f"schedule_feature {self.schedule_feature!r} is unknown; use one of "
                              f"{', '.join(map(repr, SCHEDULE_FEATURES))}")
+        if self.arm_model not in ARM_MODELS:
+            raise ValueError(f"arm_model {self.arm_model!r} is unknown; use one of {', '.join(map(repr, ARM_MODELS))}")
+        if not self.arm_ring_s >= 0:
+            raise ValueError(f"arm_ring_s must be >= 0 s, got {self.arm_ring_s!r}")
         if self.frame not in FRAMES:
             raise ValueError(f"frame {self.frame!r} is unknown; use 'position', 'motion' or 'pose'")
         if self.frame == "pose" and self.mode == "external":
@@ -599,14 +624,20 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
     # error terms, each with the taps of what it measures (motor or arm side) and
     # its weight in the direct refinement of Level 3
     if external:
-        h_n = arm_taps(h, compliance.c, cycle) if compliance is not None else h
+        h_n = arm_response(h, compliance, kinematics, path.q, s, cycle)
         terms = [(A[:, :2], h_n, e[:, :2])]
+        # the excitation's effect is removed with the quasi-static arm: the measured Δx is low-passed below
+        # the excitation's band, and the resonant arm's modes would add back what Δx never held (from the
+        # standard controller, path mode's first update then gained 15 % instead of 78 % on reference)
+        eps_taps = [arm_taps(h, compliance.c, cycle) if compliance is not None else h]
         w3 = [1.0]
         if s.along_track:
             terms.append((A[:, 2:], h, e[:, 2:]))
+            eps_taps.append(h)
             w3.append(s.direct_along_weight)
     else:
         terms = [(A, h, e)]
+        eps_taps = [h]
         w3 = [1.0]
     if s.joint_weight > 0:
         # weak joint-space term: pins the directions the cartesian rows leave free
@@ -614,9 +645,11 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
         # (it aims at q_d, not q_d + δ: a regulariser of the directions the path leaves free — aimed at
         # q_d + δ it cost 2–3 points on vertical_loop and corners, training seeds 0 and 3, the same elsewhere)
         terms.append((np.broadcast_to(mu * np.eye(6), (path.n, 6, 6)), h, mu * (path.q - record.q_motor)))
+        eps_taps.append(h)
         w3.append(s.direct_joint_weight)
     if excitation_in_record is not None:
-        terms = [(A_t, h_t, e_t + predict_error_change(A_t, h_t, excitation_in_record)) for A_t, h_t, e_t in terms]
+        terms = [(A_t, h_t, e_t + predict_error_change(A_t, h_e, excitation_in_record))
+                 for (A_t, h_t, e_t), h_e in zip(terms, eps_taps)]
     e_c = terms[0][2]
     w = mask.astype(float)
     w[~np.all(np.isfinite(e_c), axis=1)] = 0.0
@@ -624,6 +657,27 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
     e_norm = e_c[:, :2] if (external or s.frame == "motion") else np.einsum("kpi,ki->kp", T_p, e_c[:, :3])
     return ErrorTerms(terms=terms, level3_weights=w3, weights=w,
                       normal_error=np.linalg.norm(e_norm[w > 0], axis=1))
+
+
+def arm_response(h: np.ndarray, compliance: Compliance | None, kinematics, q_desired: np.ndarray,
+                 s: TrainSettings, cycle: float) -> np.ndarray:
+    """Level 2's arm-side taps for the TCP rows (``s.arm_model``), or the motor taps without a compliance.
+
+    ``"resonant"`` needs the robot file's gear stiffness and damping
+    (``kinematics.params``) and the nominal joint inertias (``mass_matrix``),
+    averaged over every 5th sample of ``q_desired``.
+    """
+    if compliance is None:
+        return h
+    if s.arm_model == "quasi_static":
+        return arm_taps(h, compliance.c, cycle)
+    params = getattr(kinematics, "params", None)
+    if params is None or not hasattr(kinematics, "mass_matrix"):
+        raise ValueError("arm_model 'resonant' needs the nominal RobotModel of the robot type (its robot file's "
+                         "gear stiffness and damping, its joint inertias); use arm_model 'quasi_static'")
+    inertia = np.mean([np.diag(kinematics.mass_matrix(q)) for q in np.asarray(q_desired)[::5]], axis=0)
+    return resonant_arm_taps(h, inertia, params.arr("joints", "gear_stiffness"), params.arr("joints", "gear_damping"),
+                             cycle, ring_s=s.arm_ring_s)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,35 @@ FIR (``n_s + 2`` taps)::
 
     δq_a(k) = Σ_i h_a,i δq_c(k−i),
     h_a,i = h_i − (c / T²) (h_i − 2 h_{i−1} + h_{i−2})       (h_0 = h_{−1} = 0)
+
+Resonant arm (beyond the paper; path mode's when it continues training)
+----------------------------------------------------------------------
+The quasi-static model has no resonance: above a few Hz, where the main
+axes ring on their gears (11–22 Hz on the KR6 twin), it neither predicts the
+arm's motion nor how a command change moves it (``python -m benchmarks
+vibration``).  One mass per joint on its gear, driven by the motor angle::
+
+    M̄_j q̈_a + D_j (q̇_a − θ̇) + K_j (q_a − θ) = 0
+    G_j(s) = (D_j s + K_j) / (M̄_j s² + D_j s + K_j)                   (G_j(0) = 1)
+
+with ``K_j``, ``D_j`` the robot file's gear stiffness and damping and
+``M̄_j`` the nominal robot type's joint inertia ``M_jj(q)`` (Pinocchio)
+averaged over the path.  ``G_j`` is discretised at the cycle (bilinear), its
+impulse response ``g_j`` convolved with the motor taps::
+
+    h_a,j = g_j ∗ h_j,     truncated to n_s + round(ring_s / T) taps
+
+(:func:`resonant_arm_taps`).  It is linear and time-invariant per joint — the
+form Level 2's banded solve takes — so the mode's frequency is the path's
+mean.  As a *predictor* it is not better: of the arm's answer above 6 Hz to a
+broad-band (2–15 Hz) command change on ``reference`` (0.300 mm rms) it
+leaves 0.373 mm, the quasi-static model 0.245 (the modes move with the
+arm's reach; ``python -m benchmarks vibration`` has the per-path and the
+coupled models).  What it gives Level 2 is that corrections near the modes
+move the arm far more than the commands' own size suggests: path mode's
+commands end lower with it on ``reference``, ``circles``, ``vertical_loop``
+and ``corners`` for each of three seeds (+0.1 … +3.8 points; README).
+Training's controller of Eq. 4 is worse with it (:class:`~flexpath.learn.TrainSettings`).
 """
 
 from __future__ import annotations
@@ -190,6 +219,44 @@ def arm_taps(h: np.ndarray, c: np.ndarray, cycle_s: float) -> np.ndarray:
     d2[1:] -= 2 * hp[:-1]
     d2[2:] += hp[:-2]
     return hp - (np.asarray(c) / cycle_s**2) * d2
+
+
+def resonant_arm_taps(h: np.ndarray, inertia: np.ndarray, stiffness: np.ndarray, damping: np.ndarray,
+                      cycle_s: float, *, ring_s: float = 0.24) -> np.ndarray:
+    """Arm-side FIR taps of the resonant arm (module docstring), ``(n_s + round(ring_s / T), 6)``.
+
+    Parameters
+    ----------
+    h : (n_s, 6) ndarray
+        Motor taps (Level 1), ``h[t−1]`` = lag ``t``.
+    inertia : (6,) ndarray
+        ``M̄_j``, kg·m² (the nominal joint inertia along the path, averaged).
+    stiffness, damping : (6,) ndarray
+        Gear stiffness ``K_j`` (N·m/rad, > 0) and damping ``D_j`` (N·m·s/rad, ≥ 0).
+    cycle_s : float
+        Cycle, s.
+    ring_s : float
+        How long the arm's response is followed beyond the motor's, s.
+
+    Returns
+    -------
+    (n, 6) ndarray
+        ``h_a[t−1]`` = lag ``t``.
+    """
+    from scipy.signal import cont2discrete, dimpulse, dlti
+
+    h = np.asarray(h, dtype=float)
+    M, K, D = (np.broadcast_to(np.asarray(a, float), (h.shape[1],)) for a in (inertia, stiffness, damping))
+    if np.any(~(M > 0)) or np.any(~(K > 0)) or np.any(~(D >= 0)):
+        raise ValueError("resonant_arm_taps: inertia and stiffness must be > 0, damping >= 0")
+    n = h.shape[0] + max(0, int(round(ring_s / cycle_s)))
+    out = np.zeros((n, h.shape[1]))
+    for j in range(h.shape[1]):
+        num, den, _ = cont2discrete(([D[j], K[j]], [M[j], D[j], K[j]]), cycle_s, method="bilinear")
+        _, (g,) = dimpulse(dlti(num.ravel(), den, dt=cycle_s), n=n + 1)
+        # h_a(t) = Σ_i g(i) h(t − i), lag t = 1..n (h at lag 0 is 0)
+        out[:, j] = np.convolve(np.r_[0.0, h[:, j]], g.ravel())[1:n + 1]
+    return out
 
 
 def smooth_offset(delta_x: np.ndarray, cycle_s: float, *, cutoff_hz: float = 4.0) -> np.ndarray:

@@ -393,6 +393,22 @@ class RefineSettings:
         above 4 Hz is what the commands of one path can still correct
         (on ``reference`` the 4 Hz low-pass drops 0.05 mm rms of the true
         deformation normal to the motion, 10 Hz 0.02 mm).
+    arm_model : {"auto", "resonant", "quasi_static"}
+        Level 2's model of the arm on its gears while refining
+        (:attr:`TrainSettings.arm_model`; training keeps its own).  The
+        commands of one path can answer to the main axes' modes, which the
+        quasi-static model does not see.  ``"auto"`` (default): resonant when
+        path mode continues a training result (its corrections are small),
+        quasi-static from a controller alone (its first updates are large, and
+        the resonant arm's modes, at the path's mean inertia, mispredict them:
+        from the standard controller on ``reference`` the second clean run
+        rose from 0.46 to 0.67 mm).  Continuing training (seeds 0, 1, 3,
+        evaluated at seed 100) the resonant arm ended lower on every path:
+        ``reference`` −93.5 / −93.3 / −92.8 % against −92.6 / −92.6 / −92.2 %,
+        ``circles`` −93.7 / −94.7 / −94.0 against −92.9 / −93.9 / −93.9,
+        ``vertical_loop`` −89.1 / −88.5 / −89.5 against −87.8 / −86.8 / −89.2,
+        ``corners`` −75.2 / −74.6 / −72.9 against −71.5 / −72.4 / −69.6 (README).
+        An excited run's update always uses the quasi-static arm.
     joint_weight, along_track : float, bool
         Level 2's joint-space weight (m²/rad², for the KR6: scaled to another robot like
         :meth:`TrainSettings.for_robot`) and the along-track term while refining
@@ -408,6 +424,7 @@ class RefineSettings:
     offset_cutoff_hz: float = 10.0
     joint_weight: float = 1e-3
     along_track: bool = False
+    arm_model: str = "auto"
 
     def __post_init__(self) -> None:
         if not self.max_encoder_runs >= 1:
@@ -417,11 +434,23 @@ class RefineSettings:
                              f"{self.joint_weight!r}, {self.offset_cutoff_hz!r}")
         if not self.tol >= 0:
             raise ValueError(f"tol must be >= 0, got {self.tol!r}")
+        if self.arm_model != "auto":
+            replace(self.train, arm_model=self.arm_model)  # an unknown arm model fails here
+
+    def level2_settings(self, *, continues_training: bool) -> TrainSettings:
+        """Training's settings with path mode's Level-2 terms: joint weight, along-track row, arm model.
+
+        ``continues_training``: path mode continues a training result (``"auto"``
+        then takes the resonant arm) rather than starting from a controller alone.
+        """
+        arm = self.arm_model if self.arm_model != "auto" else (
+            "resonant" if continues_training else "quasi_static")
+        return replace(self.train, joint_weight=self.joint_weight, along_track=self.along_track, arm_model=arm)
 
     def to_dict(self) -> dict[str, Any]:
         return {"train": self.train.to_dict(), "max_encoder_runs": self.max_encoder_runs, "tol": self.tol,
                 "offset_cutoff_hz": self.offset_cutoff_hz, "joint_weight": self.joint_weight,
-                "along_track": self.along_track}
+                "along_track": self.along_track, "arm_model": self.arm_model}
 
 
 @dataclass(frozen=True)
@@ -494,7 +523,8 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     plant; nothing is fitted.
     """
     rs = settings or RefineSettings()
-    s = replace(rs.train, joint_weight=rs.joint_weight, along_track=rs.along_track).for_cycle(path.cycle_s)
+    s = rs.level2_settings(continues_training=isinstance(start, TrainResult)).for_cycle(path.cycle_s)
+    arm = s.arm_model
     params = getattr(kinematics, "params", None)
     if s.robot_units and params is not None:
         from ..robot.derive import learning_scales
@@ -558,7 +588,11 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         if rec is None:
             rec = plant.run(path, q_c)
             encoder += 1
-        et = error_terms(path, kinematics, rec, h, settings=s, delta_x=delta_x, compliance=compliance,
+        # an excited run (path mode from a controller alone) makes the first, large update: with the
+        # quasi-static arm, which predicts large corrections better (the resonant arm's modes sit at
+        # the path's mean inertia; flexpath.learn.elastic)
+        s_run = replace(s, arm_model="quasi_static") if eps is not None and np.any(eps) else s
+        et = error_terms(path, kinematics, rec, h, settings=s_run, delta_x=delta_x, compliance=compliance,
                          delta_x_q=dx_q, excitation_in_record=eps, T_p=T_p, mask=mask, static_offsets=static_q)
         # ---- Level 2 on this run: the increment of the commands ----
         dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), et.weights)
@@ -613,7 +647,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         runs_all = dict(runs)  # the controller's own training is not known here
     trained_on = {"robot": robot_name or getattr(plant, "name", "robot"), "path": path.name, "mode": s.mode,
                   "from_controller": dict(ctrl.trained_on), "runs": runs,
-                  "runs_in_all": runs_all, "stop": stop,
+                  "runs_in_all": runs_all, "stop": stop, "arm_model": arm,
                   "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     cmds = PathCommands(cycle_s=cycle, path_name=path.name, path_hash=desired_hash(path.q),
                         robot_type=_type_of(kinematics) or "unknown", corrections=q_c - path.q,
