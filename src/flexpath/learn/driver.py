@@ -139,9 +139,10 @@ class TrainSettings:
         and the nominal joint inertia averaged over the path
         (:func:`~flexpath.learn.elastic.resonant_arm_taps`), so the main axes'
         modes are seen.  For the controller of Eq. 4 it is worse (2026-12-17,
-        seed 0, 12 ms: ``reference`` −82.5 %, ``vertical_loop`` −51.4 %,
-        ``corners`` −27.6 %): the preview of the desired path cannot follow
-        the mode's frequency from path to path.
+        seed 0, 12 ms, evaluated at seed 100: ``reference`` −85.0 %,
+        ``vertical_loop`` −61.3 %, ``corners`` −43.1 %, ``circles`` −86.8 %,
+        against −88.4 / −77.6 / −59.6 / −86.2 %): the preview of the desired
+        path cannot follow the mode's frequency from path to path.
     arm_ring_s : float
         ``"resonant"``: how long the arm's ringing is followed beyond the
         motor's response, s (0.24 s: 20 taps at 12 ms; 0.48 s gave the same
@@ -628,7 +629,8 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
         terms = [(A[:, :2], h_n, e[:, :2])]
         # the excitation's effect is removed with the quasi-static arm: the measured Δx is low-passed below
         # the excitation's band, and the resonant arm's modes would add back what Δx never held (from the
-        # standard controller, path mode's first update then gained 15 % instead of 78 % on reference)
+        # standard controller, path mode's first update then took reference's true error from 1.29 to
+        # 1.25 mm instead of 0.46 mm)
         eps_taps = [arm_taps(h, compliance.c, cycle) if compliance is not None else h]
         w3 = [1.0]
         if s.along_track:
