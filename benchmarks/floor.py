@@ -123,7 +123,7 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     rs = RefineSettings()
     # path mode's terms as path mode takes them when it continues training (its arm model too), in the
     # units training used
-    s_pm = replace(s, **{k: getattr(rs.level2_settings(continues_training=True), k)
+    s_pm = replace(s, **{k: getattr(rs.level2_settings(small_corrections=True), k)
                          for k in ("joint_weight", "along_track", "arm_model")})
     dx10, comp10 = measured_offset(chk, kin, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
     terms_pm = None

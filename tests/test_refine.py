@@ -100,8 +100,11 @@ def test_path_mode_from_a_controller_alone_measures_once():
     res = refine(plant, path, twin.nominal_model, FeedforwardController.standard(),
                  settings=RefineSettings(max_encoder_runs=2), rng=np.random.default_rng(0))
     assert res.tracker_runs == 1 and res.encoder_runs <= 2
-    assert res.history[0].measured and res.history[-1].error_rms_mm < 0.5 * res.history[0].error_rms_mm
-    assert path_metrics(plant.records[-1]).desired_arm.rms_mm < 0.4 * path_metrics(plant.records[0]).desired_arm.rms_mm
+    # the excited, measured run identifies only; the updates start from a clean run of the controller
+    assert plant.records[0].x_external is not None and not any(h.measured for h in res.history)
+    assert len(res.history) == 2 and res.history[-1].error_rms_mm < 0.5 * res.history[0].error_rms_mm
+    true = [path_metrics(r).desired_arm.rms_mm for r in plant.records]
+    assert true[-1] < 0.2 * true[1]  # one update from the standard controller: 0.80 → 0.09 mm
 
 
 # --- binding: path, robot type, cycle ---------------------------------------------------------
@@ -249,10 +252,11 @@ def test_cli_refine_from_a_controller_file_internal_mode(tmp_path, capsys):
     ctrl = FeedforwardController.standard().save(tmp_path / "std.json")
     out, js = tmp_path / "refined.json", tmp_path / "run.json"
     assert main(["refine", "--path", "reference", "--controller", str(ctrl), "--mode", "internal",
-                 "--max-encoder-runs", "2", "--out", str(out), "--json", str(js)]) == 0
+                 "--max-encoder-runs", "3", "--out", str(out), "--json", str(js)]) == 0
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("path mode run")]
     doc = json.loads(js.read_text())
-    assert doc["tracker_runs"] == 0 and doc["encoder_runs"] == 2 and doc["training"] is None
+    # internal mode: the excited run (identification only) is an encoder run too, then two clean ones
+    assert doc["tracker_runs"] == 0 and doc["encoder_runs"] == 3 and doc["training"] is None
     assert len(lines) == len(doc["refine"]["history"]) == 2
     h = doc["refine"]["history"]
     assert h[1]["error_rms_mm"] < 0.5 * h[0]["error_rms_mm"]  # internal: the motor-side error normal to the motion

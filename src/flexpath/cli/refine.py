@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arm-model", choices=["auto", "resonant", "quasi_static"], default="auto",
                    help="Level 2's model of the arm on its gears: one mass per joint with the robot file's gear "
                         "stiffness and damping (resonant), or the identified quasi-static compliance; auto "
-                        "(default): resonant when training first, quasi-static from --controller")
+                        "(default): resonant unless starting from the standard controller")
     p.add_argument("--out", required=True, metavar="REFINED.json", help="path-commands file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     add_json_arg(p)

@@ -628,9 +628,9 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
         h_n = arm_response(h, compliance, kinematics, path.q, s, cycle)
         terms = [(A[:, :2], h_n, e[:, :2])]
         # the excitation's effect is removed with the quasi-static arm: the measured Δx is low-passed below
-        # the excitation's band, and the resonant arm's modes would add back what Δx never held (from the
-        # standard controller, path mode's first update then took reference's true error from 1.29 to
-        # 1.25 mm instead of 0.46 mm)
+        # the excitation's band, and the resonant arm's modes would add back what Δx never held (an update
+        # from an excited run of the standard controller took reference's true error from 1.29 to 1.25 mm
+        # with them, to 0.46 mm without)
         eps_taps = [arm_taps(h, compliance.c, cycle) if compliance is not None else h]
         w3 = [1.0]
         if s.along_track:

@@ -26,7 +26,11 @@ Starting from a trained :class:`~flexpath.learn.driver.TrainResult` path mode
 continues with its joint model, Δx and compliance model.  Starting from a
 controller file alone (which holds neither) its first run carries excitation
 and, in external mode, is measured (the driver's first run: identification and
-Δx from one tracker run).
+Δx from one tracker run); it makes no update (its error, with the excitation
+taken out by the model, is not the controller's), the next, clean run of the
+controller does.  From a trained controller file on ``reference`` that gives
+−92.9 % instead of −82 % when the excited run made the first update (seed 0),
+from the standard controller 0.08 instead of 0.22 mm after 5 runs.
 
 The result (:class:`PathCommands`) is bound to its path (name and a hash of
 its desired joint angles), to the robot *type* (:attr:`RobotParams.type_id`;
@@ -398,17 +402,20 @@ class RefineSettings:
         (:attr:`TrainSettings.arm_model`; training keeps its own).  The
         commands of one path can answer to the main axes' modes, which the
         quasi-static model does not see.  ``"auto"`` (default): resonant when
-        path mode continues a training result (its corrections are small),
-        quasi-static from a controller alone (its first updates are large, and
-        the resonant arm's modes, at the path's mean inertia, mispredict them:
-        from the standard controller on ``reference`` the second clean run
-        rose from 0.46 to 0.67 mm).  Continuing training (seeds 0, 1, 3,
+        path mode starts from a learned controller (a training result or a
+        trained controller file: its corrections are small), quasi-static from
+        the standard controller (its first update is large, and the resonant
+        arm's modes, at the path's mean inertia, mispredict it: on
+        ``reference`` the run after it rose from 0.80 to 1.07 mm, against
+        0.09 mm with the quasi-static arm).  Continuing training (seeds 0, 1, 3,
         evaluated at seed 100) the resonant arm ended lower on every path:
         ``reference`` −93.5 / −93.3 / −92.8 % against −92.6 / −92.6 / −92.2 %,
         ``circles`` −93.7 / −94.7 / −94.0 against −92.9 / −93.9 / −93.9,
         ``vertical_loop`` −89.1 / −88.5 / −89.5 against −87.8 / −86.8 / −89.2,
         ``corners`` −75.2 / −74.6 / −72.9 against −71.5 / −72.4 / −69.6 (README).
-        An excited run's update always uses the quasi-static arm.
+        From a trained controller file (``--controller``; its first run is
+        excited and only identifies and measures) −92.9 % with the resonant
+        arm, −91.8 % with the quasi-static one (``reference``, seed 0).
     joint_weight, along_track : float, bool
         Level 2's joint-space weight (m²/rad², for the KR6: scaled to another robot like
         :meth:`TrainSettings.for_robot`) and the along-track term while refining
@@ -437,14 +444,15 @@ class RefineSettings:
         if self.arm_model != "auto":
             replace(self.train, arm_model=self.arm_model)  # an unknown arm model fails here
 
-    def level2_settings(self, *, continues_training: bool) -> TrainSettings:
+    def level2_settings(self, *, small_corrections: bool) -> TrainSettings:
         """Training's settings with path mode's Level-2 terms: joint weight, along-track row, arm model.
 
-        ``continues_training``: path mode continues a training result (``"auto"``
-        then takes the resonant arm) rather than starting from a controller alone.
+        ``small_corrections``: path mode starts from a learned controller (a
+        training result or a trained controller file; ``"auto"`` then takes the
+        resonant arm), not from the standard controller.
         """
         arm = self.arm_model if self.arm_model != "auto" else (
-            "resonant" if continues_training else "quasi_static")
+            "resonant" if small_corrections else "quasi_static")
         return replace(self.train, joint_weight=self.joint_weight, along_track=self.along_track, arm_model=arm)
 
     def to_dict(self) -> dict[str, Any]:
@@ -523,7 +531,8 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     plant; nothing is fitted.
     """
     rs = settings or RefineSettings()
-    s = rs.level2_settings(continues_training=isinstance(start, TrainResult)).for_cycle(path.cycle_s)
+    learned = isinstance(start, TrainResult) or (isinstance(start, FeedforwardController) and not start.is_standard)
+    s = rs.level2_settings(small_corrections=learned).for_cycle(path.cycle_s)
     arm = s.arm_model
     params = getattr(kinematics, "params", None)
     if s.robot_units and params is not None:
@@ -562,7 +571,6 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     history: list[RefineRun] = []
     best_q, best_rms = q_c, math.inf
     stop = "budget"
-    eps = None
     if model is None:
         # the driver's first run: excitation (above the Δx low-pass when measured) identifies the
         # joint models; in external mode the same run records Δx
@@ -574,7 +582,6 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
         q_run = np.clip(q_c + raw, limits.lower, limits.upper)
-        eps = q_run - q_c
         rec = plant.run(path, q_run, external=external)
         if external:
             tracker += 1
@@ -583,17 +590,17 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         else:
             encoder += 1
         model = identify(q_run, rec.q_motor, cycle_s=cycle, n_s=s.n_s)
+        # the excited run identifies and measures only: with its excitation taken out by the model its
+        # error is not the controller's (0.42 mm for a controller at 0.09 mm on reference), and an update
+        # from it left path mode at −82 % instead of −92 %; the first update comes from a clean run
+        rec = None
     h = model.fir_taps()
     while True:
         if rec is None:
             rec = plant.run(path, q_c)
             encoder += 1
-        # an excited run (path mode from a controller alone) makes the first, large update: with the
-        # quasi-static arm, which predicts large corrections better (the resonant arm's modes sit at
-        # the path's mean inertia; flexpath.learn.elastic)
-        s_run = replace(s, arm_model="quasi_static") if eps is not None and np.any(eps) else s
-        et = error_terms(path, kinematics, rec, h, settings=s_run, delta_x=delta_x, compliance=compliance,
-                         delta_x_q=dx_q, excitation_in_record=eps, T_p=T_p, mask=mask, static_offsets=static_q)
+        et = error_terms(path, kinematics, rec, h, settings=s, delta_x=delta_x, compliance=compliance,
+                         delta_x_q=dx_q, T_p=T_p, mask=mask, static_offsets=static_q)
         # ---- Level 2 on this run: the increment of the commands ----
         dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), et.weights)
                           for A_t, h_t, e_t in et.terms], lam0=s.lam0, lam1=s.lam1)
@@ -610,20 +617,17 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         log.info("path mode run %d: error rms %.3f mm, predicted next %.3f mm", info.run, info.error_rms_mm, pred)
         if on_run:
             on_run(info)
-        if eps is None or not np.any(eps):
-            # a clean run: its commands are candidates (an excited run's are not what it ran)
-            if info.error_rms_mm > best_rms:
-                q_c, stop = best_q, "rose"  # the last update did not help: keep the best commands
-                break
-            gain = (best_rms - info.error_rms_mm) / best_rms if math.isfinite(best_rms) else math.inf
-            best_q, best_rms = q_c, info.error_rms_mm
-            if gain < rs.tol:
-                stop = "converged"  # the run gained less than tol on the best one
-                break
+        # every run in the loop is clean: its commands are candidates
+        if info.error_rms_mm > best_rms:
+            q_c, stop = best_q, "rose"  # the last update did not help: keep the best commands
+            break
+        gain = (best_rms - info.error_rms_mm) / best_rms if math.isfinite(best_rms) else math.inf
+        best_q, best_rms = q_c, info.error_rms_mm
+        if gain < rs.tol:
+            stop = "converged"  # the run gained less than tol on the best one
+            break
         if (info.error_rms_mm - pred) < rs.tol * info.error_rms_mm:
             stop = "converged"  # the next update is predicted to gain less than tol
-            if not math.isfinite(best_rms):
-                best_q = q_c  # the controller's commands (the excited run measured them)
             q_c = best_q
             break
         if encoder >= budget:
@@ -639,7 +643,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
             stop = "refused"
             q_c = best_q if math.isfinite(best_rms) else q_c
             break
-        q_c, rec, eps = q_new, None, None
+        q_c, rec = q_new, None
     runs = {"tracker": tracker, "encoder": encoder}
     if isinstance(start, TrainResult):
         runs_all = {"tracker": tracker + start.tracker_runs, "encoder": encoder + start.encoder_runs}
