@@ -123,8 +123,8 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     rs = RefineSettings()
     # path mode's terms as path mode takes them when it continues training (its arm model too), in the
     # units training used
-    s_pm = replace(s, **{k: getattr(rs.level2_settings(small_corrections=True), k)
-                         for k in ("joint_weight", "along_track", "arm_model")})
+    pm = rs.level2_settings(small_corrections=True)
+    s_pm = replace(s, joint_weight=pm.joint_weight, along_track=pm.along_track, arm_model=pm.arm_model)
     dx10, comp10 = measured_offset(chk, kin, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
     terms_pm = None
     for name, dx, comp, ss in (("Level 2 once, training's terms (Δx 4 Hz)", res.delta_x, res.compliance, s),

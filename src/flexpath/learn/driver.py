@@ -631,7 +631,7 @@ def error_terms(path: Path, kinematics, record: Record, h: np.ndarray, *, settin
         # the excitation's band, and the resonant arm's modes would add back what Δx never held (an update
         # from an excited run of the standard controller took reference's true error from 1.29 to 1.25 mm
         # with them, to 0.46 mm without)
-        eps_taps = [arm_taps(h, compliance.c, cycle) if compliance is not None else h]
+        eps_taps = [h_n if s.arm_model == "quasi_static" or compliance is None else arm_taps(h, compliance.c, cycle)]
         w3 = [1.0]
         if s.along_track:
             terms.append((A[:, 2:], h, e[:, 2:]))

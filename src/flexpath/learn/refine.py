@@ -68,7 +68,8 @@ from ..io import atomic_write_text
 from ..paths.path import Path
 from ..robot.params import same_robot_type
 from ..plant import Plant
-from .driver import TrainResult, TrainSettings, error_terms, measured_offset, normal_rms_mm, twin_calibration
+from .driver import (ARM_MODELS, TrainResult, TrainSettings, error_terms, measured_offset, normal_rms_mm,
+                     twin_calibration)
 from .excitation import excitation
 from .feedforward import (FORMAT_NAME as CONTROLLER_FORMAT, ControllerError, FeedforwardController,
                           _check_joint_signal, check_commands)
@@ -441,8 +442,9 @@ class RefineSettings:
                              f"{self.joint_weight!r}, {self.offset_cutoff_hz!r}")
         if not self.tol >= 0:
             raise ValueError(f"tol must be >= 0, got {self.tol!r}")
-        if self.arm_model != "auto":
-            replace(self.train, arm_model=self.arm_model)  # an unknown arm model fails here
+        if self.arm_model not in ("auto", *ARM_MODELS):
+            raise ValueError(f"arm_model {self.arm_model!r} is unknown; use 'auto' or one of "
+                             f"{', '.join(map(repr, ARM_MODELS))}")
 
     def level2_settings(self, *, small_corrections: bool) -> TrainSettings:
         """Training's settings with path mode's Level-2 terms: joint weight, along-track row, arm model.
@@ -533,7 +535,6 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     rs = settings or RefineSettings()
     learned = isinstance(start, TrainResult) or (isinstance(start, FeedforwardController) and not start.is_standard)
     s = rs.level2_settings(small_corrections=learned).for_cycle(path.cycle_s)
-    arm = s.arm_model
     params = getattr(kinematics, "params", None)
     if s.robot_units and params is not None:
         from ..robot.derive import learning_scales
@@ -641,7 +642,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
             log.warning("path mode: the update of run %d was refused (%s); keeping the commands so far",
                         info.run, exc)
             stop = "refused"
-            q_c = best_q if math.isfinite(best_rms) else q_c
+            q_c = best_q
             break
         q_c, rec = q_new, None
     runs = {"tracker": tracker, "encoder": encoder}
@@ -651,7 +652,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         runs_all = dict(runs)  # the controller's own training is not known here
     trained_on = {"robot": robot_name or getattr(plant, "name", "robot"), "path": path.name, "mode": s.mode,
                   "from_controller": dict(ctrl.trained_on), "runs": runs,
-                  "runs_in_all": runs_all, "stop": stop, "arm_model": arm,
+                  "runs_in_all": runs_all, "stop": stop, "arm_model": s.arm_model,
                   "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     cmds = PathCommands(cycle_s=cycle, path_name=path.name, path_hash=desired_hash(path.q),
                         robot_type=_type_of(kinematics) or "unknown", corrections=q_c - path.q,
