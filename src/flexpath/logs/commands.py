@@ -20,15 +20,15 @@ values written with ``repr`` so that they read back bit for bit.
                     ["unit_calibration": {"file": "unit.toml", "sha256": "…"},]
                     … the controller's fields: "format", "version", "cycle_s", "n_d",
                     "joints", "r", "schedule", "trained_on", "model_quality"},
-
-(``file`` and ``sha256`` are those of the controller file; with
-``unit_calibration`` the fields after it are the controller refitted to that
-unit's calibration, :func:`flexpath.learn.refine.for_unit`, which ran.)
      "correction_limit_deg": 5.0,        (one number for all joints, or six: [A1, …, A6])
      "excitation": {"seed": 7, "rms_deg": 0.05, "band_hz": [6.0, 25.0], "limit_deg": 0.2,
                     "max_speed_fraction": 0.1, "rms_rad": [...]} | null,
      "excitation_rad": [[…], …] | null,
      "flexpath_version": "…", "created": "2025-…Z"}
+
+(``file`` and ``sha256`` are those of the controller file; with
+``unit_calibration`` the fields after it are the controller refitted to that
+unit's calibration, :func:`flexpath.learn.refine.for_unit`, which ran.)
 
 ``excitation_rad`` is exactly what was added to the controller's commands
 (after clipping to the joint limits): ``q_c = FF(q_d) + ε``.  The importer
