@@ -1,6 +1,6 @@
 """Generalisation: the controller trained on ``reference`` on untrained paths, another robot and a fleet.
 
-``python -m benchmarks generalisation [--generalisation-variants defaults,no_schedule,…]
+``python -m benchmarks generalisation [--generalisation-variants defaults,no_gear_deflection,…]
 [--generalisation-robots 20] [--generalisation-seed 0] [--generalisation-fleet-start 1000]
 [--generalisation-no-self] [--quick]``
 
@@ -49,28 +49,24 @@ import numpy as np
 #: overrides hold ``"train_paths"`` trains on those built-in programs joined into one path (one
 #: run covers both, so the tracker budget is that of one path).
 VARIANTS: dict[str, tuple[dict, str]] = {
-    "defaults": ({}, "the default settings"),
-    "no_schedule": ({"schedule": False}, "the paper's constant r (schedule = False)"),
+    "defaults": ({}, "the default settings (Eq. 4 on the desired motion plus its gear deflection)"),
+    "no_gear_deflection": ({"gear_deflection": False}, "Eq. 4 on q_d alone (gear_deflection = False)"),
+    "lever_arm_schedule": ({"schedule": True}, "the gear deflection and the lever-arm schedule of r"),
+    "before_2026_12_21": ({"gear_deflection": False, "schedule": True},
+                          "the defaults before: lever-arm schedule, no gear deflection"),
     "no_static": ({"static": False}, "no static compensation (Eq. 4 alone; the calibration poses unused)"),
     "no_model_prior": ({"model_prior": 0.0},
-                       "Level 3 without the model prior (unexcited directions at the fit of q_c*, the default before)"),
-    "no_clip": ({"schedule_clip": False}, "lever-arm schedule extrapolated beyond the training range"),
-    "joint_inertia": ({"schedule_feature": "joint_inertia"}, "scheduled on the joint inertias M_jj(q)"),
-    "joint_inertia_no_model_inverse": ({"schedule_feature": "joint_inertia", "model_inverse_below_deg": 0.0},
-                                       "M_jj(q) schedule, every joint fitted"),
-    "joint_inertia_no_clip": ({"schedule_feature": "joint_inertia", "schedule_clip": False},
-                              "M_jj(q) schedule, extrapolated"),
+                       "Level 3 without the model prior (unexcited directions at the fit of q_c*)"),
+    "no_clip": ({"schedule": True, "schedule_clip": False},
+                "lever-arm schedule extrapolated beyond the training range"),
+    "joint_inertia": ({"schedule": True, "schedule_feature": "joint_inertia"}, "scheduled on the joint inertias M_jj(q)"),
     "no_model_inverse": ({"model_inverse_below_deg": 0.0},
-                         "every joint's coefficients fitted (before: A4, A5 from the inverse of their identified model)"),
+                         "every joint's coefficients fitted (not A4, A5 from the inverse of their identified model)"),
     "two_paths": ({"train_paths": ("reference", "circles")},
                   "trained on reference and circles joined into one path (two tracker runs in all)"),
-    "coupling": ({"coupling": True}, "lever-arm schedule + A2/A3 coupling (its own ridges, defaults)"),
+    "coupling": ({"coupling": True}, "A2/A3 coupling (its own ridges, defaults)"),
     "coupling_weak_ridge": ({"coupling": True, "coupling_ridge": 1e-4, "coupling_prior_std": 0.5},
                             "coupling with the ridges of the other coefficients"),
-    "coupling_strong_ridge": ({"coupling": True, "coupling_ridge": 1.0, "coupling_prior_std": 0.01},
-                              "coupling with 100x the default coupling ridge"),
-    "joint_inertia_coupling": ({"schedule_feature": "joint_inertia", "coupling": True},
-                               "M_jj(q) schedule + A2/A3 coupling"),
 }
 
 #: Goals of the generalisation issue (reductions of desired−arm rms).

@@ -298,7 +298,7 @@ def test_training_gives_still_joints_the_model_inverse():
                                             n_d=ctrl.n_d, cycle_s=CYCLE_S)
     assert res.compliance.c[3] > 0 and np.abs(r_fitted_c[:, 3] - r_m[:, 3]).max() > 0.5  # A4's fitted c is noise
     np.testing.assert_allclose(ctrl.r[:, [3, 4]], r_m[:, [3, 4]], rtol=0, atol=1e-9)
-    assert not np.any(ctrl.s[:, [3, 4]])
+    assert not ctrl.scheduled and ctrl.elastic  # the defaults
     assert np.abs(ctrl.r[:, 0] - r_m[:, 0]).max() > 0.05  # the moving joints keep their fit
     off, _ = train_twin("kr6", "reference", seed=0,
                         settings=TrainSettings(max_iterations=2, model_inverse_below_deg=0.0))  # 0: off

@@ -86,12 +86,13 @@ class _Spy:
         return self.plant.run(path, q_command, external=external)
 
 
-def test_only_the_first_run_is_excited_and_the_controller_is_scheduled():
+def test_only_the_first_run_is_excited_and_the_controller_feeds_the_gear_deflection():
     spy = _Spy(TwinPlant("kr6", seed=3))
     kin = spy.plant.nominal_model
     path = load_path("reference", kin)
     res = train(spy, path, kin, settings=TrainSettings(max_iterations=3), rng=np.random.default_rng(0))
-    assert res.controller.scheduled and res.controller.psi_ref is not None
+    assert res.controller.elastic and not res.controller.scheduled  # the defaults
+    np.testing.assert_allclose(res.controller.gear_compliance, 1 / kin.params.arr("joints", "gear_stiffness"))
     (q0, ext0), later = spy.runs[0], spy.runs[1:]
     assert ext0 and np.abs(q0 - path.q).max() > 1e-4  # measured and excited
     assert later and res.tracker_runs == sum(ext for _, ext in spy.runs) <= 2
@@ -134,16 +135,17 @@ def test_learn_step_continues_from_the_scheduled_controller_that_ran(external_re
 
     from flexpath.learn import ControllerError, learn_step
 
-    result, path = external_result
+    result, path = train_twin("kr6", "reference", mode="external", seed=4,
+                              settings=TrainSettings(schedule=True, max_iterations=2))
     # a controller whose ψ̄ is not the path's mean: the next one must keep it, not recompute it
     ctrl = dc_replace(result.controller, psi_ref=1.1 * result.controller.psi_ref)
     plant = TwinPlant("kr6", seed=8)
     kin = plant.nominal_model
     rec = plant.run(path, ctrl.apply(path.q, limits=kin.limits, kinematics=kin))
-    fit = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", level3="fit"),
+    fit = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", level3="fit", schedule=True),
                      model=result.model, current=ctrl).controller
     # an enormous ridge keeps the direct refinement at its prior: the fit of q_c*
-    out = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", direct_ridge=1e12),
+    out = learn_step(path, kin, rec, settings=TrainSettings(mode="internal", direct_ridge=1e12, schedule=True),
                      model=result.model, current=ctrl).controller
     for c in (fit, out):
         np.testing.assert_array_equal(c.psi_ref, ctrl.psi_ref)

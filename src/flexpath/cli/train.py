@@ -23,10 +23,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="CTRL.json", help="controller file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--max-iterations", type=int, default=8, help="robot runs at most (default 8)")
-    p.add_argument("--schedule-feature", choices=["tcp_lever_arm_squared", "joint_inertia"],
-                   default="tcp_lever_arm_squared",
-                   help="what Eq. 4's coefficients are scheduled on: the TCP lever arms (default) or the joint "
-                        "inertias M_jj(q) of the nominal model (controller file version 3)")
+    p.add_argument("--schedule-feature", choices=["tcp_lever_arm_squared", "joint_inertia"], default=None,
+                   help="schedule Eq. 4's coefficients on the TCP lever arms or on the joint inertias M_jj(q) of "
+                        "the nominal model (default: not scheduled; the gear deflection follows the arm's "
+                        "configuration instead)")
+    p.add_argument("--no-gear-deflection", action="store_true",
+                   help="Eq. 4 on the desired angles alone (by default it acts on them plus the gears' deflection "
+                        "under the motion's torques, from the nominal model and the robot file's gear stiffness; "
+                        "controller file version 5)")
     p.add_argument("--model-inverse-below-deg", type=float, default=15.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
                         "servo model (default 15: A4, A5 on reference; better on untrained paths; 0 = off)")
@@ -94,8 +98,10 @@ def _structure(args: argparse.Namespace) -> dict:
         raise ValueError(f"--model-inverse-below-deg must be >= 0 degrees, got {args.model_inverse_below_deg}")
     if not args.model_prior >= 0:
         raise ValueError(f"--model-prior must be >= 0, got {args.model_prior}")
-    return {"schedule_feature": args.schedule_feature, "model_inverse_below_deg": args.model_inverse_below_deg,
-            "model_prior": args.model_prior, "static": not args.no_static}
+    sched = {} if args.schedule_feature is None else {"schedule": True, "schedule_feature": args.schedule_feature}
+    return {**sched, "model_inverse_below_deg": args.model_inverse_below_deg,
+            "model_prior": args.model_prior, "static": not args.no_static,
+            "gear_deflection": not args.no_gear_deflection}
 
 
 def _run_records(args: argparse.Namespace) -> int:

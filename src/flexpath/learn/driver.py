@@ -179,8 +179,15 @@ class TrainSettings:
     schedule : bool
         Learn the lever-arm schedule of the coefficients (Eq. 4 with
         coefficients that follow the squared lever arms of the TCP about the
-        joint axes, :mod:`flexpath.learn.feedforward`); off = the paper's
-        constant ``r``.
+        joint axes, :mod:`flexpath.learn.feedforward`); off (default) = the
+        paper's constant ``r``.  The schedule followed what the gear
+        deflection (``gear_deflection``) now gives from the model; with
+        both, against the deflection alone (2026-12-21, 12 ms, training seeds
+        0, 1, 3, ``compare(…, seed=100)``): ``corners`` −6.0 / −6.3 / −1.5
+        points, ``circles`` −0.3 / −0.1 / −0.3, ``vertical_circle`` +0.8 /
+        +0.5 / +0.7, ``inclined_circle`` −1.7 / −2.2 / −0.9, ``vertical_loop``
+        −0.2 / −0.7 / +1.3, ``reference`` +0.6 / +0.6 / +0.8; on the UR3's
+        ``circles`` −15.6 points.
     schedule_feature : str
         What the coefficients are scheduled on (``schedule``): the TCP lever
         arms ``"tcp_lever_arm_squared"`` or the joint inertias
@@ -189,6 +196,14 @@ class TrainSettings:
     schedule_clip : bool
         Keep the schedule within the training path's range on other paths;
         False = extrapolate it linearly.
+    gear_deflection : bool
+        Eq. 4 acts on the desired motion plus the deflection of the gears
+        under its torques, ``q̃_d = q_d + K⁻¹ τ(q_d)`` (the nominal robot
+        type's rigid-body dynamics and the robot file's gear stiffness,
+        :mod:`flexpath.learn.feedforward`), so the controller's ``r`` are
+        left with the servo loops' lag, and the model prior inverts the
+        motor-side response.  Off: Eq. 4 on ``q_d`` (the paper), the model
+        prior on the arm-side taps.
     coupling : bool
         Also learn the main-axis coupling A2 ↔ A3 (each sees the other's
         preview; :mod:`flexpath.learn.feedforward`), held at 0 by the ridges
@@ -300,9 +315,10 @@ class TrainSettings:
     direct_ridge: float = 1e-6
     direct_along_weight: float = 0.0
     direct_joint_weight: float = 0.1
-    schedule: bool = True
+    schedule: bool = False
     schedule_feature: str = "tcp_lever_arm_squared"
     schedule_clip: bool = True
+    gear_deflection: bool = True
     coupling: bool = False
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
@@ -785,17 +801,20 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     if current is not None and not isinstance(current, FeedforwardController):
         raise ControllerError(f"the run was made with {type(current).__name__} (flexpath refine), not a controller; "
                               "a controller learns from runs of a controller or of the standard one")
-    wanted = (s.schedule, s.schedule_feature if s.schedule else None, s.coupling)
+    wanted = (s.schedule, s.schedule_feature if s.schedule else None, s.coupling, s.gear_deflection)
     if current is not None and (current.n_d != s.n_d or (current.scheduled and not s.schedule)
                                 or (current.scheduled and current.feature != s.schedule_feature)
-                                or (current.coupled and not s.coupling)):
+                                or (current.coupled and not s.coupling)
+                                or (current.elastic and not s.gear_deflection)):
         raise ControllerError(
             f"the run was made with a controller of n_d = {current.n_d}"
             f"{f' scheduled on {current.feature}' if current.scheduled else ''}"
-            f"{' with the A2/A3 coupling' if current.coupled else ''}; learning from it needs settings "
+            f"{' with the A2/A3 coupling' if current.coupled else ''}"
+            f"{' with the gear deflection' if current.elastic else ''}; learning from it needs settings "
             f"with n_d = {current.n_d}"
             f"{f', schedule = True, schedule_feature = {current.feature!r}' if current.scheduled else ''}"
-            f"{', coupling = True' if current.coupled else ''}")
+            f"{', coupling = True' if current.coupled else ''}"
+            f"{', gear_deflection = True' if current.elastic else ''}")
     # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
     prior = current if current is not None and current.structure == wanted else None
     # Eq. 4 is fitted to what the static compensation leaves of q_c*
@@ -803,7 +822,8 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     ctrl = fit_feedforward(path.q, q_fit, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
                            scheduled=s.schedule, kinematics=kinematics, prior=prior,
                            feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
-                           coupling_prior_std=s.coupling_prior_std)
+                           coupling_prior_std=s.coupling_prior_std,
+                           gear_compliance=gear_compliance(kinematics) if s.gear_deflection else None)
     if static is not None:
         ctrl = replace(ctrl, static=static)
     still = np.zeros(N_JOINTS, dtype=bool)
@@ -940,6 +960,11 @@ def level3_direct(s: TrainSettings, path: Path, kinematics, ctrl: FeedforwardCon
     return theta
 
 
+def gear_compliance(kinematics) -> np.ndarray:
+    """``K⁻¹`` of the robot type's gears (6,), rad/N·m, from its robot file (``joints.gear_stiffness``)."""
+    return 1.0 / kinematics.params.arr("joints", "gear_stiffness")
+
+
 def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray,
                   cycle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Level 1's response inverted on broad-band motion, for Level 3: ``(r_m, M, moving)``.
@@ -949,14 +974,17 @@ def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray
     ``still`` joints and, with the model prior (``level3 = "direct"``,
     ``model_prior > 0``), for the ``moving`` ones (the others); zero elsewhere.
     The taps are arm-side (:func:`~flexpath.learn.elastic.arm_taps`) with the
-    identified compliance, motor-side without one (internal mode); a still
+    identified compliance, motor-side without one (internal mode) or with
+    ``gear_deflection`` (the controller's target already holds the arm's
+    deflection, so Eq. 4 inverts the motors' response); a still
     joint's compliance cannot be identified on the path (no acceleration to
     fit it from), so it gets ``c_j = 0`` rather than a fitted noise.
     """
     moving = ~still if s.level3 == "direct" and s.model_prior > 0 else np.zeros(N_JOINTS, dtype=bool)
     if not np.any(still | moving):
         return np.zeros((s.n_d, N_JOINTS)), np.zeros((N_JOINTS, s.n_d, s.n_d)), moving
-    h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if compliance is not None else h
+    arm = compliance is not None and not s.gear_deflection
+    h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if arm else h
     r_m, grams = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still | moving, gram=True)
     return r_m, grams, moving
 

@@ -57,6 +57,32 @@ the fit (:func:`fit_feedforward`) and of the direct refinement
 training path does not excite.  The basis gains the columns
 ``φ_i,P(j)`` (zero for joints without a partner).
 
+Gear deflection of the desired motion (beyond the paper)
+--------------------------------------------------------
+To move the arm along ``q_d`` the gears must carry the torques of that motion,
+and a gear of stiffness ``K_j`` deflects under them: the *motors* must run
+ahead of the arm by ``K⁻¹ τ``.  The nominal robot type gives ``τ`` along any
+desired path (Pinocchio's RNEA, gravity left to the static compensation) and
+the robot file gives ``K``, so the controller forms the motor angles that put
+the rigid arm on ``q_d``::
+
+    τ(k)   = M(q_d) q̈_d + C(q_d, q̇_d) q̇_d          (q̇_d, q̈_d: central differences at the cycle)
+    q̃_d(k) = q_d(k) + K⁻¹ τ(k)                     (``target``, κ_e = K⁻¹ = ``gear_compliance``)
+
+and Eq. 4 (with its schedule and coupling) acts on ``q̃_d`` instead of ``q_d``:
+``q_c(k) = q̃_d(k) + Σ_i r(i) (q̃_d(k+i) − q̃_d(k))``.  ``κ_e = 0`` is Eq. 4.
+This is the exact inverse of the arm on its gears (damping aside: ``D/K`` is
+about 1 ms), coupled through ``M(q)`` and changing with the configuration,
+which a coefficient fitted on one path cannot be: the ``r`` are left with
+the servo loops' lag.  Fitted on ``reference`` (seed 0, 12 ms) and with the
+lever-arm schedule off (the deflection was what the schedule followed),
+``corners`` went from −59.6 to −69.7 %, ``vertical_loop`` from −77.6 to
+−80.5 % (README).  ``K`` is the nominal type's — an identified ``c_j/M̄_j``
+put A3 at twice its stiffness and the wrist at nonsense, and cost 5–50
+points.  The basis is built on ``q̃_d``, so the fit and the direct
+refinement are unchanged; applying it needs the nominal robot model
+(``kinematics=``, for ``M``, ``C``).
+
 Model inverse for joints the training path does not move (beyond the paper)
 ---------------------------------------------------------------------------
 A joint that barely moves on the training path (A5 sweeps 9° on
@@ -143,6 +169,9 @@ as version 4, so that no older reader drops it silently.  A file of a
 lower version with another feature, a coupling or a static block is
 refused as edited.  Written atomically
 (:func:`flexpath.io.atomic_write_text`).
+``elastic`` (version 5: ``"elastic": {"model": "rigid_body_dynamics",
+"gear_compliance_rad_per_nm": [κ_1 … κ_6]}``) carries the gear
+deflection of the desired motion; version 4 readers refuse it.
 """
 
 from __future__ import annotations
@@ -180,6 +209,7 @@ __all__ = [
     "lever_arms",
     "schedule_values",
     "model_inverse_coefficients",
+    "gear_deflection",
     "SCHEDULE_FEATURES",
     "COUPLED_PARTNER",
     "FORMAT_NAME",
@@ -199,8 +229,14 @@ FORMAT_VERSION_FEATURES: int = 3
 #: Version of the files with a static compensation (:mod:`flexpath.learn.static`).
 FORMAT_VERSION_STATIC: int = 4
 
-#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling; 4: static).
-READ_VERSIONS: tuple[int, ...] = (1, 2, 3, 4)
+#: Version of the files with the gear deflection of the desired motion (``elastic``).
+FORMAT_VERSION_ELASTIC: int = 5
+
+#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling; 4: static; 5: elastic).
+READ_VERSIONS: tuple[int, ...] = (1, 2, 3, 4, 5)
+
+#: The model of the gear deflection in the file (``"elastic.model"``).
+ELASTIC_MODEL: str = "rigid_body_dynamics"
 
 #: Name of the (default) lever-arm scheduling feature in the file.
 SCHEDULE_FEATURE: str = "tcp_lever_arm_squared"
@@ -383,6 +419,32 @@ def model_inverse_coefficients(h: np.ndarray, *, n_d: int, cycle_s: float, joint
     return (r, grams) if gram else r
 
 
+def gear_deflection(kinematics: "Kinematics", q_desired: ArrayLike, cycle_s: float,
+                    gear_compliance: ArrayLike) -> np.ndarray:
+    """How far the gears deflect under the torques of a desired motion, ``K⁻¹ τ``, (N, 6) rad.
+
+    ``τ = M(q_d) q̈_d + C(q_d, q̇_d) q̇_d`` (gravity left out) from the nominal
+    robot model, ``q̇_d`` and ``q̈_d`` by central differences at the cycle
+    (one-sided at the ends, where the paths stand still); see the module
+    docstring.  ``O(N)``, ≈4 µs a sample.
+
+    Raises
+    ------
+    ControllerError
+        ``kinematics`` has no rigid-body dynamics (``motion_torques``).
+    """
+    torques = getattr(kinematics, "motion_torques", None)
+    if torques is None:
+        raise ControllerError("this controller feeds the gear deflection forward: pass the nominal RobotModel "
+                              "of the robot type as kinematics= (it has motion_torques)")
+    q = np.asarray(q_desired, dtype=float)
+    if q.shape[0] < 3:
+        return np.zeros_like(q)
+    v = np.gradient(q, cycle_s, axis=0)
+    a = np.gradient(v, cycle_s, axis=0)
+    return torques(q, v, a) * np.asarray(gear_compliance, dtype=float)
+
+
 def coupled_regressors(phi: np.ndarray) -> np.ndarray:
     """Coupling columns: ``φ_i,P(j)`` for A2 and A3 (the partner's preview), 0 elsewhere; (N, 6, n_d)."""
     out = np.zeros_like(phi)
@@ -540,6 +602,10 @@ class FeedforwardController:
         The static compensation ``δ(q_d)`` added to the commands (gear sag
         under gravity and joint zero offsets, fitted to the calibration
         poses: :mod:`flexpath.learn.static`); None = none.
+    gear_compliance : (6,) ndarray or None
+        ``κ_e = K⁻¹`` of the gear deflection of the desired motion, rad/N·m
+        (module docstring: Eq. 4 acts on ``q̃_d = q_d + κ_e ∘ τ(q_d)``); None =
+        on ``q_d``.
     """
 
     cycle_s: float
@@ -553,6 +619,7 @@ class FeedforwardController:
     feature: str = SCHEDULE_FEATURE
     coupling: np.ndarray | None = None
     static: StaticCompensation | None = None
+    gear_compliance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
@@ -611,6 +678,13 @@ class FeedforwardController:
             object.__setattr__(self, "coupling", cpl)
         if self.static is not None and not isinstance(self.static, StaticCompensation):
             raise ControllerError("FeedforwardController: static must be a StaticCompensation or None")
+        if self.gear_compliance is not None:
+            kap = np.array(self.gear_compliance, dtype=float)
+            if kap.shape != (N_JOINTS,) or not np.all(np.isfinite(kap)) or np.any(kap < 0):
+                raise ControllerError(f"FeedforwardController: gear_compliance must be {N_JOINTS} finite numbers "
+                                      f">= 0 rad/N·m, got {self.gear_compliance!r}")
+            kap.flags.writeable = False
+            object.__setattr__(self, "gear_compliance", kap)
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -631,7 +705,8 @@ class FeedforwardController:
     def is_standard(self) -> bool:
         """True if all ``r`` (and ``s``, ``c``) are zero and there is no static compensation."""
         return (not np.any(self.r) and (self.s is None or not np.any(self.s))
-                and (self.coupling is None or not np.any(self.coupling)) and self.static is None)
+                and (self.coupling is None or not np.any(self.coupling)) and self.static is None
+                and (self.gear_compliance is None or not np.any(self.gear_compliance)))
 
     @property
     def scheduled(self) -> bool:
@@ -644,9 +719,14 @@ class FeedforwardController:
         return self.coupling is not None
 
     @property
-    def structure(self) -> tuple[bool, str | None, bool]:
-        """``(scheduled, feature or None, coupled)``: what must match to continue a fit from this controller."""
-        return (self.scheduled, self.feature if self.scheduled else None, self.coupled)
+    def elastic(self) -> bool:
+        """True if Eq. 4 acts on the desired motion plus its gear deflection (:meth:`target`)."""
+        return self.gear_compliance is not None
+
+    @property
+    def structure(self) -> tuple[bool, str | None, bool, bool]:
+        """``(scheduled, feature or None, coupled, elastic)``: what must match to continue a fit from this controller."""
+        return (self.scheduled, self.feature if self.scheduled else None, self.coupled, self.elastic)
 
     @property
     def theta(self) -> np.ndarray:
@@ -727,14 +807,32 @@ class FeedforwardController:
         (N, 6, P) ndarray
             rad: ``[φ_1 … φ_n_d]`` for Eq. 4, ``[φ_1 … φ_n_d, φ_1 ψ̃ … φ_n_d ψ̃]``
             when scheduled, then the coupling columns ``φ_i,P(j)`` when
-            coupled (the layout of :attr:`theta`).
+            coupled (the layout of :attr:`theta`); the ``φ`` are formed on
+            :meth:`target`, so ``q_c − q̃_d`` is what they reproduce.
         """
         qd = np.asarray(q_desired, dtype=float)
-        phi = preview_regressors(qd, self.n_d)
+        phi = preview_regressors(self.target(qd, kinematics=kinematics), self.n_d)
         psi = self.schedule(qd, kinematics=kinematics) if schedule is None or self.s is None else schedule
         blocks = [phi] + ([phi * psi[:, :, None]] if psi is not None else []) + (
             [coupled_regressors(phi)] if self.coupling is not None else [])
         return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
+
+    def target(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray:
+        """What Eq. 4 acts on: ``q̃_d = q_d + κ_e ∘ τ(q_d)`` (N, 6) rad, or ``q_d`` itself without :attr:`elastic`.
+
+        Raises
+        ------
+        ControllerError
+            :attr:`elastic` and no ``kinematics`` (the nominal RobotModel) to
+            compute the torques of the motion with.
+        """
+        qd = np.asarray(q_desired, dtype=float)
+        if self.gear_compliance is None:
+            return qd
+        if kinematics is None:
+            raise ControllerError("this controller feeds the gear deflection forward: pass kinematics= (the "
+                                  "nominal RobotModel of the robot type) to compute the torques of the path")
+        return qd + gear_deflection(kinematics, qd, self.cycle_s, self.gear_compliance)
 
     # ---------------------------------------------------------------- apply
     def _eq4(self, qd: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
@@ -849,7 +947,8 @@ class FeedforwardController:
             Bound on ``|q_c − q_d|`` per joint, rad (default 5°).
         kinematics : RobotModel, optional
             Nominal kinematics of the robot type; needed when the controller
-            is scheduled (:attr:`scheduled`) to compute the lever arms.
+            is scheduled (:attr:`scheduled`) to compute the lever arms, and
+            when it is :attr:`elastic`, for the torques of the motion.
 
         Returns
         -------
@@ -868,11 +967,12 @@ class FeedforwardController:
         Notes
         -----
         ``O(N·n_d)``, vectorised over samples and joints; a scheduled
-        controller adds one TCP Jacobian per sample (``O(N)``, ≈10 µs each).
+        controller adds one TCP Jacobian per sample (``O(N)``, ≈10 µs each),
+        an elastic one an RNEA per sample (≈4 µs).
         """
         self.check_robot_type(kinematics)
         qd = _check_joint_signal(q_desired, "q_desired")
-        qc = self._eq4(qd, self.schedule(qd, kinematics=kinematics))
+        qc = self._eq4(self.target(qd, kinematics=kinematics), self.schedule(qd, kinematics=kinematics))
         if self.static is not None:
             qc += self.static_offsets(qd, kinematics)
         check_commands(qd, qc, limits=limits, correction_limit_rad=correction_limit_rad, cycle_s=self.cycle_s)
@@ -884,7 +984,8 @@ class FeedforwardController:
         new = self.coupled or (self.scheduled and self.feature != SCHEDULE_FEATURE)
         doc = {
             "format": FORMAT_NAME,
-            "version": (FORMAT_VERSION_STATIC if self.static is not None
+            "version": (FORMAT_VERSION_ELASTIC if self.elastic
+                        else FORMAT_VERSION_STATIC if self.static is not None
                         else FORMAT_VERSION_FEATURES if new else FORMAT_VERSION),
             "cycle_s": self.cycle_s,
             "n_d": self.n_d,
@@ -901,6 +1002,8 @@ class FeedforwardController:
             doc["coupling"] = self.coupling.tolist()
         if self.static is not None:
             doc["static"] = _finite_or_none(self.static.to_dict())
+        if self.elastic:
+            doc["elastic"] = {"model": ELASTIC_MODEL, "gear_compliance_rad_per_nm": self.gear_compliance.tolist()}
         doc["trained_on"] = _finite_or_none(self.trained_on)
         doc["model_quality"] = _finite_or_none(self.model_quality)
         return doc
@@ -1055,6 +1158,23 @@ class FeedforwardController:
                 static = StaticCompensation.from_dict(static, source=source)
             except ValueError as exc:
                 raise ControllerError(f"{exc}; retrain or restore the file") from None
+        elastic = d.get("elastic")
+        kappa = None
+        if elastic is not None:
+            if version < FORMAT_VERSION_ELASTIC:
+                raise ControllerError(
+                    f"{source}: field 'elastic' is set but version {version} files have no gear deflection; "
+                    f"the file was edited — set version {FORMAT_VERSION_ELASTIC} or restore it")
+            if not isinstance(elastic, Mapping) or elastic.get("model") != ELASTIC_MODEL:
+                raise ControllerError(f"{source}: field 'elastic' must be null or an object with model "
+                                      f"{ELASTIC_MODEL!r} and gear_compliance_rad_per_nm; retrain the controller")
+            try:
+                kappa = np.array(elastic["gear_compliance_rad_per_nm"], dtype=float)
+            except (KeyError, TypeError, ValueError):
+                kappa = np.full(1, np.nan)
+            if kappa.shape != (N_JOINTS,) or not np.all(np.isfinite(kappa)) or np.any(kappa < 0):
+                raise ControllerError(f"{source}: field 'elastic.gear_compliance_rad_per_nm' must be {N_JOINTS} "
+                                      "finite numbers >= 0 (1/gear stiffness, rad/N·m); retrain or restore the file")
         extras = {}
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
@@ -1064,7 +1184,7 @@ class FeedforwardController:
                 )
             extras[key] = dict(val)
         return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
-                   feature=feature, coupling=coupling, static=static, **extras)
+                   feature=feature, coupling=coupling, static=static, gear_compliance=kappa, **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.
@@ -1149,6 +1269,7 @@ def fit_feedforward(
     clip: bool = True,
     coupled: bool = False,
     coupling_prior_std: float | None = None,
+    gear_compliance: ArrayLike | None = None,
 ) -> FeedforwardController:
     """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
 
@@ -1200,6 +1321,11 @@ def fit_feedforward(
         ``σ_r`` of the coupling coefficients (default ``prior_std``): smaller
         holds them nearer their prior (0) where the training path moves A2 and
         A3 together and cannot tell a joint's own preview from its partner's.
+    gear_compliance : (6,) array_like, optional
+        ``κ_e = K⁻¹``, rad/N·m: fit Eq. 4 on ``q̃_d = q_d + κ_e ∘ τ(q_d)``
+        (the gear deflection of the desired motion, module docstring;
+        ``y_k = q_c*(k) − q̃_d(k)``, ``φ_k`` from ``q̃_d``) and keep ``κ_e``
+        with the controller.  Needs ``kinematics``.
 
     Returns
     -------
@@ -1253,6 +1379,12 @@ def fit_feedforward(
             theta0[:, -n_d:] = prior.coupling.T
     if scheduled and kinematics is None:
         raise ControllerError("fit_feedforward: scheduled=True needs kinematics= (the nominal RobotModel)")
+    if prior is not None and prior.elastic and gear_compliance is None:
+        raise ControllerError("fit_feedforward: the prior controller feeds the gear deflection forward but no "
+                              "gear_compliance is given; its r act on q̃_d — pass the prior's gear_compliance "
+                              "or prior=None")
+    if gear_compliance is not None and kinematics is None:
+        raise ControllerError("fit_feedforward: gear_compliance needs kinematics= (the nominal RobotModel)")
 
     if mask is None:
         use = np.ones((n, N_JOINTS), dtype=bool)
@@ -1264,8 +1396,9 @@ def fit_feedforward(
             raise ControllerError(f"mask: shape {m.shape}, expected ({n},) or ({n}, {N_JOINTS})")
         use = np.broadcast_to(m, (n, N_JOINTS))
 
-    # y_k = q_c*(k) − q_d(k),  φ_k = [q_d(k+i) − q_d(k)]_{i=1..n_d}
-    phi0 = phi = preview_regressors(qd, n_d)
+    # y_k = q_c*(k) − q̃_d(k),  φ_k = [q̃_d(k+i) − q̃_d(k)]_{i=1..n_d}   (q̃_d = q_d without gear_compliance)
+    qt = qd if gear_compliance is None else qd + gear_deflection(kinematics, qd, cycle_s, gear_compliance)
+    phi0 = phi = preview_regressors(qt, n_d)
     sched: dict[str, Any] = {}
     if scheduled:
         # [φ_i, φ_i ψ̃] with ψ̄ = mean squared lever arm over the samples used
@@ -1288,7 +1421,7 @@ def fit_feedforward(
     if coupled:
         # the partner's preview φ_i,P(j) for A2 and A3 (zero columns elsewhere: those c stay at the prior)
         phi = np.concatenate([phi, coupled_regressors(phi0)], axis=2)
-    y = np.where(use, qc_opt - qd, np.nan)
+    y = np.where(use, qc_opt - qt, np.nan)
     P0 = np.full(n_par, prior_std**2)
     if coupled and coupling_prior_std is not None:
         if not (coupling_prior_std > 0 and math.isfinite(coupling_prior_std)):
@@ -1320,5 +1453,6 @@ def fit_feedforward(
         n_d, n, np.array2string(fit_rms, precision=2),
     )
     return FeedforwardController(
-        cycle_s=cycle_s, n_d=n_d, r=r, trained_on=info, model_quality=_finite_or_none(quality), **sched
+        cycle_s=cycle_s, n_d=n_d, r=r, trained_on=info, model_quality=_finite_or_none(quality), **sched,
+        gear_compliance=None if gear_compliance is None else np.asarray(gear_compliance, dtype=float),
     )

@@ -64,7 +64,7 @@ def excitation_of(record: Record, *, limits=None, kinematics=None) -> np.ndarray
     limits : JointLimits, optional
         Of the robot type; default from ``meta["robot"]``.
     kinematics : RobotModel, optional
-        Nominal kinematics of the robot type (for a scheduled controller);
+        Nominal kinematics of the robot type (for a scheduled or elastic controller);
         default from ``meta["robot"]``.
 
     Returns
@@ -79,7 +79,7 @@ def excitation_of(record: Record, *, limits=None, kinematics=None) -> np.ndarray
     if ctrl is None:
         raise LogError(f"record of {meta.get('path')!r}: says it has excitation but holds no controller; "
                        "re-import it from the exported commands")
-    if kinematics is None and (limits is None or ctrl.scheduled):
+    if kinematics is None and (limits is None or ctrl.scheduled or ctrl.elastic):
         kinematics = nominal_model(meta.get("robot", "kr6"))
     if limits is None:
         limits = kinematics.limits

@@ -441,6 +441,21 @@ class RobotModel:
         """Joint torques (6,) N·m that hold the arm still at ``q`` against gravity."""
         return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, float)).copy()
 
+    def motion_torques(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray) -> np.ndarray:
+        """Joint torques (N, 6) N·m that move the rigid arm along ``(Q, V, A)``, gravity left out.
+
+        ``τ = M(q) q̈ + C(q, q̇) q̇`` per sample (Pinocchio's RNEA minus the
+        gravity torque), for joint angles, speeds and accelerations (N, 6);
+        ``O(N)``, ≈4 µs a sample.
+        """
+        Q, V, A = (np.asarray(x, float) for x in (Q, V, A))
+        out = np.empty_like(Q)
+        m, d = self.model, self.data
+        for k in range(Q.shape[0]):
+            out[k] = pin.rnea(m, d, Q[k], V[k], A[k])
+            out[k] -= pin.computeGeneralizedGravity(m, d, Q[k])
+        return out
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia matrix (6, 6) at ``q``."""
         M = pin.crba(self.model, self.data, np.asarray(q, float))
