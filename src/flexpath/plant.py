@@ -5,8 +5,9 @@ digital twin (:class:`flexpath.robot.twin.TwinPlant`), a real robot over RSI
 and a log importer all implement it, so the same training driver learns on
 any of them.  Besides the plant, the learning code uses the *nominal*
 kinematics of the robot type (:class:`Kinematics`, e.g.
-:class:`flexpath.robot.RobotModel`): TCP Jacobians for Eq. 2 and the lever
-arms of a scheduled controller.
+:class:`flexpath.robot.RobotModel`): TCP Jacobians for Eq. 2, the lever
+arms of a scheduled controller, and the rigid-body torques (``motion_torques``)
+and gear stiffness (``params``) of the gear deflection.
 """
 
 from __future__ import annotations

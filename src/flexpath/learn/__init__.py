@@ -4,8 +4,9 @@
 * :mod:`.excitation` — the stochastic excitation that makes identification converge;
 * :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
 * :mod:`.elastic` — a compliance model identified from the measured run (extends Eq. 7);
-* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 (optionally scheduled on
-  the lever arms or the joint inertias, optionally A2/A3 coupled) and its JSON file;
+* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 on the desired motion plus
+  its gear deflection (optionally scheduled on the lever arms or the joint inertias, optionally
+  A2/A3 coupled) and its JSON file;
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
 * :mod:`.static` — the static compensation (gear sag, joint zeros, a unit's link lengths) from
   the calibration poses, which Eq. 4 cannot express;
@@ -14,7 +15,7 @@
 * :mod:`.ilc` — the textbook P-type ILC, the baseline of ``benchmarks``.
 """
 
-from .feedforward import (ControllerError, FeedforwardController, fit_feedforward, lever_arms,
+from .feedforward import (ControllerError, FeedforwardController, fit_feedforward, gear_deflection, lever_arms,
                           model_inverse_coefficients, schedule_values)
 from .identify import JointModel, identify
 from .ilc import IlcResult, p_type_ilc
@@ -36,6 +37,7 @@ __all__ = [
     "cartesian_error",
     "dense_solve",
     "fit_feedforward",
+    "gear_deflection",
     "fit_static",
     "identify",
     "learn_step",

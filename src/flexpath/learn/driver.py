@@ -17,7 +17,7 @@ One iteration ``i`` (the paper's Levels 1–3, repeated)::
                         by the compliance model (the deformation follows the run's accelerations)
     Level 2 : Δq_c = argmin ‖e_i + A ε_i − A G Δq_c‖² + reg.   (A_k = Φ(k) J(q_i(k)), O(N))
               q_c* = FF_i(q_d) + Δq_c
-    Level 3 : FF_{i+1} ← fit of Eq. 4 (lever-arm scheduled) to (q_d, q_c*), refined on the
+    Level 3 : FF_{i+1} ← fit of Eq. 4 on q̃_d = q_d + K⁻¹τ(q_d) (the gear deflection) to (q_d, q_c*), refined on the
               predicted error of the metric (``level3 = "direct"``: external mode's normal
               error; the other terms only as a weak regulariser), the directions the path
               does not excite held at the inverse of each joint's identified response
@@ -217,7 +217,7 @@ class TrainSettings:
     model_inverse_below_deg : float
         Joints whose range of motion on the training path is below this
         (deg) take Eq. 4's coefficients from the inverse of their identified
-        response (the arm-side taps with a compliance model), unscheduled,
+        motor-side response, unscheduled,
         instead of the fit (:func:`flexpath.learn.feedforward.model_inverse_coefficients`);
         0 = off.  The default 15° picks A4 (still) and A5 (9°) on
         ``reference``; with the Level-3 defaults (normal error, ridge 1e-6)
@@ -231,7 +231,8 @@ class TrainSettings:
         Level 3's model prior (:mod:`flexpath.learn.direct`): the directions
         of the coefficients the training path does not excite are pulled
         towards the inverse of each moving joint's identified response
-        (the arm-side taps; motor-side in internal mode), in the metric of that inverse on broad-band
+        (motor-side with ``gear_deflection`` or in internal mode, else the
+        arm-side taps), in the metric of that inverse on broad-band
         motion, with this weight relative to the joint's data; 0 = off (they
         stay at the fit of ``q_c*``, the default before).  With 3·10⁻⁴ against
         0 (12 ms, training seeds 0, 1, 3, ``compare(…, seed=100)``):

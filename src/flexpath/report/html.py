@@ -206,9 +206,11 @@ deformation Δx = x<sub>a</sub> − x (arm minus encoder TCP, Eq. 7) is measured
 the following iterations; a final measurement with the adapted controller checks that x + Δx still represents the
 arm. <b>Universal</b> controller = trained with the encoders only; <b>explicitly learned</b> = trained with the
 external measurements.</li>
-<li><b>Beyond the paper.</b> The weights of Eq. 4 follow the squared lever arm of the TCP about each joint axis
-(from the nominal Jacobian): the servo lag and the gear deflection grow with the inertia a joint moves, and that
-changes with the arm's reach. Level 3 is refined directly on the error Level 2 predicts normal to the motion.
+<li><b>Beyond the paper.</b> Eq. 4 acts on the desired angles plus the deflection of the gears under the torques
+of the desired motion, K<sup>−1</sup>(M(q) q̈ + C(q, q̇) q̇), from the nominal robot type's rigid-body dynamics and
+the robot file's gear stiffness: the motors run ahead of the arm by what the gears will give, in any configuration,
+and the learned weights are left with the servo loops' lag. Level 3 is refined directly on the error Level 2
+predicts normal to the motion.
 A compliance model identified from the measured run carries Δx to each later encoder-only run, and only the
 first run carries excitation, so later errors are not blurred by what the model mispredicts of it.
 The explicitly learned controller also carries a <b>static compensation</b>: the gear sag under gravity and the joint
