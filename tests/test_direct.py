@@ -143,6 +143,11 @@ def test_model_prior_keeps_what_the_data_do_not_see_at_the_model():
     np.testing.assert_allclose(strong[:, [0, 1, 2, 4]], r_m[:, [0, 1, 2, 4]], atol=1e-3)
     np.testing.assert_allclose(strong[:, 3], r0[:, 3], atol=1e-9)  # A4 has no data: μ = 0, its ridge prior
     assert np.abs(strong[:, 5] - r_m[:, 5]).max() > 0.01
+    # with the floor a joint without data gets the prior of the joint with the most: A4 goes to its model inverse
+    floored = direct_feedforward([(A, h, e)], phi, r0, metric_weight=1e-6, metric_floor=1.0, **kw)
+    assert np.abs(r_m[:, 3]).max() > 0.1
+    np.testing.assert_allclose(floored[:, 3], r_m[:, 3], atol=1e-3 * np.abs(r_m[:, 3]).max())
+
 
 
 def test_model_prior_metric_fits_the_layout_of_theta():

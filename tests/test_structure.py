@@ -286,8 +286,9 @@ def test_training_gives_still_joints_the_model_inverse():
     from flexpath.learn.elastic import arm_taps
     from flexpath.learn.feedforward import model_inverse_coefficients
 
-    assert TrainSettings().model_inverse_below_deg == 15.0  # the default
-    res, path = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))
+    assert TrainSettings().model_inverse_below_deg == 0.0  # the default: none held, the model prior's floor does it
+    res, path = train_twin("kr6", "reference", seed=0,
+                           settings=TrainSettings(max_iterations=2, model_inverse_below_deg=15.0))
     ctrl = res.controller
     ranges = np.degrees(np.ptp(path.q, axis=0))
     assert ranges[3] < 1 and ranges[4] < 15 and np.all(ranges[[0, 1, 2, 5]] > 15)
@@ -300,9 +301,20 @@ def test_training_gives_still_joints_the_model_inverse():
     np.testing.assert_allclose(ctrl.r[:, [3, 4]], r_m[:, [3, 4]], rtol=0, atol=1e-9)
     assert not ctrl.scheduled and ctrl.elastic  # the defaults
     assert np.abs(ctrl.r[:, 0] - r_m[:, 0]).max() > 0.05  # the moving joints keep their fit
+    # not held and the prior relative to the joint's own data (the rule before the floor): A5 keeps its fit
     off, _ = train_twin("kr6", "reference", seed=0,
-                        settings=TrainSettings(max_iterations=2, model_inverse_below_deg=0.0))  # 0: off
+                        settings=TrainSettings(max_iterations=2, model_prior_floor=0.0))
     assert np.abs(off.controller.r[:, 4] - r_m[:, 4]).max() > 0.05
+    # the defaults: not held, but the floored prior keeps A5 (9°) much nearer its model inverse in the
+    # prior's metric (the response on broad-band motion; the coefficients themselves are nearly collinear)
+    dflt, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))
+    _, grams = model_inverse_coefficients(res.model.fir_taps(), n_d=ctrl.n_d, cycle_s=CYCLE_S, gram=True)
+
+    def dist(r):
+        d = r[:, 4] - r_m[:, 4]
+        return float(d @ grams[4] @ d)
+
+    assert dist(dflt.controller.r) < 0.2 * dist(off.controller.r), (dist(dflt.controller.r), dist(off.controller.r))
 
 
 def test_model_prior_pulls_the_moving_joints_towards_their_model_inverse():
@@ -315,8 +327,8 @@ def test_model_prior_pulls_the_moving_joints_towards_their_model_inverse():
     for w in (0.0, 3e-4, 0.1):
         res, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2, model_prior=w))
         assert len(res.history) == 2  # no rollback
-        r_m = model_inverse_coefficients(arm_taps(res.model.fir_taps(), res.compliance.c, CYCLE_S),
-                                         n_d=res.controller.n_d, cycle_s=CYCLE_S)
+        # with the gear deflection (the default) the prior is the inverse of the motor-side response
+        r_m = model_inverse_coefficients(res.model.fir_taps(), n_d=res.controller.n_d, cycle_s=CYCLE_S)
         dist[w] = np.abs(res.controller.r[:, :3] - r_m[:, :3]).max(axis=0)  # the main axes
     # the stronger the prior, the nearer the main axes' coefficients are to their model inverse
     assert np.all(dist[0.1] < dist[3e-4]) and np.all(dist[3e-4] < dist[0.0])

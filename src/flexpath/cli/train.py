@@ -31,13 +31,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Eq. 4 on the desired angles alone (by default it acts on them plus the gears' deflection "
                         "under the motion's torques, from the nominal model and the robot file's gear stiffness; "
                         "controller file version 5)")
-    p.add_argument("--model-inverse-below-deg", type=float, default=15.0, metavar="DEG",
+    p.add_argument("--model-inverse-below-deg", type=float, default=0.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
-                        "servo model (default 15: A4, A5 on reference; better on untrained paths; 0 = off)")
+                        "servo model outright (default 0 = none: the model prior holds them there)")
     p.add_argument("--model-prior", type=float, default=3e-4, metavar="W",
-                   help="weight of Level 3's model prior, relative to each joint's data: what the training path "
-                        "does not excite is held at the inverse of the joint's identified response (default 3e-4; "
-                        "0 = off)")
+                   help="weight of Level 3's model prior, relative to the data of the joint the path moves most: "
+                        "what the training path does not excite is held at the inverse of the joint's identified "
+                        "response (default 3e-4; 0 = off)")
+    p.add_argument("--model-prior-floor", type=float, default=1.0, metavar="F",
+                   help="the model prior of a joint weighs at least W times F times the data of the joint the "
+                        "path moves most (default 1; 0 = relative to each joint's own data, the rule before)")
     p.add_argument("--no-static", action="store_true",
                    help="external mode: no static compensation (by default the gear sag and joint zero offsets "
                         "that the tracker calibration's poses show are fitted and added to the commands; "
@@ -98,9 +101,11 @@ def _structure(args: argparse.Namespace) -> dict:
         raise ValueError(f"--model-inverse-below-deg must be >= 0 degrees, got {args.model_inverse_below_deg}")
     if not args.model_prior >= 0:
         raise ValueError(f"--model-prior must be >= 0, got {args.model_prior}")
+    if not args.model_prior_floor >= 0:
+        raise ValueError(f"--model-prior-floor must be >= 0, got {args.model_prior_floor}")
     sched = {} if args.schedule_feature is None else {"schedule": True, "schedule_feature": args.schedule_feature}
     return {**sched, "model_inverse_below_deg": args.model_inverse_below_deg,
-            "model_prior": args.model_prior, "static": not args.no_static,
+            "model_prior": args.model_prior, "model_prior_floor": args.model_prior_floor, "static": not args.no_static,
             "gear_deflection": not args.no_gear_deflection}
 
 

@@ -25,14 +25,18 @@ leaves the others where the fit of ``q_c*`` put them, and a path with sharper
 motion (``vertical_loop``) sees them.  With ``metric`` the objective gains,
 per joint, the inverse of the joint's identified response as a coarse model::
 
-    + Σ_j μ_j (r_j − r_m,j)ᵀ M_j (r_j − r_m,j),     μ_j = λ tr(G_jj) / tr(M_j)
+    + Σ_j μ_j (r_j − r_m,j)ᵀ M_j (r_j − r_m,j),
+    μ_j = λ max(tr(G_jj), f · max_l tr(G_ll)) / tr(M_j)
 
 ``r_m`` and ``M_j`` from :func:`~flexpath.learn.feedforward.model_inverse_coefficients`
 (``M_j`` = the Gram of the regressors' responses on broad-band motion), ``G_jj``
 the joint's block of the error's Gram matrix below, so ``λ``
 (``metric_weight``) is relative: where the path's data are strong they win,
-elsewhere the model does (a joint without any data has ``μ_j = 0`` and keeps
-its ridge prior; the driver holds such joints at the model inverse anyway).
+elsewhere the model does.  ``f`` (``metric_floor``) keeps a joint that the
+path hardly moves from having a prior as weak as its data: with ``f = 0`` a
+joint without data has ``μ_j = 0`` and keeps its ridge prior; with ``f = 1``
+(the driver's default) every joint's prior weighs ``λ`` times the data of the
+joint the path moves most, so such a joint stays at its model inverse.
 
 Cost: the response of joint ``j``'s command to basis column ``i`` is the
 joint's FIR taps convolved with it, ``u_ji = h_j ∗ φ_ji`` (``O(N n_s)``); the
@@ -79,7 +83,7 @@ def _responses(h: np.ndarray, basis: np.ndarray) -> np.ndarray:
 def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.ndarray,
                        rho: float | np.ndarray = 1e-4, prior: np.ndarray | None = None,
                        metric: np.ndarray | None = None, metric_centre: np.ndarray | None = None,
-                       metric_weight: float = 1.0) -> np.ndarray:
+                       metric_weight: float = 1.0, metric_floor: float = 0.0) -> np.ndarray:
     """Coefficients (P, 6) of the controller minimising the predicted error terms.
 
     Parameters
@@ -110,6 +114,10 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
         Its centre ``r_m`` (default ``r0``).
     metric_weight : float
         ``λ``: the model prior's weight relative to each joint's data.
+    metric_floor : float
+        ``f``: the data a joint's prior weight is relative to are at least
+        ``f`` times those of the joint with the most (module docstring); 0 =
+        each joint's own.
 
     Returns
     -------
@@ -145,12 +153,14 @@ def direct_feedforward(terms, basis: np.ndarray, r0: np.ndarray, *, weights: np.
     if metric is not None and metric_weight > 0:
         # + μ_j (r_j − r_m,j)ᵀ M_j (r_j − r_m,j),  μ_j = λ tr(G_jj) / tr(M_j)
         centre = r0 if metric_centre is None else np.asarray(metric_centre, float)
+        data = np.array([np.trace(G[n_p * j:n_p * (j + 1), n_p * j:n_p * (j + 1)]) for j in range(N_JOINTS)])
+        data = np.maximum(data, metric_floor * data.max())
         for j in range(N_JOINTS):
             sl = slice(n_p * j, n_p * (j + 1))
             tr = np.trace(metric[j])
             if not tr > 0:
                 continue
-            Mj = metric[j] * (metric_weight * np.trace(G[sl, sl]) / tr)
+            Mj = metric[j] * (metric_weight * data[j] / tr)
             G[sl, sl] += Mj
             b[sl] += Mj @ (centre[:, j] - r0[:, j])
     dg = np.sqrt(np.maximum(np.diag(G), 0.0)) + 1e-300

@@ -219,21 +219,26 @@ class TrainSettings:
         (deg) take Eq. 4's coefficients from the inverse of their identified
         motor-side response, unscheduled,
         instead of the fit (:func:`flexpath.learn.feedforward.model_inverse_coefficients`);
-        0 = off.  The default 15° picks A4 (still) and A5 (9°) on
-        ``reference``; with the Level-3 defaults (normal error, ridge 1e-6)
-        and against 0: ``reference`` 0…−0.2 points, ``circles`` +0.2…+0.6,
-        ``vertical_loop`` +4.9…+7.3, ``kr6:variant=3`` 0…−0.1, the fleet
-        unchanged (training seeds 0, 1, 3; ``python -m benchmarks
-        generalisation`` and ``compare(…, seed=100)``); seed 3 converges after
-        3 encoder runs either way.  The held joints stay at the model inverse
-        while the others are refined (a ridge of 10⁸).
+        0 (default) = none.  The held joints stay at the model inverse
+        while the others are refined (a ridge of 10⁸).  15° (the default until
+        2026-12-21, A4 and A5 on ``reference``) gained ``vertical_loop``
+        +4.9…+7.3 points when the model prior weighed each joint's own data;
+        with ``model_prior_floor`` the prior holds a joint the path hardly
+        moves at its model inverse anyway, and a hard hold is worse
+        (2026-12-21, training seeds 0, 1, 3, ``compare(…, seed=S + 100)``,
+        0 against 15: 12 ms ``circles`` +0.7…+1.0, ``vertical_circle``
+        +1.1…+1.9, ``inclined_circle`` +0.8…+1.4, ``vertical_loop`` +1.1…+1.8,
+        ``corners`` +0.2…+0.5, ``reference`` and variant 3 −0.1…−0.2; 4 ms
+        ``circles`` +1.0…+2.4, ``vertical_circle`` +2.3…+3.9, ``vertical_loop``
+        +4.5…+5.2, variant 3 −0.4…−0.5 — both changes together).
     model_prior : float
         Level 3's model prior (:mod:`flexpath.learn.direct`): the directions
         of the coefficients the training path does not excite are pulled
         towards the inverse of each moving joint's identified response
         (motor-side with ``gear_deflection`` or in internal mode, else the
         arm-side taps), in the metric of that inverse on broad-band
-        motion, with this weight relative to the joint's data; 0 = off (they
+        motion, with this weight relative to the data of the joint the path
+        moves most (``model_prior_floor``); 0 = off (they
         stay at the fit of ``q_c*``, the default before).  With 3·10⁻⁴ against
         0 (12 ms, training seeds 0, 1, 3, ``compare(…, seed=100)``):
         ``vertical_loop`` +6.7 / +6.2 / +5.7 points, ``corners`` +1.2 / +1.1 /
@@ -241,8 +246,20 @@ class TrainSettings:
         / +0.3, ``circles`` −0.5 / −0.2 / −0.4, variant 3 and
         ``vertical_circle`` within 0.2; 10⁻⁴ and 10⁻³ gave less on the loop
         (seed 0: −76.0 / −77.1 % against −77.6 %).  At 4 ms (seed 1):
-        ``reference`` +0.8, ``circles`` −1.0, the others within 0.8.
-    coupling_ridge, coupling_prior_std : float
+        ``reference`` +0.8, ``circles`` −1.0, the others within 0.8.  (These
+        figures: 2026-12-17, each joint's prior relative to its own data.)
+    model_prior_floor : float
+        ``f`` of the model prior (:func:`flexpath.learn.direct.direct_feedforward`):
+        each joint's prior weighs ``model_prior`` times at least ``f`` times
+        the data of the joint the path moves most.  1 (default): the same
+        absolute weight for every joint, so a joint that the training path
+        hardly moves (A5: 9°, 0.4 % of A3's data on ``reference``) is held
+        near its model inverse instead of near the fit of what Level 2 asked
+        of it there; 0: relative to each joint's own data (the rule before).
+        Against 0 with the still joints held (the defaults before), see
+        ``model_inverse_below_deg``; on seed 0 at 12 ms ``f`` = 0.03 / 0.1 /
+        0.4 / 1 with A4 alone held gave ``vertical_loop`` −79.9 / −80.5 /
+        −81.1 / −81.6 %, ``circles`` −89.6 / −89.6 / −89.5 / −89.2 %.
         Ridges of the coupling coefficients: of the direct refinement (as
         ``direct_ridge``) and ``σ_r`` of the fit of Eq. 4 (rad/rad).  On a path
         that moves A2 and A3 together (``reference``) the partner's preview is
@@ -323,8 +340,9 @@ class TrainSettings:
     coupling: bool = False
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
-    model_inverse_below_deg: float = 15.0
+    model_inverse_below_deg: float = 0.0
     model_prior: float = 3e-4
+    model_prior_floor: float = 1.0
     static: bool = True
     correction_limit_deg: float | tuple[float, ...] = 5.0
     delta_x_tol_mm: float = 0.1
@@ -401,7 +419,7 @@ class TrainSettings:
             raise ValueError(f"model_s and preview_s must be > 0 s, got {self.model_s!r}, {self.preview_s!r}")
         for name in ("excited_runs", "remeasure_after", "max_measured_runs",
                      "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge",
-                     "coupling_ridge", "model_inverse_below_deg", "model_prior"):
+                     "coupling_ridge", "model_inverse_below_deg", "model_prior", "model_prior_floor"):
             if not getattr(self, name) >= 0:  # NaN fails too
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -956,7 +974,8 @@ def level3_direct(s: TrainSettings, path: Path, kinematics, ctrl: FeedforwardCon
                       else (None, None))
     theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics, schedule=psi), theta_run,
                                weights=mask.astype(float), rho=level3_ridge(s, ctrl, still), prior=ctrl.theta,
-                               metric=metric, metric_centre=centre, metric_weight=s.model_prior)
+                               metric=metric, metric_centre=centre, metric_weight=s.model_prior,
+                               metric_floor=s.model_prior_floor)
     theta[:, still] = ctrl.theta[:, still]  # exactly (the ridge of 10⁸ held them to ~1e-8)
     return theta
 
