@@ -149,3 +149,27 @@ def test_training_feeds_the_gear_deflection_and_refuses_to_drop_it():
     plain, _ = train_twin("kr6", "reference", mode="external", seed=5,
                           settings=TrainSettings(max_iterations=2, gear_deflection=False))
     assert not plain.controller.elastic and plain.controller.to_dict()["version"] == 4
+
+
+def test_gear_compliance_comes_from_the_robot_file_and_refuses_what_it_cannot_use(kr6):
+    np.testing.assert_array_equal(gear_compliance(kr6), 1 / kr6.params.arr("joints", "gear_stiffness"))
+
+    class Bare:  # a Kinematics without a robot file: Jacobians only
+        jacobians = kr6.jacobians
+        fk_many = kr6.fk_many
+
+    with pytest.raises(ValueError, match="gear_deflection=False"):
+        gear_compliance(Bare())
+    with pytest.raises(ControllerError, match="motion_torques"):
+        gear_deflection(Bare(), smooth_motion(10, 0), CYCLE_S, np.ones(6))
+
+    class ZeroGear:
+        class params:
+            name = "broken"
+
+            @staticmethod
+            def arr(section, key):
+                return np.array([1e5, 1e5, 0.0, 1e4, 1e4, 1e4])
+
+    with pytest.raises(ValueError, match="broken.*gear_stiffness must be 6 finite values > 0"):
+        gear_compliance(ZeroGear())

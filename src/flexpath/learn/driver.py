@@ -182,8 +182,8 @@ class TrainSettings:
         joint axes, :mod:`flexpath.learn.feedforward`); off (default) = the
         paper's constant ``r``.  The schedule followed what the gear
         deflection (``gear_deflection``) now gives from the model; with
-        both, against the deflection alone (2026-12-21, 12 ms, training seeds
-        0, 1, 3, ``compare(…, seed=100)``): ``corners`` −6.0 / −6.3 / −1.5
+        both, against the deflection alone (2026-12-21, 12 ms, A4 and A5 held,
+        training seeds 0, 1, 3, ``compare(…, seed=S + 100)``): ``corners`` −6.0 / −6.3 / −1.5
         points, ``circles`` −0.3 / −0.1 / −0.3, ``vertical_circle`` +0.8 /
         +0.5 / +0.7, ``inclined_circle`` −1.7 / −2.2 / −0.9, ``vertical_loop``
         −0.2 / −0.7 / +1.3, ``reference`` +0.6 / +0.6 / +0.8; on the UR3's
@@ -981,8 +981,24 @@ def level3_direct(s: TrainSettings, path: Path, kinematics, ctrl: FeedforwardCon
 
 
 def gear_compliance(kinematics) -> np.ndarray:
-    """``K⁻¹`` of the robot type's gears (6,), rad/N·m, from its robot file (``joints.gear_stiffness``)."""
-    return 1.0 / kinematics.params.arr("joints", "gear_stiffness")
+    """``K⁻¹`` of the robot type's gears (6,), rad/N·m, from its robot file (``joints.gear_stiffness``).
+
+    Raises
+    ------
+    ValueError
+        ``kinematics`` carries no robot file (not a RobotModel), or its gear
+        stiffnesses are not all finite and > 0.
+    """
+    params = getattr(kinematics, "params", None)
+    if params is None or not hasattr(params, "arr"):
+        raise ValueError("gear_deflection needs the nominal RobotModel of the robot type (its robot file's "
+                         "joints.gear_stiffness) as kinematics; pass one or set TrainSettings(gear_deflection=False)")
+    K = params.arr("joints", "gear_stiffness")
+    if K.shape != (N_JOINTS,) or not np.all(np.isfinite(K)) or np.any(K <= 0):
+        raise ValueError(f"robot {getattr(params, 'name', '?')!r}: joints.gear_stiffness must be {N_JOINTS} finite "
+                         f"values > 0 N·m/rad for the gear deflection, got {K}; fix the robot file or set "
+                         "TrainSettings(gear_deflection=False)")
+    return 1.0 / K
 
 
 def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray,

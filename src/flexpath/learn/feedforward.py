@@ -77,7 +77,8 @@ which a coefficient fitted on one path cannot be: the ``r`` are left with
 the servo loops' lag.  Fitted on ``reference`` (seed 0, 12 ms) and with the
 lever-arm schedule off (the deflection was what the schedule followed),
 ``corners`` went from −59.6 to −69.7 %, ``vertical_loop`` from −77.6 to
-−80.5 % (README).  ``K`` is the nominal type's — an identified ``c_j/M̄_j``
+−80.5 % (2026-12-21, before the floored model prior of
+:mod:`flexpath.learn.direct` took them to −70.1 / −81.6 %; README).  ``K`` is the nominal type's — an identified ``c_j/M̄_j``
 put A3 at twice its stiffness and the wrist at nonsense, and cost 5–50
 points.  The basis is built on ``q̃_d``, so the fit and the direct
 refinement are unchanged; applying it needs the nominal robot model
