@@ -37,6 +37,7 @@ REGISTRY: dict[str, str] = {
     "generalisation": "benchmarks.generalisation",
     "floor": "benchmarks.floor",
     "vibration": "benchmarks.vibration",
+    "ablation": "benchmarks.ablation",
 }
 
 #: Top-level JSON key reserved for the environment description.

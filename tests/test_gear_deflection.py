@@ -173,3 +173,24 @@ def test_gear_compliance_comes_from_the_robot_file_and_refuses_what_it_cannot_us
 
     with pytest.raises(ValueError, match="broken.*gear_stiffness must be 6 finite values > 0"):
         gear_compliance(ZeroGear())
+
+
+def test_ablation_benchmark_reproduces_the_defaults_before_and_every_row_is_valid(capsys):
+    """Two rows: the defaults, and the defaults before 2026-12-21 to the README's digit (about 8 s)."""
+    import argparse
+
+    from benchmarks import ablation as ab
+
+    for name, (overrides, _) in ab.ROWS.items():  # every row is a valid setting
+        TrainSettings(**{k: v for k, v in overrides.items()})
+    args = argparse.Namespace(quick=False, ablation_rows="defaults,before_2026_12_21", ablation_seed=0)
+    res = ab.run(args)
+    dflt, old = res["rows"]
+    # the README's −88.4 / −86.2 % (within what another BLAS could move)
+    assert abs(-100 * old["reference"] + 88.4) < 0.3 and abs(-100 * old["circles"] + 86.2) < 0.3
+    assert dflt["circles"] > old["circles"] + 0.02  # the gear deflection and the floored prior carry over better
+    assert dflt["tracker_runs"] <= 2 and 0 < dflt["along_track_mm"] < 1.0
+    ab.print_table(res)
+    assert "before_2026_12_21" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="unknown"):
+        ab.run(argparse.Namespace(quick=False, ablation_rows="nope", ablation_seed=0))
