@@ -1,9 +1,9 @@
 """What each addition to the paper's method is worth: the README's ablation table.
 
-``python -m benchmarks ablation [--ablation-rows NAME,NAME,…] [--ablation-seed 0] [--quick]``
+``python -m benchmarks ablation [--ablation-rows NAME,NAME,…] [--ablation-seed 0] [--ablation-cycle-ms 12] [--quick]``
 
 Each row trains one controller on the twin ``kr6`` along ``reference`` (seed
-``S``, default 0) with the default :class:`~flexpath.learn.TrainSettings` and
+``S``, default 0; at the cycle ``--ablation-cycle-ms``, 12 or 4 ms) with the default :class:`~flexpath.learn.TrainSettings` and
 the row's overrides (:data:`ROWS`) — ``train_twin("kr6", "reference",
 seed=S, settings=TrainSettings(...))`` — and evaluates it with
 ``compare(..., seed=S + 100, keep_records=True)`` on ``reference``,
@@ -67,6 +67,8 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
                        help=f"rows to run (default: all): {', '.join(ROWS)}")
     group.add_argument("--ablation-seed", type=int, default=0, metavar="S",
                        help="training seed (default 0); the evaluation twins use S + 100")
+    group.add_argument("--ablation-cycle-ms", type=float, default=12.0, choices=[4.0, 12.0],
+                       help="command cycle of the paths and the twin, ms (default 12)")
 
 
 def along_track_mm(record, path) -> float:
@@ -87,7 +89,8 @@ def _row(name: str, planned: dict, seed: int) -> dict:
     overrides = dict(ROWS[name][0])
     mode = overrides.pop("mode", "external")
     t0 = time.perf_counter()
-    res, _ = train_twin("kr6", planned["reference"], seed=seed, settings=TrainSettings(mode=mode, **overrides))
+    res, _ = train_twin("kr6", planned["reference"], seed=seed, cycle_s=planned["reference"].cycle_s,
+                        settings=TrainSettings(mode=mode, **overrides))
     out = {"row": name, "overrides": ROWS[name][0], "what": ROWS[name][1],
            "tracker_runs": res.tracker_runs, "encoder_runs": res.encoder_runs}
     for key, robot, path in (("reference", "kr6", "reference"), ("circles", "kr6", "circles"),
@@ -112,14 +115,15 @@ def run(args: argparse.Namespace) -> dict:
     if args.quick:
         names = names[:3]
     seed = args.ablation_seed
+    cycle_s = getattr(args, "ablation_cycle_ms", 12.0) * 1e-3
     nominal = TwinPlant("kr6", seed=seed).nominal_model
-    planned = {p: load_path(p, nominal) for p in ("reference", "circles")}
+    planned = {p: load_path(p, nominal, cycle_s=cycle_s) for p in ("reference", "circles")}
     t0 = time.perf_counter()
     rows = []
     for n in names:
         print(f"  {n}", flush=True)
         rows.append(_row(n, planned, seed))
-    return {"trained_on": f"kr6, reference, seed {seed}", "evaluation_seed": seed + EVAL_OFFSET,
+    return {"trained_on": f"kr6, reference, seed {seed}, {cycle_s * 1e3:g} ms", "evaluation_seed": seed + EVAL_OFFSET,
             "rows": rows, "wall_s": time.perf_counter() - t0}
 
 
