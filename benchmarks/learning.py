@@ -1,9 +1,11 @@
 """Learning per run: flexpath's training against the textbook P-type ILC, same twin and path.
 
-``python -m benchmarks ilc_baseline [--ilc-runs 10] [--ilc-gains 0.25,0.5,0.75,1]``
+``python -m benchmarks ilc_baseline [--ilc-runs 10] [--ilc-gains 0.25,0.5,0.75,1] [--ilc-cycle-ms 12]``
 
 Both learners start from the standard controller (``q_c = q_d``) on a twin
-``TwinPlant("kr6", seed=SEED)`` along ``reference`` (12 ms) and get what
+``TwinPlant("kr6", seed=SEED)`` along ``reference`` (12 ms, or 4 ms with
+``--ilc-cycle-ms 4``: the ILC's default leads then scale to the same times,
+2–4 cycles of 12 ms = 6–12 cycles of 4 ms) and get what
 flexpath's external mode gets: the encoders of every run and the tracker (after
 the same static calibration).
 
@@ -81,6 +83,8 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--ilc-q-hz", type=float, default=Q_HZ, metavar="HZ",
                        help=f"cut-off of the zero-phase Q-filter (default {Q_HZ:g} Hz)")
     group.add_argument("--ilc-path", default="reference", help="path to learn (default reference)")
+    group.add_argument("--ilc-cycle-ms", type=float, default=12.0, choices=[4.0, 12.0],
+                       help="command cycle, ms (default 12; at 4 ms the default leads scale by 3)")
 
 
 # --------------------------------------------------------------------------
@@ -262,11 +266,13 @@ def run(args: argparse.Namespace) -> dict:
     quick = args.quick
     runs = getattr(args, "ilc_runs", None) or (6 if quick else 10)
     gains = getattr(args, "ilc_gains", None) or ((0.5, 1.0) if quick else GAINS)
-    leads = getattr(args, "ilc_leads", None) or ((3,) if quick else LEADS)
+    cycle_s = getattr(args, "ilc_cycle_ms", 12.0) * 1e-3
+    scale = int(round(CYCLE_S / cycle_s))  # the default leads are 12 ms cycles
+    leads = getattr(args, "ilc_leads", None) or tuple(lam * scale for lam in ((3,) if quick else LEADS))
     q_hz = getattr(args, "ilc_q_hz", Q_HZ)
     path_name = getattr(args, "ilc_path", "reference")
     seed = args.seed
-    path = load_path(path_name, TwinPlant("kr6", cycle_s=CYCLE_S, seed=seed).nominal_model)
+    path = load_path(path_name, TwinPlant("kr6", cycle_s=cycle_s, seed=seed).nominal_model, cycle_s=cycle_s)
     ev = _Evaluator(path, seed + _EVAL_SEED_OFFSET)
 
     print("  flexpath training", flush=True)
@@ -317,6 +323,7 @@ def run(args: argparse.Namespace) -> dict:
         f_runs is not None and (p_plain is None or f_runs < p_plain))
     return {
         "path": path.name,
+        "cycle_ms": path.cycle_s * 1e3,
         "standard_rms_mm": ev.standard,
         "paper_reduction": PAPER_REDUCTION,
         "runs_to_68pct_flexpath": f_runs,
@@ -352,7 +359,8 @@ def _fmt(value, spec: str) -> str:
 def print_table(result: dict) -> None:
     """Print the learning curves, the scan and the headline figures."""
     fp, ilc = result["flexpath"], result["ilc"]
-    print(f"Learning per run on {result['path']!r}: desired-arm rms on the evaluation twin, standard "
+    print(f"Learning per run on {result['path']!r} at {result.get('cycle_ms', 12.0):g} ms: desired-arm rms on the "
+          "evaluation twin, standard "
           f"{result['standard_rms_mm']:.3f} mm (reduction vs standard in brackets)")
     cols = ([("flexpath", fp["curve"]), ("flexpath path mode", fp["path_mode"]["curve"])]
             + [(f"ILC {k}", v["curve"]) for k, v in ilc.items()])
