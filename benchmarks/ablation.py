@@ -27,17 +27,18 @@ import time
 
 import numpy as np
 
+from .generalisation import VARIANTS
+
 #: Row name -> (TrainSettings overrides, what it is).  ``mode`` may be among the overrides.
 ROWS: dict[str, tuple[dict, str]] = {
     "defaults": ({}, "today's defaults"),
-    "no_gear_deflection": ({"gear_deflection": False}, "Eq. 4 on q_d alone"),
-    "schedule": ({"schedule": True}, "the lever-arm schedule on top"),
-    "before_2026_12_21": ({"gear_deflection": False, "schedule": True, "model_inverse_below_deg": 15.0,
-                           "model_prior_floor": 0.0}, "the defaults before 2026-12-21"),
+    "no_gear_deflection": VARIANTS["no_gear_deflection"],
+    "schedule": VARIANTS["lever_arm_schedule"],
+    "before_2026_12_21": VARIANTS["before_2026_12_21"],
     "prior_floor_0": ({"model_prior_floor": 0.0}, "each joint's prior relative to its own data, no joint held"),
-    "hold_still_joints": ({"model_inverse_below_deg": 15.0}, "A4 and A5 held at their model inverse"),
-    "no_model_prior": ({"model_prior": 0.0}, "no model prior"),
-    "no_static": ({"static": False}, "no static compensation"),
+    "hold_still_joints": VARIANTS["hold_still_joints"],
+    "no_model_prior": VARIANTS["no_model_prior"],
+    "no_static": VARIANTS["no_static"],
     "before_2026_12_17": ({"gear_deflection": False, "schedule": True, "static": False, "model_prior": 0.0,
                            "direct_along_weight": 0.1, "direct_ridge": 1e-4, "model_inverse_below_deg": 0.0},
                           "the defaults before 2026-12-17"),

@@ -18,6 +18,7 @@ from flexpath.paths import load_path
 from flexpath.robot.limits import JointLimits
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import load_robot
+from test_structure import random_path as smooth_motion  # smooth, independent joint motions
 
 WIDE = JointLimits(lower=np.full(6, -10.0), upper=np.full(6, 10.0), max_speed=np.full(6, 100.0))
 
@@ -25,16 +26,6 @@ WIDE = JointLimits(lower=np.full(6, -10.0), upper=np.full(6, 10.0), max_speed=np
 @pytest.fixture(scope="module")
 def kr6() -> RobotModel:
     return RobotModel.from_params(load_robot("kr6"))
-
-
-def smooth_motion(n: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) * CYCLE_S
-    q = np.zeros((n, 6))
-    for j in range(6):
-        for f in rng.uniform(0.2, 1.5, 3):
-            q[:, j] += rng.normal(scale=0.2) * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi))
-    return q + np.array([0.3, -1.3, 1.8, 0.2, 1.0, 0.1])
 
 
 def test_the_torques_are_those_of_the_mass_matrix_and_the_nonlinear_effects(kr6):
