@@ -20,7 +20,9 @@ the same twin) on
 * a fleet of ``N`` unseen robots ``kr6:variant=S``, ``S = 1000 … 1000+N−1``
   (disjoint from the training twin, the evaluation seed and variant 3) on
   ``reference``: median, 5th percentile (linear interpolation) and worst
-  reduction.
+  reduction, and beside it the bound the units' own geometry sets
+  (:func:`flexpath.evaluate.geometry_floor`: ``1 − floor / standard``, what
+  no controller of the type reaches without the unit's own calibration).
 
 Figures: the desired−arm rms (Table 1's real TCP error, mm) of the standard
 controller and of the learned one, and the reduction ``1 − learned/standard``;
@@ -142,11 +144,13 @@ def _train(robot: str, path, settings, seed: int) -> tuple[object, float]:
 
 
 def _eval(controller, robot: str, path, seed: int) -> dict:
-    from flexpath.evaluate import band_split, compare
+    from flexpath.evaluate import band_split, compare, geometry_floor
 
     c = compare(controller, robot, path, seed=seed + EVAL_OFFSET, keep_records=True)
     low, high = band_split(c.controller_record)  # at BAND_SPLIT_HZ, as flexpath evaluate
-    return {"robot": robot, "path": c.path, "standard_mm": c.standard.desired_arm.rms_mm,
+    floor = geometry_floor(robot, path).rms_mm  # what the unit's own geometry leaves to any type controller
+    return {"geometry_floor_mm": floor, "reduction_bound": 1.0 - floor / c.standard.desired_arm.rms_mm,
+            "robot": robot, "path": c.path, "standard_mm": c.standard.desired_arm.rms_mm,
             "controller_mm": c.controller.desired_arm.rms_mm,
             "controller_below_split_mm": low.rms_mm, "controller_above_split_mm": high.rms_mm,
             "standard_motor_arm_mm": c.standard.motor_arm.rms_mm,
@@ -171,6 +175,7 @@ def _variant(name: str, planned: dict, fleet_robots: list[str], seed: int, nomin
     fleet = [_eval(ctrl, rb, planned["reference"], seed) for rb in fleet_robots]
     untrained = [r["reduction"] for r in rows if r["robot"] == "kr6" and r["path"] in TEST_PATHS] or [math.nan]
     summary = _fleet_summary([f["reduction"] for f in fleet])
+    summary["bound"] = _fleet_summary([f["reduction_bound"] for f in fleet])
     return {"variant": name, "overrides": VARIANTS[name][0], "what": VARIANTS[name][1], "train_s": train_s,
             "tracker_runs": res.tracker_runs, "encoder_runs": res.encoder_runs, "rows": rows, "fleet": summary,
             "fleet_rows": fleet,
@@ -254,6 +259,11 @@ def print_table(result: dict) -> None:
           "its vibration, flexpath.evaluate.band_split)")
     print(f"fleet {result['fleet_robots']} ({f['robots']} robots), reference: median {_pct(f['median'])}, "
           f"5th percentile {_pct(f['p5'])}, worst {_pct(f['worst'])}")
+    b = f["bound"]
+    v3 = next(r for r in first["rows"] if r["robot"] != "kr6")
+    print(f"  bound of the units' own geometry (1 − geometry floor / standard; no controller of the type does better "
+          f"without the unit's calibration): median {_pct(b['median'])}, 5th percentile {_pct(b['p5'])}, worst "
+          f"{_pct(b['worst'])}; {v3['robot']}: {_pct(v3['reduction_bound'])} ({v3['geometry_floor_mm']:.3f} mm)")
     g = result["goals"]
     print(f"goals: every test path ≤ {-100 * g['test_path_min']:.0f} % (worst {_pct(result['worst_test_path_reduction'])}: "
           f"{result['goals_met']['test_paths']}), fleet p5 ≤ {-100 * g['fleet_p5_min']:.0f} % "

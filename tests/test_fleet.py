@@ -102,9 +102,14 @@ def test_cli_local_cluster_gives_the_serial_numbers(files, serial_table, tmp_pat
     assert s["median"] == pytest.approx(np.median(red))
     assert s["share_ge_50"] == pytest.approx(np.mean(red >= 0.5))
     assert s["worst"]["variant_seed"] == int(table["variant_seed"][np.argmin(red)])
+    # each unit's geometry floor bounds what the type's controller can show on it
+    assert (table["geometry_floor_rms_mm"] > 0).all()
+    assert (red < table["reduction_desired_arm_bound"]).all()
+    assert s["geometry_bound"]["median"] == pytest.approx(np.median(table["reduction_desired_arm_bound"]))
     for png in ("reduction_hist.png", "reduction_vs_deviation.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "≥ 50 %" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "≥ 50 %" in err and "geometry bounds" in " ".join(err.split())
 
 
 def test_failing_task_is_reported_and_the_others_complete_then_rerun_runs_only_it(files, cluster, tmp_path):

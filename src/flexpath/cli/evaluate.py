@@ -26,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from ..evaluate.compare import compare
+    from ..evaluate.geometry import geometry_floor
     from ..evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ, band_split
     from ..learn.refine import load_controller
 
@@ -38,6 +39,11 @@ def run(args: argparse.Namespace) -> int:
     for name, rec in (("standard", cmp_.standard_record), ("controller", cmp_.controller_record)):
         low, high = band_split(rec, cutoff_hz=SPLIT_HZ)
         out["band_split"][name] = {"below_rms_mm": low.rms_mm, "above_rms_mm": high.rms_mm}
+    # another unit of the type: its own geometry bounds what the type's controller can show on it
+    floor = geometry_floor(args.robot, args.path, cycle_s=cmp_.standard_record.cycle_s)
+    if floor.rms_mm > 0:
+        out["geometry_floor"] = {**floor.to_dict(),
+                                 "reduction_bound": 1.0 - floor.rms_mm / out["standard"]["desired_arm"]["rms_mm"]}
     if args.json != "-":
         table = Table(title=f"{cmp_.path} on {cmp_.robot}: standard vs {args.controller}")
         for col in ("path difference", "standard rms", "max", "controller rms", "max", "reduction"):
@@ -51,5 +57,11 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"desired−arm rms below / above {SPLIT_HZ:g} Hz (slow error / vibration): standard "
                       f"{b['standard']['below_rms_mm']:.3f} / {b['standard']['above_rms_mm']:.3f} mm, controller "
                       f"{b['controller']['below_rms_mm']:.3f} / {b['controller']['above_rms_mm']:.3f} mm")
+        if "geometry_floor" in out and not args.unit_calibration:
+            g = out["geometry_floor"]
+            console.print(f"{cmp_.robot}'s own link lengths and encoder zeros alone leave {g['rms_mm']:.3f} mm rms "
+                          f"here under any controller of its type (whose own error adds to it): about "
+                          f"{-100 * g['reduction_bound']:+.0f} % at best without the unit's own calibration "
+                          "(--unit-calibration)")
     write_json(args.json, out)
     return 0

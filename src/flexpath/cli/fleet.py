@@ -78,6 +78,12 @@ def _print_summary(summary: dict, *, trained: bool) -> None:
                           f"{worst['variant_seed']}: {_pct(worst['reduction'])}" if worst else "—",
                           "—" if std is None else f"{std:.3f}", "—" if ctl is None else f"{ctl:.3f}")
         console.print(table)
+        for path, s in block["paths"].items():
+            b = s.get("geometry_bound")
+            if b and title == "fleet controller":
+                console.print(f"{path}: the units' own geometry bounds any controller of the type (without the "
+                              f"units' calibration) at about median {_pct(b.get('median'))}, 5th {_pct(b.get('p05'))}, worst "
+                              f"{_pct(b['worst']['reduction'])} (floor median {s['geometry_floor_rms_mm_median']:.3f} mm)")
         ap = block["all_paths"]
         if ap.get("n_robots"):
             console.print(f"{title}: {_pct(ap['share_ge_50_on_every_path'])} of {ap['n_robots']} robots reach "

@@ -118,6 +118,12 @@ def _path_summary(df, prefix: str) -> dict[str, Any]:
     red_dm = f"{prefix}reduction_desired_motor"
     if red_dm in ok and len(ok):
         out["reduction_desired_motor_median"] = float(np.nanmedian(ok[red_dm].to_numpy(float)))
+    bound = "reduction_desired_arm_bound"
+    if not prefix and bound in ok and np.isfinite(ok[bound].to_numpy(float)).any():  # (not in studies before)
+        # what the unit's geometry leaves to any controller of the type (geometry_floor_rms_mm)
+        b = _spread(df, bound)
+        out["geometry_bound"] = {k: b[k] for k in ("median", "p05", "worst") if k in b}
+        out["geometry_floor_rms_mm_median"] = float(np.nanmedian(ok["geometry_floor_rms_mm"].to_numpy(float)))
     out["rank_correlation"] = _correlations(df, col)
     return out
 
@@ -166,6 +172,8 @@ def summarize(df) -> dict[str, Any]:
                               "worst": {"robot", "variant_seed", "reduction"}, "best": …,
                               "standard_desired_arm_rms_mm_median", "controller_desired_arm_rms_mm_median",
                               "reduction_desired_motor_median",
+                              "geometry_bound": {"median", "p05", "worst": {…}},  # 1 − geometry floor / standard
+                              "geometry_floor_rms_mm_median",
                               "rank_correlation": {"groups": {GROUP: ρ of the RMS deviation},
                                                    "group_strongest": {GROUP: {"parameter", "rho"}},
                                                    "strongest_parameters": [{"parameter", "rho"}, …]}}},

@@ -22,6 +22,10 @@ before``, positive = better)::
     standard_{q}_rms_mm, standard_{q}_max_mm, controller_{q}_rms_mm, controller_{q}_max_mm,
     reduction_{q}                       for q in desired_motor, motor_arm, desired_arm
     reduction_desired_arm_max           the same for the maximum of desired − arm
+    geometry_floor_rms_mm               desired − arm rms the unit's link lengths and encoder zeros
+                                        alone cause (flexpath.evaluate.geometry_floor)
+    reduction_desired_arm_bound         1 − geometry floor / standard: the most a controller of the
+                                        type can show on this unit without its own calibration
     trained_{q}_rms_mm, trained_{q}_max_mm, trained_reduction_{q}, trained_reduction_desired_arm_max,
     trained_converged, trained_tracker_runs, trained_encoder_runs      (train_per_robot only)
 """
@@ -77,6 +81,7 @@ def metric_columns(train_per_robot: bool) -> list[str]:
     """Names of the result columns a task returns (see the module docstring)."""
     cols = [f"{who}_{q}_{s}" for who in ("standard", "controller") for q in QUANTITIES for s in ("rms_mm", "max_mm")]
     cols += [f"reduction_{q}" for q in QUANTITIES] + ["reduction_desired_arm_max"]
+    cols += ["geometry_floor_rms_mm", "reduction_desired_arm_bound"]
     if train_per_robot:
         cols += [f"trained_{q}_{s}" for q in QUANTITIES for s in ("rms_mm", "max_mm")]
         cols += [f"trained_reduction_{q}" for q in QUANTITIES] + ["trained_reduction_desired_arm_max"]
@@ -171,6 +176,7 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
         retries once and then reports it with the task's robot and path.
     """
     from ..evaluate.compare import compare
+    from ..evaluate.geometry import geometry_floor
     from ..learn.feedforward import FeedforwardController
     from ..robot.model import RobotModel
     from ..robot.limits import per_joint_limit
@@ -187,6 +193,9 @@ def run_task(task: FleetTask, controller_doc: dict[str, Any], options: dict[str,
     out.update(_flat("standard", cmp_.standard))
     out.update(_flat("controller", cmp_.controller))
     out.update(_reductions("", cmp_))
+    floor = geometry_floor(task.robot, path).rms_mm
+    out["geometry_floor_rms_mm"] = float(floor)
+    out["reduction_desired_arm_bound"] = float(1.0 - floor / cmp_.standard.desired_arm.rms_mm)
     if options.get("train_per_robot"):
         from dataclasses import replace
 

@@ -143,6 +143,18 @@ class TwinPlant:
         R, p = self._arm_registration
         return x @ R.T + p
 
+    def rigid_tcp(self, q_encoder: np.ndarray) -> np.ndarray:
+        """This unit's TCP (N, 3) when its encoders read ``q_encoder`` (N, 6) and its gears were rigid.
+
+        Its own link lengths and encoder zeros (mastering included), in the
+        registered frame of :meth:`arm_frame` — the unit's geometry alone,
+        without dynamics or gravity sag (:func:`flexpath.evaluate.geometry_floor`).
+        """
+        from .simulate import mastering_offset
+
+        offset = self.params.encoder_offset + mastering_offset(self.model, self.params)
+        return self.arm_frame(self.model.fk_many(np.asarray(q_encoder, float) - offset))
+
     # --- external device ------------------------------------------------
     @property
     def tracker_params(self):
