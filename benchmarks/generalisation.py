@@ -51,11 +51,16 @@ import numpy as np
 #: overrides hold ``"train_paths"`` trains on those built-in programs joined into one path (one
 #: run covers both, so the tracker budget is that of one path).
 VARIANTS: dict[str, tuple[dict, str]] = {
-    "defaults": ({}, "the default settings (Eq. 4 on the desired motion plus its gear deflection)"),
-    "no_gear_deflection": ({"gear_deflection": False}, "Eq. 4 on q_d alone (gear_deflection = False)"),
+    "defaults": ({}, "the default settings (Eq. 4 on the servo model's inverse along the desired motion plus "
+                     "its gear deflection)"),
+    "no_servo_model": ({"servo_model": False},
+                       "Eq. 4 on the desired motion plus its gear deflection (servo_model = False; the defaults "
+                       "of 2026-12-21)"),
+    "no_gear_deflection": ({"gear_deflection": False}, "the servo model's inverse along q_d alone "
+                                                       "(gear_deflection = False)"),
     "lever_arm_schedule": ({"schedule": True}, "the gear deflection and the lever-arm schedule of r"),
-    "before_2026_12_21": ({"gear_deflection": False, "schedule": True, "model_inverse_below_deg": 15.0,
-                           "model_prior_floor": 0.0},
+    "before_2026_12_21": ({"gear_deflection": False, "servo_model": False, "schedule": True,
+                           "model_inverse_below_deg": 15.0, "model_prior_floor": 0.0},
                           "the defaults before: lever-arm schedule, no gear deflection, A4/A5 held, prior per joint"),
     "hold_still_joints": ({"model_inverse_below_deg": 15.0},
                           "joints moving < 15° on the training path held at their model inverse outright"),

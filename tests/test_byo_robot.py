@@ -354,7 +354,7 @@ def test_the_kinova_jaco_trains_on_its_reference(kinova_file, tmp_path, capsys):
     # does (−45 % without it); the motors then stand off the desired path by the sag on purpose
     assert red["desired_arm"] >= 0.65, red
     ctrl = json.loads(f.read_text())
-    assert ctrl["version"] == 5 and ctrl["static"]["quality"]["kept"] and ctrl["elastic"]
+    assert ctrl["version"] == 6 and ctrl["static"]["quality"]["kept"] and ctrl["elastic"] and ctrl["servo"]
 
 
 def test_extra_joints_are_locked_at_their_values(erd, tmp_path, capsys):

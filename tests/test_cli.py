@@ -63,7 +63,7 @@ def test_train_with_the_generalisation_structure_writes_version_3(tmp_path, caps
     assert out["settings"]["schedule_feature"] == "joint_inertia" and out["settings"]["model_prior"] == 1e-3
     assert out["settings"]["model_inverse_below_deg"] == 15.0 and out["settings"]["static"] is False
     doc = json.loads(ctrl.read_text())
-    assert doc["version"] == 5 and doc["schedule"]["feature"] == "joint_inertia" and "static" not in doc
+    assert doc["version"] == 6 and doc["schedule"]["feature"] == "joint_inertia" and "static" not in doc
     ev = _json(capsys, ["evaluate", "--controller", str(ctrl), "--path", "vertical_loop", "--seed", "100",
                         "--json", "-"])
     assert ev["reduction"]["desired_arm"] > 0.3  # applied (a 2-iteration controller)

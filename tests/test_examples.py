@@ -35,7 +35,7 @@ def test_file_loop_example(tmp_path):
     assert (cell / "ctrl2.json").exists() and (cell / "run1.h5").exists() and (cell / "tracker.toml").exists()
     # train --records --calibration: the static compensation of the calibration poses, carried to round 2
     doc = json.loads((cell / "ctrl2.json").read_text())
-    assert doc["version"] == 5 and doc["static"]["quality"]["kept"], doc.get("static")
+    assert doc["version"] == 6 and doc["static"]["quality"]["kept"], doc.get("static")
     ev = subprocess.run([sys.executable, "-m", "flexpath", "evaluate", "--controller", str(cell / "ctrl2.json"),
                          "--robot", "kr6", "--path", "reference", "--seed", "5", "--json", "-"],
                         capture_output=True, text=True, timeout=300)

@@ -215,7 +215,7 @@ def test_save_never_overwrites(tmp_path):
 @pytest.mark.parametrize(
     ("edit", "match"),
     [
-        (lambda d: d.update(version=6), r"'version' is 6.*upgrade"),
+        (lambda d: d.update(version=7), r"'version' is 7.*upgrade"),
         (lambda d: d.update(version=1, schedule={"feature": "tcp_lever_arm_squared", "psi_ref_m2": [1] * 6,
                                                  "s": d["r"]}), r"version 1 files have no schedule"),
         (lambda d: d.update(schedule={"feature": "tcp_lever_arm_squared", "psi_ref_m2": [1] * 6, "s": [[0] * 6]}),

@@ -137,8 +137,11 @@ def test_training_feeds_the_gear_deflection_and_refuses_to_drop_it():
     with pytest.raises(ControllerError, match="gear_deflection = True"):
         learn_step(path, kin, rec, settings=TrainSettings(mode="internal", gear_deflection=False),
                    model=res.model, current=ctrl)
+    with pytest.raises(ControllerError, match="servo_model = True"):
+        learn_step(path, kin, rec, settings=TrainSettings(mode="internal", servo_model=False),
+                   model=res.model, current=ctrl)
     plain, _ = train_twin("kr6", "reference", mode="external", seed=5,
-                          settings=TrainSettings(max_iterations=2, gear_deflection=False))
+                          settings=TrainSettings(max_iterations=2, gear_deflection=False, servo_model=False))
     assert not plain.controller.elastic and plain.controller.to_dict()["version"] == 4
 
 
@@ -179,7 +182,7 @@ def test_ablation_benchmark_reproduces_the_defaults_before_and_every_row_is_vali
     dflt, old = res["rows"]
     # the README's −88.4 / −86.2 % (within what another BLAS could move)
     assert abs(-100 * old["reference"] + 88.4) < 0.3 and abs(-100 * old["circles"] + 86.2) < 0.3
-    assert dflt["circles"] > old["circles"] + 0.02  # the gear deflection and the floored prior carry over better
+    assert dflt["circles"] > old["circles"] + 0.05  # the servo model, the gear deflection, the floored prior
     assert dflt["tracker_runs"] <= 2 and 0 < dflt["along_track_mm"] < 1.0
     ab.print_table(res)
     assert "before_2026_12_21" in capsys.readouterr().out

@@ -288,7 +288,7 @@ def test_training_gives_still_joints_the_model_inverse():
 
     assert TrainSettings().model_inverse_below_deg == 0.0  # the default: none held, the model prior's floor does it
     res, path = train_twin("kr6", "reference", seed=0,
-                           settings=TrainSettings(max_iterations=2, model_inverse_below_deg=15.0))
+                           settings=TrainSettings(servo_model=False, max_iterations=2, model_inverse_below_deg=15.0))
     ctrl = res.controller
     ranges = np.degrees(np.ptp(path.q, axis=0))
     assert ranges[3] < 1 and ranges[4] < 15 and np.all(ranges[[0, 1, 2, 5]] > 15)
@@ -303,11 +303,11 @@ def test_training_gives_still_joints_the_model_inverse():
     assert np.abs(ctrl.r[:, 0] - r_m[:, 0]).max() > 0.05  # the moving joints keep their fit
     # not held and the prior relative to the joint's own data (the rule before the floor): A5 keeps its fit
     off, _ = train_twin("kr6", "reference", seed=0,
-                        settings=TrainSettings(max_iterations=2, model_prior_floor=0.0))
+                        settings=TrainSettings(servo_model=False, max_iterations=2, model_prior_floor=0.0))
     assert np.abs(off.controller.r[:, 4] - r_m[:, 4]).max() > 0.05
     # the defaults: not held, but the floored prior keeps A5 (9°) much nearer its model inverse in the
     # prior's metric (the response on broad-band motion; the coefficients themselves are nearly collinear)
-    dflt, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2))
+    dflt, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(servo_model=False, max_iterations=2))
     _, grams = model_inverse_coefficients(res.model.fir_taps(), n_d=ctrl.n_d, cycle_s=CYCLE_S, gram=True)
 
     def dist(r):
@@ -325,7 +325,7 @@ def test_model_prior_pulls_the_moving_joints_towards_their_model_inverse():
     assert TrainSettings().model_prior == 3e-4  # the default
     dist = {}
     for w in (0.0, 3e-4, 0.1):
-        res, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(max_iterations=2, model_prior=w))
+        res, _ = train_twin("kr6", "reference", seed=0, settings=TrainSettings(servo_model=False, max_iterations=2, model_prior=w))
         assert len(res.history) == 2  # no rollback
         # with the gear deflection (the default) the prior is the inverse of the motor-side response
         r_m = model_inverse_coefficients(res.model.fir_taps(), n_d=res.controller.n_d, cycle_s=CYCLE_S)

@@ -61,6 +61,7 @@ from .identify import JointModel, identify
 from .direct import command_effect, direct_feedforward
 from .elastic import Compliance, arm_taps, fit_compliance, resonant_arm_taps, smooth_offset
 from .optimize import predict_error_change, solve_terms
+from .servo import ServoModel, ServoModelError, identify_servo, load_torque
 
 log = logging.getLogger(__name__)
 
@@ -204,6 +205,14 @@ class TrainSettings:
         left with the servo loops' lag, and the model prior inverts the
         motor-side response.  Off: Eq. 4 on ``q_d`` (the paper), the model
         prior on the arm-side taps.
+    servo_model : bool
+        Identify the servo cascade of the robot's own controller from the
+        first excited run (:mod:`flexpath.learn.servo`: position P and
+        velocity PI loops, the load of the nominal rigid-body model, friction)
+        and let Eq. 4 act on its inverse along the target, so the servo loops
+        are answered with the configuration and load of every new path; Eq.
+        4's ``r`` (model prior: 0) learn what the model leaves.  Off: Eq. 4
+        inverts the servo loops itself (the model prior on Level 1's FIR).
     coupling : bool
         Also learn the main-axis coupling A2 ↔ A3 (each sees the other's
         preview; :mod:`flexpath.learn.feedforward`), held at 0 by the ridges
@@ -337,6 +346,7 @@ class TrainSettings:
     schedule_feature: str = "tcp_lever_arm_squared"
     schedule_clip: bool = True
     gear_deflection: bool = True
+    servo_model: bool = True
     coupling: bool = False
     coupling_ridge: float = 1e-2
     coupling_prior_std: float = 0.05
@@ -820,20 +830,28 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     if current is not None and not isinstance(current, FeedforwardController):
         raise ControllerError(f"the run was made with {type(current).__name__} (flexpath refine), not a controller; "
                               "a controller learns from runs of a controller or of the standard one")
-    wanted = (s.schedule, s.schedule_feature if s.schedule else None, s.coupling, s.gear_deflection)
+    wanted = (s.schedule, s.schedule_feature if s.schedule else None, s.coupling, s.gear_deflection, s.servo_model)
+    has_servo = current is not None and current.servo is not None
     if current is not None and (current.n_d != s.n_d or (current.scheduled and not s.schedule)
                                 or (current.scheduled and current.feature != s.schedule_feature)
                                 or (current.coupled and not s.coupling)
-                                or (current.elastic and not s.gear_deflection)):
+                                or (current.elastic and not s.gear_deflection)
+                                or (has_servo and not s.servo_model)):
         raise ControllerError(
             f"the run was made with a controller of n_d = {current.n_d}"
             f"{f' scheduled on {current.feature}' if current.scheduled else ''}"
             f"{' with the A2/A3 coupling' if current.coupled else ''}"
-            f"{' with the gear deflection' if current.elastic else ''}; learning from it needs settings "
+            f"{' with the gear deflection' if current.elastic else ''}"
+            f"{' with a servo model' if has_servo else ''}; learning from it needs settings "
             f"with n_d = {current.n_d}"
             f"{f', schedule = True, schedule_feature = {current.feature!r}' if current.scheduled else ''}"
             f"{', coupling = True' if current.coupled else ''}"
-            f"{', gear_deflection = True' if current.elastic else ''}")
+            f"{', gear_deflection = True' if current.elastic else ''}"
+            f"{', servo_model = True' if has_servo else ''}")
+    servo = None
+    if s.servo_model:
+        # identified once, on the first excited run; later steps keep the controller's
+        servo = current.servo if has_servo else identify_servo_run(kinematics, id_runs, cycle)
     # the recursive Kalman filter continues from the controller that ran (its ψ̄ and range too)
     prior = current if current is not None and current.structure == wanted else None
     # Eq. 4 is fitted to what the static compensation leaves of q_c*
@@ -842,13 +860,14 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                            scheduled=s.schedule, kinematics=kinematics, prior=prior,
                            feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
                            coupling_prior_std=s.coupling_prior_std,
-                           gear_compliance=gear_compliance(kinematics) if s.gear_deflection else None)
+                           gear_compliance=gear_compliance(kinematics) if s.gear_deflection else None,
+                           servo=servo)
     if static is not None:
         ctrl = replace(ctrl, static=static)
     still = np.zeros(N_JOINTS, dtype=bool)
     if s.model_inverse_below_deg > 0:
         still = still_joints(path.q, mask, s.model_inverse_below_deg)
-    r_m, grams, moving = model_inverse(s, h, compliance, still, cycle)
+    r_m, grams, moving = model_inverse(s, h, compliance, still, cycle, servo)
     if np.any(still):
         # joints the training path barely moves: the model inverse, held there while the other
         # joints are refined (they answer to the error with it in place)
@@ -868,12 +887,12 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
                 theta_run[-s.n_d:] = current.coupling
         # (the metric's own term at full weight, the others only as a weak regulariser)
         weighted = [(np.sqrt(w) * A_t, h_t, np.sqrt(w) * e_t) for (A_t, h_t, e_t), w in zip(terms, w3) if w > 0]
-        if not same_static(static, static_run):
-            # a static compensation the run did not carry (offline training with a calibration): the
-            # refinement sees the error it leaves, not the part it removes
-            dq_s = np.zeros_like(path.q) if static_q is None else static_q.copy()
-            if static_run is not None:
-                dq_s -= static_run.offsets(path.q, kinematics, cycle)
+        # what the new controller commands at the run's coefficients against what ran: a static
+        # compensation the run did not carry (offline training with a calibration) or a target the run's
+        # controller did not have (the first step: the gear deflection, the servo model's inverse) — the
+        # refinement sees the error they leave, not the part they remove
+        dq_s = ctrl.with_theta(theta_run).commands(path.q, kinematics=kinematics) - q_ff
+        if not same_static(static, static_run) or np.any(np.abs(dq_s) > 1e-12):
             weighted = command_effect(weighted, dq_s)
         ctrl = ctrl.with_theta(level3_direct(s, path, kinematics, ctrl, weighted, theta_run, mask, still,
                                              (r_m, grams, moving)))
@@ -980,6 +999,25 @@ def level3_direct(s: TrainSettings, path: Path, kinematics, ctrl: FeedforwardCon
     return theta
 
 
+def identify_servo_run(kinematics, id_runs, cycle: float) -> ServoModel:
+    """The servo model (:mod:`flexpath.learn.servo`) identified on the first run of ``id_runs``.
+
+    Raises
+    ------
+    ValueError
+        No run with excitation to identify it from, or the run does not show
+        the cascade (the message says what to change).
+    """
+    if not id_runs:
+        raise ValueError("the servo model is identified on a run with excitation: give id_runs, or set "
+                         "TrainSettings(servo_model=False)")
+    q_c, q_m = id_runs[0]
+    try:
+        return identify_servo(q_c, q_m, load_torque(kinematics, q_m, cycle), cycle)
+    except ServoModelError as exc:
+        raise ValueError(f"{exc}; or set TrainSettings(servo_model=False)") from None
+
+
 def gear_compliance(kinematics) -> np.ndarray:
     """``K⁻¹`` of the robot type's gears (6,), rad/N·m, from its robot file (``joints.gear_stiffness``).
 
@@ -1002,7 +1040,7 @@ def gear_compliance(kinematics) -> np.ndarray:
 
 
 def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray,
-                  cycle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  cycle: float, servo: ServoModel | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Level 1's response inverted on broad-band motion, for Level 3: ``(r_m, M, moving)``.
 
     ``r_m`` (n_d, 6) and the metrics ``M`` (6, n_d, n_d) of
@@ -1014,7 +1052,9 @@ def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray
     ``gear_deflection`` (the controller's target already holds the arm's
     deflection, so Eq. 4 inverts the motors' response); a still
     joint's compliance cannot be identified on the path (no acceleration to
-    fit it from), so it gets ``c_j = 0`` rather than a fitted noise.
+    fit it from), so it gets ``c_j = 0`` rather than a fitted noise.  With a
+    ``servo`` model ``r_m = 0`` on the joints it identified (the target is
+    already its inverse there; the metric ``M`` stays).
     """
     moving = ~still if s.level3 == "direct" and s.model_prior > 0 else np.zeros(N_JOINTS, dtype=bool)
     if not np.any(still | moving):
@@ -1022,6 +1062,9 @@ def model_inverse(s: TrainSettings, h: np.ndarray, compliance, still: np.ndarray
     arm = compliance is not None and not s.gear_deflection
     h_m = arm_taps(h, np.where(still, 0.0, compliance.c), cycle) if arm else h
     r_m, grams = model_inverse_coefficients(h_m, n_d=s.n_d, cycle_s=cycle, joints=still | moving, gram=True)
+    if servo is not None:
+        # the target is already the servo model's inverse there: Eq. 4 adds only what it leaves
+        r_m[:, servo.identified] = 0.0
     return r_m, grams, moving
 
 

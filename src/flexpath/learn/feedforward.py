@@ -194,6 +194,7 @@ from ..io import atomic_write_text
 from ..robot.limits import JointLimits
 from ..robot.params import same_robot_type
 from .rls import RecursiveLeastSquares
+from .servo import ServoModel, ServoModelError, load_torque
 from .static import StaticCompensation
 
 if TYPE_CHECKING:
@@ -211,6 +212,7 @@ __all__ = [
     "schedule_values",
     "model_inverse_coefficients",
     "gear_deflection",
+    "controller_target",
     "SCHEDULE_FEATURES",
     "COUPLED_PARTNER",
     "FORMAT_NAME",
@@ -233,8 +235,12 @@ FORMAT_VERSION_STATIC: int = 4
 #: Version of the files with the gear deflection of the desired motion (``elastic``).
 FORMAT_VERSION_ELASTIC: int = 5
 
-#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling; 4: static; 5: elastic).
-READ_VERSIONS: tuple[int, ...] = (1, 2, 3, 4, 5)
+#: Version of the files with an identified servo model (``servo``, :mod:`flexpath.learn.servo`).
+FORMAT_VERSION_SERVO: int = 6
+
+#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling; 4: static; 5: elastic;
+#: 6: servo model).
+READ_VERSIONS: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
 
 #: The model of the gear deflection in the file (``"elastic.model"``).
 ELASTIC_MODEL: str = "rigid_body_dynamics"
@@ -446,6 +452,39 @@ def gear_deflection(kinematics: "Kinematics", q_desired: ArrayLike, cycle_s: flo
     return torques(q, v, a) * np.asarray(gear_compliance, dtype=float)
 
 
+def controller_target(q_desired: ArrayLike, *, kinematics: "Kinematics | None", cycle_s: float,
+                      gear_compliance: ArrayLike | None = None, servo: ServoModel | None = None) -> np.ndarray:
+    """What Eq. 4 acts on, (N, 6) rad.
+
+    ``q_d`` itself; with ``gear_compliance`` the motor angles that put the
+    rigid arm on it, ``q̃_d = q_d + κ_e ∘ τ(q_d)`` (module docstring); with a
+    ``servo`` model the commands under which the motors follow ``q̃_d``,
+    ``S⁻¹(q̃_d)`` (:meth:`~flexpath.learn.servo.ServoModel.inverse`, with the
+    load of the nominal model along ``q_d``).
+
+    Raises
+    ------
+    ControllerError
+        A model is given and no ``kinematics`` (the nominal RobotModel) to
+        compute the torques of the motion with.
+    """
+    qd = np.asarray(q_desired, dtype=float)
+    if gear_compliance is None and servo is None:
+        return qd
+    if kinematics is None:
+        what = "the gear deflection" if servo is None else "the servo model's load"
+        raise ControllerError(f"this controller feeds {what} forward: pass kinematics= (the nominal RobotModel "
+                              "of the robot type) to compute the torques of the path")
+    qt = qd if gear_compliance is None else qd + gear_deflection(kinematics, qd, cycle_s, gear_compliance)
+    if servo is None:
+        return qt
+    try:
+        load = load_torque(kinematics, qd, cycle_s)
+    except ServoModelError as exc:
+        raise ControllerError(str(exc)) from None
+    return servo.inverse(qt, load)
+
+
 def coupled_regressors(phi: np.ndarray) -> np.ndarray:
     """Coupling columns: ``φ_i,P(j)`` for A2 and A3 (the partner's preview), 0 elsewhere; (N, 6, n_d)."""
     out = np.zeros_like(phi)
@@ -607,6 +646,9 @@ class FeedforwardController:
         ``κ_e = K⁻¹`` of the gear deflection of the desired motion, rad/N·m
         (module docstring: Eq. 4 acts on ``q̃_d = q_d + κ_e ∘ τ(q_d)``); None =
         on ``q_d``.
+    servo : ServoModel or None
+        The identified servo cascade (:mod:`flexpath.learn.servo`): Eq. 4 acts
+        on its inverse along ``q̃_d`` (:meth:`target`); None = on ``q̃_d``.
     """
 
     cycle_s: float
@@ -621,6 +663,7 @@ class FeedforwardController:
     coupling: np.ndarray | None = None
     static: StaticCompensation | None = None
     gear_compliance: np.ndarray | None = None
+    servo: ServoModel | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.cycle_s, (int, float)) and math.isfinite(self.cycle_s)
@@ -686,6 +729,13 @@ class FeedforwardController:
                                       f">= 0 rad/N·m, got {self.gear_compliance!r}")
             kap.flags.writeable = False
             object.__setattr__(self, "gear_compliance", kap)
+        if self.servo is not None:
+            if not isinstance(self.servo, ServoModel):
+                raise ControllerError("FeedforwardController: servo must be a ServoModel or None")
+            if abs(self.servo.cycle_s - float(self.cycle_s)) > 1e-12:
+                raise ControllerError(f"FeedforwardController: the servo model was identified at "
+                                      f"{self.servo.cycle_s * 1e3:g} ms, the controller runs at "
+                                      f"{self.cycle_s * 1e3:g} ms")
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -707,7 +757,7 @@ class FeedforwardController:
         """True if all ``r`` (and ``s``, ``c``) are zero and there is no static compensation."""
         return (not np.any(self.r) and (self.s is None or not np.any(self.s))
                 and (self.coupling is None or not np.any(self.coupling)) and self.static is None
-                and (self.gear_compliance is None or not np.any(self.gear_compliance)))
+                and (self.gear_compliance is None or not np.any(self.gear_compliance)) and self.servo is None)
 
     @property
     def scheduled(self) -> bool:
@@ -725,9 +775,10 @@ class FeedforwardController:
         return self.gear_compliance is not None
 
     @property
-    def structure(self) -> tuple[bool, str | None, bool, bool]:
-        """``(scheduled, feature or None, coupled, elastic)``: what must match to continue a fit from this controller."""
-        return (self.scheduled, self.feature if self.scheduled else None, self.coupled, self.elastic)
+    def structure(self) -> tuple[bool, str | None, bool, bool, bool]:
+        """``(scheduled, feature or None, coupled, elastic, servo)``: what must match to continue a fit from it."""
+        return (self.scheduled, self.feature if self.scheduled else None, self.coupled, self.elastic,
+                self.servo is not None)
 
     @property
     def theta(self) -> np.ndarray:
@@ -819,21 +870,9 @@ class FeedforwardController:
         return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
 
     def target(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray:
-        """What Eq. 4 acts on: ``q̃_d = q_d + κ_e ∘ τ(q_d)`` (N, 6) rad, or ``q_d`` itself without :attr:`elastic`.
-
-        Raises
-        ------
-        ControllerError
-            :attr:`elastic` and no ``kinematics`` (the nominal RobotModel) to
-            compute the torques of the motion with.
-        """
-        qd = np.asarray(q_desired, dtype=float)
-        if self.gear_compliance is None:
-            return qd
-        if kinematics is None:
-            raise ControllerError("this controller feeds the gear deflection forward: pass kinematics= (the "
-                                  "nominal RobotModel of the robot type) to compute the torques of the path")
-        return qd + gear_deflection(kinematics, qd, self.cycle_s, self.gear_compliance)
+        """What Eq. 4 acts on (N, 6) rad: :func:`controller_target` of this controller's models."""
+        return controller_target(q_desired, kinematics=kinematics, cycle_s=self.cycle_s,
+                                 gear_compliance=self.gear_compliance, servo=self.servo)
 
     # ---------------------------------------------------------------- apply
     def _eq4(self, qd: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
@@ -928,6 +967,14 @@ class FeedforwardController:
                 f"{self.trained_on.get('robot', '?')!r}) and cannot run on {params.name!r} of type {target}: "
                 "train a controller on this robot (flexpath train --robot …)")
 
+    def commands(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray:
+        """The commands of Eq. 4 with the static compensation (N, 6) rad — :meth:`apply` without its checks."""
+        qd = _check_joint_signal(q_desired, "q_desired")
+        qc = self._eq4(self.target(qd, kinematics=kinematics), self.schedule(qd, kinematics=kinematics))
+        if self.static is not None:
+            qc += self.static_offsets(qd, kinematics)
+        return qc
+
     def apply(
         self,
         q_desired: ArrayLike,
@@ -973,9 +1020,7 @@ class FeedforwardController:
         """
         self.check_robot_type(kinematics)
         qd = _check_joint_signal(q_desired, "q_desired")
-        qc = self._eq4(self.target(qd, kinematics=kinematics), self.schedule(qd, kinematics=kinematics))
-        if self.static is not None:
-            qc += self.static_offsets(qd, kinematics)
+        qc = self.commands(qd, kinematics=kinematics)
         check_commands(qd, qc, limits=limits, correction_limit_rad=correction_limit_rad, cycle_s=self.cycle_s)
         return qc
 
@@ -985,7 +1030,8 @@ class FeedforwardController:
         new = self.coupled or (self.scheduled and self.feature != SCHEDULE_FEATURE)
         doc = {
             "format": FORMAT_NAME,
-            "version": (FORMAT_VERSION_ELASTIC if self.elastic
+            "version": (FORMAT_VERSION_SERVO if self.servo is not None
+                        else FORMAT_VERSION_ELASTIC if self.elastic
                         else FORMAT_VERSION_STATIC if self.static is not None
                         else FORMAT_VERSION_FEATURES if new else FORMAT_VERSION),
             "cycle_s": self.cycle_s,
@@ -1005,6 +1051,8 @@ class FeedforwardController:
             doc["static"] = _finite_or_none(self.static.to_dict())
         if self.elastic:
             doc["elastic"] = {"model": ELASTIC_MODEL, "gear_compliance_rad_per_nm": self.gear_compliance.tolist()}
+        if self.servo is not None:
+            doc["servo"] = _finite_or_none(self.servo.to_dict())
         doc["trained_on"] = _finite_or_none(self.trained_on)
         doc["model_quality"] = _finite_or_none(self.model_quality)
         return doc
@@ -1176,6 +1224,19 @@ class FeedforwardController:
             if kappa.shape != (N_JOINTS,) or not np.all(np.isfinite(kappa)) or np.any(kappa < 0):
                 raise ControllerError(f"{source}: field 'elastic.gear_compliance_rad_per_nm' must be {N_JOINTS} "
                                       "finite numbers >= 0 (1/gear stiffness, rad/N·m); retrain or restore the file")
+        servo = d.get("servo")
+        if servo is not None:
+            if version < FORMAT_VERSION_SERVO:
+                raise ControllerError(
+                    f"{source}: field 'servo' is set but version {version} files have no servo model; "
+                    f"the file was edited — set version {FORMAT_VERSION_SERVO} or restore it")
+            try:
+                servo = ServoModel.from_dict(servo)
+            except ServoModelError as exc:
+                raise ControllerError(f"{source}: field {exc}; retrain or restore the file") from None
+            if abs(servo.cycle_s - float(cycle_s)) > 1e-9:
+                raise ControllerError(f"{source}: field 'servo.cycle_s' is {servo.cycle_s!r} but the controller's "
+                                      f"cycle_s is {cycle_s!r}; retrain or restore the file")
         extras = {}
         for key in ("trained_on", "model_quality"):
             val = d.get(key, {})
@@ -1185,7 +1246,7 @@ class FeedforwardController:
                 )
             extras[key] = dict(val)
         return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
-                   feature=feature, coupling=coupling, static=static, gear_compliance=kappa, **extras)
+                   feature=feature, coupling=coupling, static=static, gear_compliance=kappa, servo=servo, **extras)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.
@@ -1271,6 +1332,7 @@ def fit_feedforward(
     coupled: bool = False,
     coupling_prior_std: float | None = None,
     gear_compliance: ArrayLike | None = None,
+    servo: ServoModel | None = None,
 ) -> FeedforwardController:
     """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
 
@@ -1326,6 +1388,10 @@ def fit_feedforward(
         ``κ_e = K⁻¹``, rad/N·m: fit Eq. 4 on ``q̃_d = q_d + κ_e ∘ τ(q_d)``
         (the gear deflection of the desired motion, module docstring;
         ``y_k = q_c*(k) − q̃_d(k)``, ``φ_k`` from ``q̃_d``) and keep ``κ_e``
+        with the controller.  Needs ``kinematics``.
+    servo : ServoModel, optional
+        The identified servo model (:mod:`flexpath.learn.servo`): fit Eq. 4
+        on its inverse along ``q̃_d`` (:func:`controller_target`) and keep it
         with the controller.  Needs ``kinematics``.
 
     Returns
@@ -1384,8 +1450,11 @@ def fit_feedforward(
         raise ControllerError("fit_feedforward: the prior controller feeds the gear deflection forward but no "
                               "gear_compliance is given; its r act on q̃_d — pass the prior's gear_compliance "
                               "or prior=None")
-    if gear_compliance is not None and kinematics is None:
-        raise ControllerError("fit_feedforward: gear_compliance needs kinematics= (the nominal RobotModel)")
+    if prior is not None and prior.servo is not None and servo is None:
+        raise ControllerError("fit_feedforward: the prior controller has a servo model but no servo is given; "
+                              "its r act on the model's inverse — pass the prior's servo or prior=None")
+    if (gear_compliance is not None or servo is not None) and kinematics is None:
+        raise ControllerError("fit_feedforward: gear_compliance and servo need kinematics= (the nominal RobotModel)")
 
     if mask is None:
         use = np.ones((n, N_JOINTS), dtype=bool)
@@ -1397,8 +1466,8 @@ def fit_feedforward(
             raise ControllerError(f"mask: shape {m.shape}, expected ({n},) or ({n}, {N_JOINTS})")
         use = np.broadcast_to(m, (n, N_JOINTS))
 
-    # y_k = q_c*(k) − q̃_d(k),  φ_k = [q̃_d(k+i) − q̃_d(k)]_{i=1..n_d}   (q̃_d = q_d without gear_compliance)
-    qt = qd if gear_compliance is None else qd + gear_deflection(kinematics, qd, cycle_s, gear_compliance)
+    # y_k = q_c*(k) − u(k),  φ_k = [u(k+i) − u(k)]_{i=1..n_d}   (u: controller_target, q_d without models)
+    qt = controller_target(qd, kinematics=kinematics, cycle_s=cycle_s, gear_compliance=gear_compliance, servo=servo)
     phi0 = phi = preview_regressors(qt, n_d)
     sched: dict[str, Any] = {}
     if scheduled:
@@ -1456,4 +1525,5 @@ def fit_feedforward(
     return FeedforwardController(
         cycle_s=cycle_s, n_d=n_d, r=r, trained_on=info, model_quality=_finite_or_none(quality), **sched,
         gear_compliance=None if gear_compliance is None else np.asarray(gear_compliance, dtype=float),
+        servo=servo,
     )
