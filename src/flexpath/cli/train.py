@@ -29,8 +29,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "configuration instead)")
     p.add_argument("--no-gear-deflection", action="store_true",
                    help="Eq. 4 on the desired angles alone (by default it acts on them plus the gears' deflection "
-                        "under the motion's torques, from the nominal model and the robot file's gear stiffness; "
-                        "controller file version 5)")
+                        "under the motion's torques, from the nominal model and the robot file's gear stiffness)")
+    p.add_argument("--no-servo-model", action="store_true",
+                   help="Eq. 4 inverts the servo loops itself (by default it acts on the inverse of the servo "
+                        "cascade identified from the first excited run — position and velocity loops, the load of "
+                        "the nominal model, friction; controller file version 6)")
     p.add_argument("--model-inverse-below-deg", type=float, default=0.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
                         "servo model outright (default 0 = none: the model prior holds them there)")
@@ -88,11 +91,26 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"wrote {args.out}: {result.tracker_runs} tracker runs, {result.encoder_runs} encoder runs, "
                       f"{'converged' if result.converged else 'not converged'}"
                       f"{', rolled back' if result.rolled_back else ''}")
+        _print_servo(result.controller)
     write_json(args.json, {"controller": args.out, "robot": args.robot, "path": path.name, **result.to_dict()})
     return 0
 
 
 # --- offline training from records (flexpath import) -------------------------------------------
+
+
+def _print_servo(ctrl) -> None:
+    """One line of the identified servo cascade (flexpath.learn.servo), if the controller has one."""
+    if ctrl.servo is None:
+        return
+    par, ok = ctrl.servo.parameters(), ctrl.servo.identified
+
+    def row(key: str, fmt: str) -> str:
+        return " ".join(fmt.format(v) if o else "—" for v, o in zip(par[key], ok))
+
+    console.print(f"servo model (A1…A6): velocity-loop integral {row('integral_rad_s', '{:.1f}')} rad/s, position "
+                  f"gain {row('position_gain_1_s', '{:.1f}')} 1/s" + ("" if ok.all() else
+                  "; — = not shown by the run (Eq. 4 alone)"))
 
 
 def _structure(args: argparse.Namespace) -> dict:
@@ -106,7 +124,7 @@ def _structure(args: argparse.Namespace) -> dict:
     sched = {} if args.schedule_feature is None else {"schedule": True, "schedule_feature": args.schedule_feature}
     return {**sched, "model_inverse_below_deg": args.model_inverse_below_deg,
             "model_prior": args.model_prior, "model_prior_floor": args.model_prior_floor, "static": not args.no_static,
-            "gear_deflection": not args.no_gear_deflection}
+            "gear_deflection": not args.no_gear_deflection, "servo_model": not args.no_servo_model}
 
 
 def _run_records(args: argparse.Namespace) -> int:
@@ -143,6 +161,7 @@ def _run_records(args: argparse.Namespace) -> int:
         for msg in result.messages:
             console.print(f"[yellow]{msg}[/]")
         console.print(f"wrote {args.out}")
+        _print_servo(result.controller)
     write_json(args.json, {"controller": args.out, "robot": robot, "records": list(args.records),
                            **result.to_dict()})
     return 0

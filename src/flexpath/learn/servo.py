@@ -49,7 +49,11 @@ Measured (2026-12-22, twin ``kr6``, 12 ms, identified on one excited run of
 against 0.020; the commands alone lower the desired−arm error by 94 % on
 ``reference``, 97 % on ``circles``, 83 % on ``corners`` and 90 % on
 ``vertical_loop``, against 89 / 89 / 71 / 82 % for the Eq. 4 controller
-trained on it (README).
+trained on it (README).  The two constants were measured the same way, the
+Eq. 4 controller trained on top: ``ε`` = 0.002 / 0.01 / 0.05 rad/s gave
+``corners`` −81.9 / −81.3 / −79.8 % (the other paths within 0.6 points);
+the identification's low-pass at 3 / 5 / 8 Hz gave ``corners`` −82.0 /
+−81.9 / −81.2 %, ``vertical_loop`` −89.0 / −89.3 / −90.6 %.
 """
 
 from __future__ import annotations
