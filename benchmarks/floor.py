@@ -145,7 +145,7 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     # ---- Eq. 4's representation of the best commands ----
     q_best = path.q + rr.commands.corrections
     fit = fit_feedforward(path.q, q_best, n_d=s.n_d, cycle_s=cycle_s, mask=mask, scheduled=s.schedule,
-                          kinematics=kin, prior=ctrl, gear_compliance=ctrl.gear_compliance)
+                          kinematics=kin, prior=ctrl, gear_compliance=ctrl.gear_compliance, servo=ctrl.servo)
     row("Eq. 4 fitted to path mode's commands (Kalman filter)", fit, others=True,
         fit_rms_urad=[v * 1e6 for v in fit.model_quality["fit_rms_rad"]])
     weighted = [(np.sqrt(w) * A, hh, np.sqrt(w) * e)
@@ -153,7 +153,7 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     # as training's Level 3: the still joints held, the model prior on the others
     still = still_joints(path.q, mask, s.model_inverse_below_deg)
     theta = level3_direct(s, path, kin, ctrl, weighted, ctrl.theta, mask, still,
-                          model_inverse(s, h, res.compliance, still, cycle_s))
+                          model_inverse(s, h, res.compliance, still, cycle_s, ctrl.servo))
     direct = ctrl.with_theta(theta)
     q_dir = direct.apply(path.q, limits=kin.limits, correction_limit_rad=corr, kinematics=kin)
     A0, h0, e0 = terms_pm.terms[0]
@@ -166,7 +166,7 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
                      delta_x_q=res.delta_x_q, T_p=T_p, mask=mask)
     A0, h0, e0 = et.terms[0]
     kf = fit_feedforward(path.q, st.q_star, n_d=s.n_d, cycle_s=cycle_s, mask=mask, scheduled=s.schedule,
-                         kinematics=kin, prior=ctrl, gear_compliance=ctrl.gear_compliance)
+                         kinematics=kin, prior=ctrl, gear_compliance=ctrl.gear_compliance, servo=ctrl.servo)
     q_kf = kf.apply(path.q, limits=kin.limits, correction_limit_rad=corr, kinematics=kin)
     q_next = st.controller.apply(path.q, limits=kin.limits, correction_limit_rad=corr, kinematics=kin)
     pred = {"now": predicted(e0, A0, h0, 0 * q_ctrl), "q_star": predicted(e0, A0, h0, st.q_star - q_ctrl),

@@ -154,8 +154,11 @@ def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
     t0 = time.perf_counter()
     train_mod.learn_step = recording
     try:
+        # as train_twin: the twin's tracker calibration gives the static compensation (before 2026-12-22
+        # the benchmark left it out, so its flexpath column was train_twin's without it)
         res = train_mod.train(plant, path, plant.nominal_model, settings=settings,
-                              rng=np.random.default_rng([seed, 1]), robot_name=plant.params.name)
+                              rng=np.random.default_rng([seed, 1]), robot_name=plant.params.name,
+                              calibration=train_mod.twin_calibration(plant, settings))
     finally:
         train_mod.learn_step = original
     wall = time.perf_counter() - t0

@@ -1,11 +1,13 @@
 """The learning method (Lange & Hirzinger 1999, §2–3), independent of the plant.
 
 * :mod:`.identify` — Level 1: joint impulse-response models (Eq. 1), recursive Kalman filter;
+* :mod:`.servo` — Level 1, structured: the robot's servo cascade (position and velocity loops, the
+  load of the nominal rigid-body model, friction) identified from one excited run, and its inverse;
 * :mod:`.excitation` — the stochastic excitation that makes identification converge;
 * :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
 * :mod:`.elastic` — a compliance model identified from the measured run (extends Eq. 7);
-* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 on the desired motion plus
-  its gear deflection (optionally scheduled on the lever arms or the joint inertias, optionally
+* :mod:`.feedforward` — Level 3: the feedforward controller of Eq. 4 on the servo model's inverse
+  along the desired motion plus its gear deflection (optionally scheduled on the lever arms or the joint inertias, optionally
   A2/A3 coupled) and its JSON file;
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;
 * :mod:`.static` — the static compensation (gear sag, joint zeros, a unit's link lengths) from
@@ -22,6 +24,7 @@ from .ilc import IlcResult, p_type_ilc
 from .optimize import dense_solve, solve_commands, solve_terms
 from .driver import TrainResult, TrainSettings, cartesian_error, learn_step, train, train_twin
 from .refine import PathCommands, RefineSettings, load_controller, refine_twin  # (refine(): flexpath.learn.refine.refine)
+from .servo import ServoModel, identify_servo, load_torque
 from .static import StaticCompensation, fit_static
 
 __all__ = [
@@ -31,6 +34,7 @@ __all__ = [
     "JointModel",
     "PathCommands",
     "RefineSettings",
+    "ServoModel",
     "StaticCompensation",
     "TrainResult",
     "TrainSettings",
@@ -40,9 +44,11 @@ __all__ = [
     "gear_deflection",
     "fit_static",
     "identify",
+    "identify_servo",
     "learn_step",
     "load_controller",
     "lever_arms",
+    "load_torque",
     "model_inverse_coefficients",
     "p_type_ilc",
     "refine_twin",

@@ -84,6 +84,26 @@ points.  The basis is built on ``q̃_d``, so the fit and the direct
 refinement are unchanged; applying it needs the nominal robot model
 (``kinematics=``, for ``M``, ``C``).
 
+Servo model (beyond the paper)
+------------------------------
+``q̃_d`` is the motor motion that puts the arm on the path; the robot's own
+servo loops must still be made to follow it, and what they need changes
+with the path as well: the torque the motor delivers to move the arm
+(``M(q) q̈``, coupled, changing with the configuration) passes through the
+velocity loop's integral action, and friction turns at every reversal.
+A controller with a ``servo`` model (:mod:`flexpath.learn.servo`, the
+cascade identified from the first excited run) lets Eq. 4 act on the
+model's inverse along ``q̃_d``::
+
+    u(k) = S⁻¹(q̃_d)(k)      (the commands under which the model's motors follow q̃_d)
+    q_c(k) = u(k) + Σ_i r(i) (u(k+i) − u(k))
+
+so ``r = 0`` is the model alone and the fitted ``r`` (model prior 0 on the
+joints the model holds) are what it leaves (:func:`controller_target`).
+Trained on ``reference`` (seed 0, 12 ms) the untrained ``corners`` went
+from −70.1 to −81.9 %, ``vertical_loop`` from −81.6 to −89.3 %, ``circles``
+from −89.2 to −96.2 % (2026-12-22, README).
+
 Model inverse for joints the training path does not move (beyond the paper)
 ---------------------------------------------------------------------------
 A joint that barely moves on the training path (A5 sweeps 9° on
@@ -173,6 +193,10 @@ refused as edited.  Written atomically
 ``elastic`` (version 5: ``"elastic": {"model": "rigid_body_dynamics",
 "gear_compliance_rad_per_nm": [κ_1 … κ_6]}``) carries the gear
 deflection of the desired motion; version 4 readers refuse it.
+``servo`` (version 6: ``"servo": {"model": "cascade_p_pi", "terms": [...],
+"friction_speed_rad_s": ε, "cycle_s": T, "coef": [[c_1 … c_6] per joint],
+"quality": {…}}``, :meth:`flexpath.learn.servo.ServoModel.to_dict`) carries
+the identified servo cascade; version 5 readers refuse it.
 """
 
 from __future__ import annotations
@@ -444,12 +468,16 @@ def gear_deflection(kinematics: "Kinematics", q_desired: ArrayLike, cycle_s: flo
     if torques is None:
         raise ControllerError("this controller feeds the gear deflection forward: pass the nominal RobotModel "
                               "of the robot type as kinematics= (it has motion_torques)")
+    return _motion_torques(torques, q_desired, cycle_s) * np.asarray(gear_compliance, dtype=float)
+
+
+def _motion_torques(torques, q_desired: ArrayLike, cycle_s: float) -> np.ndarray:
+    # τ = M q̈ + C q̇ along q_d, central differences (zeros for paths of < 3 samples)
     q = np.asarray(q_desired, dtype=float)
     if q.shape[0] < 3:
         return np.zeros_like(q)
     v = np.gradient(q, cycle_s, axis=0)
-    a = np.gradient(v, cycle_s, axis=0)
-    return torques(q, v, a) * np.asarray(gear_compliance, dtype=float)
+    return torques(q, v, np.gradient(v, cycle_s, axis=0))
 
 
 def controller_target(q_desired: ArrayLike, *, kinematics: "Kinematics | None", cycle_s: float,
@@ -475,11 +503,16 @@ def controller_target(q_desired: ArrayLike, *, kinematics: "Kinematics | None", 
         what = "the gear deflection" if servo is None else "the servo model's load"
         raise ControllerError(f"this controller feeds {what} forward: pass kinematics= (the nominal RobotModel "
                               "of the robot type) to compute the torques of the path")
-    qt = qd if gear_compliance is None else qd + gear_deflection(kinematics, qd, cycle_s, gear_compliance)
     if servo is None:
-        return qt
+        return qd + gear_deflection(kinematics, qd, cycle_s, gear_compliance)
+    torques = getattr(kinematics, "motion_torques", None)
+    if torques is None:
+        raise ControllerError("this controller feeds the servo model's load forward: pass the nominal RobotModel "
+                              "of the robot type as kinematics= (it has motion_torques)")
+    tau = _motion_torques(torques, qd, cycle_s)  # once, for the deflection and the load
+    qt = qd if gear_compliance is None else qd + tau * np.asarray(gear_compliance, dtype=float)
     try:
-        load = load_torque(kinematics, qd, cycle_s)
+        load = load_torque(kinematics, qd, cycle_s, motion=tau)
     except ServoModelError as exc:
         raise ControllerError(str(exc)) from None
     return servo.inverse(qt, load)

@@ -92,12 +92,14 @@ class ServoModelError(ValueError):
     """A servo model that cannot be identified or used (bad data, unstable, wrong shape)."""
 
 
-def load_torque(kinematics, q: np.ndarray, cycle_s: float) -> np.ndarray:
+def load_torque(kinematics, q: np.ndarray, cycle_s: float, *, motion: np.ndarray | None = None) -> np.ndarray:
     """Load the gears pass to the motors along a joint motion ``q`` (N, 6), N·m.
 
     ``M(q) q̈ + C(q, q̇) q̇ + g(q)`` of the nominal rigid-body model, central
     differences at the cycle, the A2 weight balancer of the robot file
     (``joints.balancer_a2``, if any) deducted from the gravity torque.
+    ``motion``: ``M q̈ + C q̇`` along ``q`` when already computed (the gear
+    deflection's, :func:`flexpath.learn.feedforward.gear_deflection`).
 
     Raises
     ------
@@ -112,15 +114,16 @@ def load_torque(kinematics, q: np.ndarray, cycle_s: float) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.shape[0] < 3:
         return np.zeros_like(q)
-    v = np.gradient(q, cycle_s, axis=0)
-    a = np.gradient(v, cycle_s, axis=0)
+    if motion is None:
+        v = np.gradient(q, cycle_s, axis=0)
+        motion = torques(q, v, np.gradient(v, cycle_s, axis=0))
     g = np.array([gravity(qk) for qk in q])
     params = getattr(kinematics, "params", None)
     beta = 0.0
     if params is not None and hasattr(params, "section"):
         beta = float(params.section("joints").get("balancer_a2", 0.0) or 0.0)
     g[:, 1] *= 1.0 - beta
-    return torques(q, v, a) + g
+    return motion + g
 
 
 def _regressors(theta: np.ndarray, load: np.ndarray, cycle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

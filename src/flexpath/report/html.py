@@ -208,9 +208,12 @@ arm. <b>Universal</b> controller = trained with the encoders only; <b>explicitly
 external measurements.</li>
 <li><b>Beyond the paper.</b> Eq. 4 acts on the desired angles plus the deflection of the gears under the torques
 of the desired motion, K<sup>−1</sup>(M(q) q̈ + C(q, q̇) q̇), from the nominal robot type's rigid-body dynamics and
-the robot file's gear stiffness: the motors run ahead of the arm by what the gears will give, in any configuration,
-and the learned weights are left with the servo loops' lag. Level 3 is refined directly on the error Level 2
-predicts normal to the motion.
+the robot file's gear stiffness: the motors run ahead of the arm by what the gears will give, in any configuration.
+A coarse model of the robot's own servo cascade (position loop, velocity loop with integral action, the load of the
+nominal rigid-body model on the motor, friction) is identified from the first excited run by least squares, and Eq. 4
+acts on its inverse along that motor motion: the servo loops are answered with the load and configuration of every
+new path, and the learned weights are left with what the model misses. Level 3 is refined directly on the error
+Level 2 predicts normal to the motion.
 A compliance model identified from the measured run carries Δx to each later encoder-only run, and only the
 first run carries excitation, so later errors are not blurred by what the model mispredicts of it.
 The explicitly learned controller also carries a <b>static compensation</b>: the gear sag under gravity and the joint
