@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "internal: encoders only. Default external")
     p.add_argument("--max-encoder-runs", type=int, default=6,
                    help="encoder-only runs in all, training's included (default 6)")
+    p.add_argument("--step", type=float, default=None, metavar="S",
+                   help="share of Level 2's increment each run applies, in (0, 1] (a learning gain; default 0.5 "
+                        "from a learned controller, 1 = the whole optimum from the standard one)")
     p.add_argument("--arm-model", choices=["auto", "resonant", "quasi_static"], default="auto",
                    help="Level 2's model of the arm on its gears: one mass per joint with the robot file's gear "
                         "stiffness and damping (resonant), or the identified quasi-static compliance; auto "
@@ -57,8 +60,10 @@ def run(args: argparse.Namespace) -> int:
                           f"{info.predicted_rms_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
                           f"{info.encoder_runs} encoder")
 
+    if args.step is not None and not 0 < args.step <= 1:
+        raise ValueError(f"--step must be in (0, 1], got {args.step}")
     settings = RefineSettings(train=TrainSettings(mode=args.mode), max_encoder_runs=args.max_encoder_runs,
-                              arm_model=args.arm_model)
+                              arm_model=args.arm_model, step=args.step)
     result, trained, path = refine_twin(args.robot, args.path, controller=ctrl, seed=args.seed, cycle_s=cycle_s,
                                         settings=settings, on_iteration=train_line, on_run=run_line)
     result.commands.save(args.out, overwrite=args.force)

@@ -424,6 +424,18 @@ class RefineSettings:
         path answer to the error normal to the motion only: with training's
         0.1 and the along-track term, ``reference`` ends at −85 % instead of
         −92 % (seed 0, README).
+    step : float or None
+        The share of Level 2's increment each run applies (a learning gain, in
+        (0, 1]); None (default): 0.5 from a learned controller, 1 from the
+        standard one (:meth:`update_step`).  Level 2's model promises far more
+        than a run then shows (on ``reference`` the next run predicted at
+        0.006 mm, seen at 0.027 mm), and since the servo model the controller
+        path mode starts from is near the floor, where a full step overshoots:
+        continuing training with 1 / 0.5 / 0.25 (seed 0, 2026-12-22)
+        ``reference`` −93.5 / −94.8 / −95.1 %, ``vertical_loop`` −93.4 / −93.8
+        / −92.0 %, ``corners`` −74.0 / −79.9 / −80.7 %, ``circles`` −97.2 %
+        each.  From the standard controller one full step takes ``reference``
+        from 0.80 to 0.09 mm.
     """
 
     train: TrainSettings = field(default_factory=TrainSettings)
@@ -433,6 +445,7 @@ class RefineSettings:
     joint_weight: float = 1e-3
     along_track: bool = False
     arm_model: str = "auto"
+    step: float | None = None
 
     def __post_init__(self) -> None:
         if not self.max_encoder_runs >= 1:
@@ -442,6 +455,8 @@ class RefineSettings:
                              f"{self.joint_weight!r}, {self.offset_cutoff_hz!r}")
         if not self.tol >= 0:
             raise ValueError(f"tol must be >= 0, got {self.tol!r}")
+        if self.step is not None and not 0 < self.step <= 1:
+            raise ValueError(f"step must be in (0, 1] or None, got {self.step!r}")
         if self.arm_model not in ("auto", *ARM_MODELS):
             raise ValueError(f"arm_model {self.arm_model!r} is unknown; use 'auto' or one of "
                              f"{', '.join(map(repr, ARM_MODELS))}")
@@ -457,10 +472,14 @@ class RefineSettings:
             "resonant" if small_corrections else "quasi_static")
         return replace(self.train, joint_weight=self.joint_weight, along_track=self.along_track, arm_model=arm)
 
+    def update_step(self, *, small_corrections: bool) -> float:
+        """The share of Level 2's increment a run applies (:attr:`step`; None: 0.5 from a learned controller)."""
+        return self.step if self.step is not None else (0.5 if small_corrections else 1.0)
+
     def to_dict(self) -> dict[str, Any]:
         return {"train": self.train.to_dict(), "max_encoder_runs": self.max_encoder_runs, "tol": self.tol,
                 "offset_cutoff_hz": self.offset_cutoff_hz, "joint_weight": self.joint_weight,
-                "along_track": self.along_track, "arm_model": self.arm_model}
+                "along_track": self.along_track, "arm_model": self.arm_model, "step": self.step}
 
 
 @dataclass(frozen=True)
@@ -535,6 +554,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     rs = settings or RefineSettings()
     learned = isinstance(start, TrainResult) or (isinstance(start, FeedforwardController) and not start.is_standard)
     s = rs.level2_settings(small_corrections=learned).for_cycle(path.cycle_s)
+    step = rs.update_step(small_corrections=learned)
     params = getattr(kinematics, "params", None)
     if s.robot_units and params is not None:
         from ..robot.derive import learning_scales
@@ -573,28 +593,30 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     best_q, best_rms = q_c, math.inf
     stop = "budget"
     if model is None:
-        # the driver's first run: excitation (above the Δx low-pass when measured) identifies the
-        # joint models; in external mode the same run records Δx
+        # from a controller alone: an excited encoder run identifies the joint models, then (external
+        # mode) a clean measured run of the controller is path mode's first run, its Δx kept up to
+        # offset_cutoff_hz — as training's final check is when path mode continues a training
         if rng is None:
             raise ValueError("path mode from a controller alone needs rng= (the first run's excitation)")
-        lo = s.measured_excitation_low_hz if external else s.excitation_band_hz[0]
-        band = (lo, min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
+        band = (s.excitation_band_hz[0], min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle))
         raw = excitation(path.n, cycle, rng=rng, rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
                          correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
                          max_speed_rad_s=0.1 * limits.max_speed)
         q_run = np.clip(q_c + raw, limits.lower, limits.upper)
-        rec = plant.run(path, q_run, external=external)
-        if external:
-            tracker += 1
-            delta_x, compliance = measured_offset(rec, kinematics, path, s)
-            dx_q = rec.q_motor
-        else:
-            encoder += 1
+        rec = plant.run(path, q_run)
+        encoder += 1
         model = identify(q_run, rec.q_motor, cycle_s=cycle, n_s=s.n_s)
-        # the excited run identifies and measures only: with its excitation taken out by the model its
-        # error is not the controller's (0.42 mm for a controller at 0.09 mm on reference), and an update
-        # from it left path mode at −82 % instead of −92 %; the first update comes from a clean run
+        # the excited run identifies only: with its excitation taken out by the model its error is not
+        # the controller's (0.42 mm for a controller at 0.09 mm on reference), and an update from it left
+        # path mode at −82 % instead of −92 %; the first update comes from a clean run.  Measuring Δx in
+        # the excited run itself (at 4 Hz, above which the excitation sat) left `corners` at −69.5 %
+        # from a controller at −81.9 % (2026-12-22)
         rec = None
+        if external:
+            rec = plant.run(path, q_c, external=True)
+            tracker += 1
+            delta_x, compliance = measured_offset(rec, kinematics, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
+            dx_q = rec.q_motor
     h = model.fir_taps()
     while True:
         if rec is None:
@@ -604,7 +626,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
                          delta_x_q=dx_q, T_p=T_p, mask=mask, static_offsets=static_q)
         # ---- Level 2 on this run: the increment of the commands ----
         dq = solve_terms([(A_t, h_t, np.where(np.isfinite(e_t), e_t, 0.0), et.weights)
-                          for A_t, h_t, e_t in et.terms], lam0=s.lam0, lam1=s.lam1)
+                          for A_t, h_t, e_t in et.terms], lam0=s.lam0, lam1=s.lam1) * step
         A0, h0, e0 = et.terms[0]
         sel = et.weights > 0
         e_next = (e0 - predict_error_change(A0, h0, dq))[sel]
@@ -652,7 +674,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         runs_all = dict(runs)  # the controller's own training is not known here
     trained_on = {"robot": robot_name or getattr(plant, "name", "robot"), "path": path.name, "mode": s.mode,
                   "from_controller": dict(ctrl.trained_on), "runs": runs,
-                  "runs_in_all": runs_all, "stop": stop, "arm_model": s.arm_model,
+                  "runs_in_all": runs_all, "stop": stop, "arm_model": s.arm_model, "step": step,
                   "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     cmds = PathCommands(cycle_s=cycle, path_name=path.name, path_hash=desired_hash(path.q),
                         robot_type=_type_of(kinematics) or "unknown", corrections=q_c - path.q,
