@@ -56,7 +56,7 @@ from ..records import Record
 from ..robot.limits import limit_value, per_joint_limit
 from .excitation import excitation
 from .feedforward import ControllerError, FeedforwardController, fit_feedforward, model_inverse_coefficients
-from .static import StaticCompensation, StaticFitError, fit_static, same_static
+from .static import StaticCompensation, StaticFitError, fit_static
 from .identify import JointModel, identify
 from .direct import command_effect, direct_feedforward
 from .elastic import Compliance, arm_taps, fit_compliance, resonant_arm_taps, smooth_offset
@@ -892,7 +892,7 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         # controller did not have (the first step: the gear deflection, the servo model's inverse) — the
         # refinement sees the error they leave, not the part they remove
         dq_s = ctrl.with_theta(theta_run).commands(path.q, kinematics=kinematics) - q_ff
-        if not same_static(static, static_run) or np.any(np.abs(dq_s) > 1e-12):
+        if np.any(np.abs(dq_s) > 1e-12):
             weighted = command_effect(weighted, dq_s)
         ctrl = ctrl.with_theta(level3_direct(s, path, kinematics, ctrl, weighted, theta_run, mask, still,
                                              (r_m, grams, moving)))

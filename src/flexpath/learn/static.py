@@ -237,14 +237,6 @@ class StaticCompensation:
         return cls(placements=dict(pl), quality=q if isinstance(q, Mapping) else {}, **out)
 
 
-def same_static(a: "StaticCompensation | None", b: "StaticCompensation | None") -> bool:
-    """True if ``a`` and ``b`` give the same commands (both None, or equal terms)."""
-    if a is None or b is None:
-        return a is b
-    return (np.array_equal(a.compliance, b.compliance) and np.array_equal(a.offset, b.offset)
-            and a.placements == b.placements and np.array_equal(a.frame, b.frame))
-
-
 def ramp_in(q_desired: np.ndarray, cycle_s: float) -> np.ndarray:
     """``w(k)``: 0 → 1 (raised cosine) over the initial standstill of ``q_desired``, at least :data:`RAMP_S` (N,)."""
     n = q_desired.shape[0]
