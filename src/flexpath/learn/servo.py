@@ -126,7 +126,8 @@ def load_torque(kinematics, q: np.ndarray, cycle_s: float, *, motion: np.ndarray
     return motion + g
 
 
-def _regressors(theta: np.ndarray, load: np.ndarray, cycle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _regressors(theta: np.ndarray, cycle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # θ̇, θ̈ (central differences) and the friction's smooth sign tanh(θ̇ / ε)
     v = np.gradient(theta, cycle_s, axis=0)
     a = np.gradient(v, cycle_s, axis=0)
     return v, a, np.tanh(v / FRICTION_SPEED_RAD_S)
@@ -208,7 +209,7 @@ class ServoModel:
         n = th.shape[0]
         if n < 3:
             return th.copy()
-        v, a, f = _regressors(th, load, self.cycle_s)
+        v, a, f = _regressors(th, self.cycle_s)
         c = self.coef
         rho = (c[:, 0] * v + c[:, 2] * (th - th[0]) + c[:, 3] * a + c[:, 4] * (load - load[0]) + c[:, 5] * f)
         beta = c[:, 1] * self.cycle_s  # < 0
@@ -301,7 +302,7 @@ def identify_servo(q_command: np.ndarray, q_motor: np.ndarray, load: np.ndarray,
     use = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).copy()
     use[:_EDGE] = use[n - _EDGE:] = False
     y = np.vstack([qc[:1], qc[:-1]]) - th  # q_ref(t_k) = q_c(k−1)
-    v, a, f = _regressors(th, tau, cycle_s)
+    v, a, f = _regressors(th, cycle_s)
     coef = np.zeros((N_JOINTS, len(TERMS)))
     fit_rms, kept_terms = [], []
     if lowpass_hz is not None:
