@@ -131,3 +131,18 @@ def test_identification_refuses_what_it_cannot_use(run):
         load_torque(object(), th, CYCLE_S)
     with pytest.raises(ServoModelError, match="cycle_s"):
         ServoModel(cycle_s=0.0, coef=run["servo"].coef)
+
+
+def test_a_joint_whose_loop_is_not_the_cascade_is_left_out(run):
+    """A3's motor behind a 2 mrad dead band (backlash, not a P/PI cascade): A3 is not held, the others are."""
+    q_c, th = run["q_c"], run["rec"].q_motor.copy()
+    out, lagged = th[0, 2], []
+    for v in q_c[:, 2]:
+        out = v - 2e-3 if v - out > 2e-3 else v + 2e-3 if out - v > 2e-3 else out
+        lagged.append(out)
+    th[:, 2] = lagged
+    servo = identify_servo(q_c, th, load_torque(run["kin"], th, CYCLE_S), CYCLE_S)
+    assert servo.identified.tolist() == [True, True, False, True, True, True]
+    assert not servo.coef[2].any() and servo.quality["kept"][2] == []
+    # A1 and A2 hardly change (their load sees A3's other motion through M(q))
+    np.testing.assert_allclose(servo.coef[[0, 1]], run["servo"].coef[[0, 1]], rtol=0.05)
