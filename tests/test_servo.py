@@ -144,5 +144,7 @@ def test_a_joint_whose_loop_is_not_the_cascade_is_left_out(run):
     servo = identify_servo(q_c, th, load_torque(run["kin"], th, CYCLE_S), CYCLE_S)
     assert servo.identified.tolist() == [True, True, False, True, True, True]
     assert not servo.coef[2].any() and servo.quality["kept"][2] == []
-    # A1 and A2 hardly change (their load sees A3's other motion through M(q))
-    np.testing.assert_allclose(servo.coef[[0, 1]], run["servo"].coef[[0, 1]], rtol=0.05)
+    # A1 and A2 keep the twin's loop (their load sees A3's other motion through M(q))
+    par = servo.parameters()
+    np.testing.assert_allclose(np.array(par["position_gain_1_s"])[:2], 50.0, rtol=0.1)
+    np.testing.assert_allclose(np.array(par["integral_rad_s"])[:2], 12.0, rtol=0.2)
