@@ -148,3 +148,19 @@ def test_a_joint_whose_loop_is_not_the_cascade_is_left_out(run):
     par = servo.parameters()
     np.testing.assert_allclose(np.array(par["position_gain_1_s"])[:2], 50.0, rtol=0.1)
     np.testing.assert_allclose(np.array(par["integral_rad_s"])[:2], 12.0, rtol=0.2)
+
+
+def test_an_imported_runs_excitation_is_recovered_under_a_servo_controller(run):
+    """logs.excitation_of on a run made with a servo model (no gear deflection): the model needs the nominal robot."""
+    from types import SimpleNamespace
+
+    from flexpath.logs.offline import excitation_of
+
+    kin, path = run["kin"], run["path"]
+    ctrl = FeedforwardController(cycle_s=CYCLE_S, n_d=15, r=np.zeros((15, 6)), servo=run["servo"],
+                                 trained_on={"robot_type": run["plant"].params.type_id})
+    assert not ctrl.elastic and ctrl.servo is not None
+    eps = 1e-4 * np.sin(np.linspace(0, 20, path.n))[:, None] * np.ones(6)
+    rec = SimpleNamespace(meta={"excitation": True, "controller": ctrl.to_dict(), "robot": "kr6", "path": "reference"},
+                          q_desired=path.q, q_command=ctrl.apply(path.q, limits=kin.limits, kinematics=kin) + eps)
+    np.testing.assert_allclose(excitation_of(rec, limits=kin.limits), eps, atol=1e-12)

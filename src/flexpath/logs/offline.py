@@ -79,7 +79,8 @@ def excitation_of(record: Record, *, limits=None, kinematics=None) -> np.ndarray
     if ctrl is None:
         raise LogError(f"record of {meta.get('path')!r}: says it has excitation but holds no controller; "
                        "re-import it from the exported commands")
-    if kinematics is None and (limits is None or ctrl.scheduled or ctrl.elastic):
+    models = ctrl.scheduled or ctrl.elastic or ctrl.servo is not None or ctrl.static is not None
+    if kinematics is None and (limits is None or models):  # (the nominal model computes their terms)
         kinematics = nominal_model(meta.get("robot", "kr6"))
     if limits is None:
         limits = kinematics.limits
