@@ -93,6 +93,14 @@ def test_a_controller_with_a_servo_model_is_written_as_version_6_and_edited_file
                                ctrl.apply(path.q, limits=run["kin"].limits, kinematics=run["kin"]), atol=0)
     with pytest.raises(ControllerError, match="kinematics="):
         ctrl.apply(path.q, limits=run["kin"].limits)
+    # a target computed once by the caller gives the same commands and basis
+    u = ctrl.target(path.q, kinematics=run["kin"])
+    np.testing.assert_array_equal(ctrl.commands(path.q, kinematics=run["kin"], target=u),
+                                  ctrl.commands(path.q, kinematics=run["kin"]))
+    np.testing.assert_array_equal(ctrl.basis(path.q, kinematics=run["kin"], target=u),
+                                  ctrl.basis(path.q, kinematics=run["kin"]))
+    with pytest.raises(ControllerError, match="target has shape"):
+        ctrl.commands(path.q, kinematics=run["kin"], target=u[1:])
     for edit, needle in ((lambda d: d.update(version=5), "'servo' is set but version 5"),
                          (lambda d: d["servo"].update(model="pid"), "servo.model"),
                          (lambda d: d["servo"].update(cycle_s=0.004), "servo.cycle_s"),

@@ -55,7 +55,8 @@ from ..plant import Plant
 from ..records import Record
 from ..robot.limits import limit_value, per_joint_limit
 from .excitation import excitation
-from .feedforward import ControllerError, FeedforwardController, fit_feedforward, model_inverse_coefficients
+from .feedforward import (ControllerError, FeedforwardController, controller_target, fit_feedforward,
+                          model_inverse_coefficients)
 from .static import StaticCompensation, StaticFitError, fit_static
 from .identify import JointModel, identify
 from .direct import command_effect, direct_feedforward
@@ -856,12 +857,14 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
     prior = current if current is not None and current.structure == wanted else None
     # Eq. 4 is fitted to what the static compensation leaves of q_c*
     q_fit = q_star if static_q is None else q_star - static_q
+    kappa = gear_compliance(kinematics) if s.gear_deflection else None
+    # what Eq. 4 acts on, once for the fit, the refinement's basis and its command change
+    target = controller_target(path.q, kinematics=kinematics, cycle_s=cycle, gear_compliance=kappa, servo=servo)
     ctrl = fit_feedforward(path.q, q_fit, n_d=s.n_d, cycle_s=cycle, mask=mask, trained_on=trained_on,
                            scheduled=s.schedule, kinematics=kinematics, prior=prior,
                            feature=s.schedule_feature, clip=s.schedule_clip, coupled=s.coupling,
-                           coupling_prior_std=s.coupling_prior_std,
-                           gear_compliance=gear_compliance(kinematics) if s.gear_deflection else None,
-                           servo=servo)
+                           coupling_prior_std=s.coupling_prior_std, gear_compliance=kappa, servo=servo,
+                           target=target)
     if static is not None:
         ctrl = replace(ctrl, static=static)
     still = np.zeros(N_JOINTS, dtype=bool)
@@ -891,11 +894,11 @@ def learn_step(path: Path, kinematics, record: Record, *, settings: TrainSetting
         # compensation the run did not carry (offline training with a calibration) or a target the run's
         # controller did not have (the first step: the gear deflection, the servo model's inverse) — the
         # refinement sees the error they leave, not the part they remove
-        dq_s = ctrl.with_theta(theta_run).commands(path.q, kinematics=kinematics) - q_ff
+        dq_s = ctrl.with_theta(theta_run).commands(path.q, kinematics=kinematics, target=target) - q_ff
         if np.any(np.abs(dq_s) > 1e-12):
             weighted = command_effect(weighted, dq_s)
         ctrl = ctrl.with_theta(level3_direct(s, path, kinematics, ctrl, weighted, theta_run, mask, still,
-                                             (r_m, grams, moving)))
+                                             (r_m, grams, moving), target=target))
     timer.add("fit", t0)
     return StepResult(model=model, q_star=q_star, controller=ctrl,
                       error_rms_mm=et.rms_mm,
@@ -977,21 +980,24 @@ def level3_ridge(s: TrainSettings, ctrl: FeedforwardController, still: np.ndarra
 
 
 def level3_direct(s: TrainSettings, path: Path, kinematics, ctrl: FeedforwardController, weighted: list,
-                  theta_run: np.ndarray, mask: np.ndarray, still: np.ndarray, inverse) -> np.ndarray:
+                  theta_run: np.ndarray, mask: np.ndarray, still: np.ndarray, inverse,
+                  target: np.ndarray | None = None) -> np.ndarray:
     """Level 3's direct refinement of ``ctrl`` (the fit of ``q_c*``, still joints at their model inverse).
 
     ``weighted``: the error terms at their Level-3 weights, measured with the
     commands of ``theta_run``; ``inverse``: :func:`model_inverse`'s
-    ``(r_m, M, moving)``.  The ridge (:func:`level3_ridge`) pulls towards
-    ``ctrl``, the model prior (:func:`model_prior_metric`) the moving joints
-    towards ``r_m``; the still joints keep ``ctrl``'s coefficients exactly.
+    ``(r_m, M, moving)``; ``target``: ``ctrl.target(path.q)`` when already
+    computed.  The ridge (:func:`level3_ridge`) pulls towards ``ctrl``, the
+    model prior (:func:`model_prior_metric`) the moving joints towards
+    ``r_m``; the still joints keep ``ctrl``'s coefficients exactly.
     Returns the coefficients, shaped like ``ctrl.theta``.
     """
     r_m, grams, moving = inverse
     psi = ctrl.schedule(path.q, kinematics=kinematics)  # once, for the basis and the model prior
     metric, centre = (model_prior_metric(ctrl, r_m, grams, psi, mask, moving) if np.any(moving)
                       else (None, None))
-    theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics, schedule=psi), theta_run,
+    theta = direct_feedforward(weighted, ctrl.basis(path.q, kinematics=kinematics, schedule=psi, target=target),
+                               theta_run,
                                weights=mask.astype(float), rho=level3_ridge(s, ctrl, still), prior=ctrl.theta,
                                metric=metric, metric_centre=centre, metric_weight=s.model_prior,
                                metric_floor=s.model_prior_floor)

@@ -538,6 +538,13 @@ def _check_joint_signal(a: ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
+def _field_needs_version(source: str, field: str, what: str, version: int, needed: int) -> None:
+    """Refuse a field that files of ``version`` cannot hold (an edited file), naming the file, field and fix."""
+    if version < needed:
+        raise ControllerError(f"{source}: field {field!r} is set but version {version} files have no {what}; "
+                              f"the file was edited — set version {needed} or restore it")
+
+
 def _finite_or_none(obj: Any) -> Any:
     """Copy of a JSON-like object with NaN/inf floats replaced by None."""
     if isinstance(obj, Mapping):
@@ -875,7 +882,7 @@ class FeedforwardController:
         return psi
 
     def basis(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None,
-              schedule: np.ndarray | None = None) -> np.ndarray:
+              schedule: np.ndarray | None = None, target: np.ndarray | None = None) -> np.ndarray:
         """Regressors of the controller: ``q_c − q_d = Σ_p basis[:, :, p] · theta[p]`` per joint.
 
         Parameters
@@ -886,6 +893,8 @@ class FeedforwardController:
             Nominal kinematics (required when scheduled).
         schedule : (N, 6) ndarray, optional
             ``ψ̃`` along ``q_desired`` when already computed (:meth:`schedule`).
+        target : (N, 6) ndarray, optional
+            :meth:`target` along ``q_desired`` when already computed.
 
         Returns
         -------
@@ -896,7 +905,7 @@ class FeedforwardController:
             :meth:`target`, so ``q_c − q̃_d`` is what they reproduce.
         """
         qd = np.asarray(q_desired, dtype=float)
-        phi = preview_regressors(self.target(qd, kinematics=kinematics), self.n_d)
+        phi = preview_regressors(self._target_or(qd, kinematics, target), self.n_d)
         psi = self.schedule(qd, kinematics=kinematics) if schedule is None or self.s is None else schedule
         blocks = [phi] + ([phi * psi[:, :, None]] if psi is not None else []) + (
             [coupled_regressors(phi)] if self.coupling is not None else [])
@@ -906,6 +915,14 @@ class FeedforwardController:
         """What Eq. 4 acts on (N, 6) rad: :func:`controller_target` of this controller's models."""
         return controller_target(q_desired, kinematics=kinematics, cycle_s=self.cycle_s,
                                  gear_compliance=self.gear_compliance, servo=self.servo)
+
+    def _target_or(self, qd: np.ndarray, kinematics, target: np.ndarray | None) -> np.ndarray:
+        # the target given (computed once by the caller for these models), or computed here
+        if target is None:
+            return self.target(qd, kinematics=kinematics)
+        if np.shape(target) != qd.shape:
+            raise ControllerError(f"target has shape {np.shape(target)}, the desired path {qd.shape}")
+        return np.asarray(target, dtype=float)
 
     # ---------------------------------------------------------------- apply
     def _eq4(self, qd: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
@@ -1000,10 +1017,14 @@ class FeedforwardController:
                 f"{self.trained_on.get('robot', '?')!r}) and cannot run on {params.name!r} of type {target}: "
                 "train a controller on this robot (flexpath train --robot …)")
 
-    def commands(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None) -> np.ndarray:
-        """The commands of Eq. 4 with the static compensation (N, 6) rad — :meth:`apply` without its checks."""
+    def commands(self, q_desired: ArrayLike, *, kinematics: "Kinematics | None" = None,
+                 target: np.ndarray | None = None) -> np.ndarray:
+        """The commands of Eq. 4 with the static compensation (N, 6) rad — :meth:`apply` without its checks.
+
+        ``target``: :meth:`target` along ``q_desired`` when already computed.
+        """
         qd = _check_joint_signal(q_desired, "q_desired")
-        qc = self._eq4(self.target(qd, kinematics=kinematics), self.schedule(qd, kinematics=kinematics))
+        qc = self._eq4(self._target_or(qd, kinematics, target), self.schedule(qd, kinematics=kinematics))
         if self.static is not None:
             qc += self.static_offsets(qd, kinematics)
         return qc
@@ -1173,11 +1194,8 @@ class FeedforwardController:
                 f"joint {_JOINT_NAMES[j]}; retrain the controller"
             )
         sched = d.get("schedule")
-        if version < 2 and sched is not None:
-            raise ControllerError(
-                f"{source}: field 'schedule' is set but version {version} files have no schedule; "
-                "the file was edited — set version 2 or restore it"
-            )
+        if sched is not None:
+            _field_needs_version(source, "schedule", "schedule", version, 2)
         s_arr = psi_ref = bounds = None
         feature = SCHEDULE_FEATURE
         if sched is not None:
@@ -1217,10 +1235,7 @@ class FeedforwardController:
                     )
         coupling = d.get("coupling")
         if coupling is not None:
-            if version < 3:
-                raise ControllerError(
-                    f"{source}: field 'coupling' is set but version {version} files have no coupling; "
-                    "the file was edited — set version 3 or restore it")
+            _field_needs_version(source, "coupling", "coupling", version, FORMAT_VERSION_FEATURES)
             try:
                 coupling = np.array(coupling, dtype=float)
             except (TypeError, ValueError):
@@ -1232,10 +1247,7 @@ class FeedforwardController:
                     "non-zero only for A2 and A3; retrain or restore the file")
         static = d.get("static")
         if static is not None:
-            if version < FORMAT_VERSION_STATIC:
-                raise ControllerError(
-                    f"{source}: field 'static' is set but version {version} files have no static compensation; "
-                    f"the file was edited — set version {FORMAT_VERSION_STATIC} or restore it")
+            _field_needs_version(source, "static", "static compensation", version, FORMAT_VERSION_STATIC)
             try:
                 static = StaticCompensation.from_dict(static, source=source)
             except ValueError as exc:
@@ -1243,10 +1255,7 @@ class FeedforwardController:
         elastic = d.get("elastic")
         kappa = None
         if elastic is not None:
-            if version < FORMAT_VERSION_ELASTIC:
-                raise ControllerError(
-                    f"{source}: field 'elastic' is set but version {version} files have no gear deflection; "
-                    f"the file was edited — set version {FORMAT_VERSION_ELASTIC} or restore it")
+            _field_needs_version(source, "elastic", "gear deflection", version, FORMAT_VERSION_ELASTIC)
             if not isinstance(elastic, Mapping) or elastic.get("model") != ELASTIC_MODEL:
                 raise ControllerError(f"{source}: field 'elastic' must be null or an object with model "
                                       f"{ELASTIC_MODEL!r} and gear_compliance_rad_per_nm; retrain the controller")
@@ -1259,10 +1268,7 @@ class FeedforwardController:
                                       "finite numbers >= 0 (1/gear stiffness, rad/N·m); retrain or restore the file")
         servo = d.get("servo")
         if servo is not None:
-            if version < FORMAT_VERSION_SERVO:
-                raise ControllerError(
-                    f"{source}: field 'servo' is set but version {version} files have no servo model; "
-                    f"the file was edited — set version {FORMAT_VERSION_SERVO} or restore it")
+            _field_needs_version(source, "servo", "servo model", version, FORMAT_VERSION_SERVO)
             try:
                 servo = ServoModel.from_dict(servo)
             except ServoModelError as exc:
@@ -1366,6 +1372,7 @@ def fit_feedforward(
     coupling_prior_std: float | None = None,
     gear_compliance: ArrayLike | None = None,
     servo: ServoModel | None = None,
+    target: np.ndarray | None = None,
 ) -> FeedforwardController:
     """Fit the ``r(i, j)`` of Eq. 4 to optimal commands with a recursive Kalman filter.
 
@@ -1426,6 +1433,9 @@ def fit_feedforward(
         The identified servo model (:mod:`flexpath.learn.servo`): fit Eq. 4
         on its inverse along ``q̃_d`` (:func:`controller_target`) and keep it
         with the controller.  Needs ``kinematics``.
+    target : (N, 6) ndarray, optional
+        :func:`controller_target` of ``q_desired`` with these ``gear_compliance``
+        and ``servo`` when already computed.
 
     Returns
     -------
@@ -1500,7 +1510,13 @@ def fit_feedforward(
         use = np.broadcast_to(m, (n, N_JOINTS))
 
     # y_k = q_c*(k) − u(k),  φ_k = [u(k+i) − u(k)]_{i=1..n_d}   (u: controller_target, q_d without models)
-    qt = controller_target(qd, kinematics=kinematics, cycle_s=cycle_s, gear_compliance=gear_compliance, servo=servo)
+    if target is None:
+        qt = controller_target(qd, kinematics=kinematics, cycle_s=cycle_s, gear_compliance=gear_compliance,
+                               servo=servo)
+    elif np.shape(target) != qd.shape:
+        raise ControllerError(f"fit_feedforward: target has shape {np.shape(target)}, q_desired {qd.shape}")
+    else:
+        qt = np.asarray(target, dtype=float)
     phi0 = phi = preview_regressors(qt, n_d)
     sched: dict[str, Any] = {}
     if scheduled:
