@@ -27,6 +27,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..evaluate.compare import compare
     from ..evaluate.geometry import geometry_floor
+    from ..robot.params import load_robot
     from ..evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ, band_split
     from ..learn.refine import load_controller
 
@@ -40,8 +41,10 @@ def run(args: argparse.Namespace) -> int:
         low, high = band_split(rec, cutoff_hz=SPLIT_HZ)
         out["band_split"][name] = {"below_rms_mm": low.rms_mm, "above_rms_mm": high.rms_mm}
     # another unit of the type: its own geometry bounds what the type's controller can show on it
-    floor = geometry_floor(args.robot, args.path, cycle_s=cmp_.standard_record.cycle_s)
-    if floor.rms_mm > 0:
+    params = load_robot(args.robot)
+    floor = None if params.nominal() is params else geometry_floor(params, args.path,
+                                                                   cycle_s=cmp_.standard_record.cycle_s)
+    if floor is not None and floor.rms_mm > 0:
         out["geometry_floor"] = {**floor.to_dict(),
                                  "reduction_bound": 1.0 - floor.rms_mm / out["standard"]["desired_arm"]["rms_mm"]}
     if args.json != "-":
