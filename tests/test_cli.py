@@ -81,3 +81,25 @@ def test_train_with_the_generalisation_structure_writes_version_3(tmp_path, caps
 def test_bad_input_gives_a_clear_error(capsys, argv, needle):
     assert main(argv) == 2
     assert needle in capsys.readouterr().err
+
+
+def test_cli_defaults_are_the_settings_defaults():
+    """`train` and `refine` spell their defaults out (the CLI imports no learning code to build its
+    parser); each must be the settings dataclass's own, so a changed default cannot drift apart."""
+    from flexpath.cli import train as train_cli
+    from flexpath.cli.main import build_parser
+    from flexpath.learn.driver import TrainSettings
+    from flexpath.learn.refine import RefineSettings
+
+    parser = build_parser()
+    args = parser.parse_args(["train", "--path", "reference", "--out", "c.json"])
+    ts = TrainSettings()
+    structure = train_cli._structure(args)
+    assert args.mode == ts.mode and args.frame == ts.frame and args.max_iterations == ts.max_iterations
+    for key, value in structure.items():
+        assert value == getattr(ts, key), key
+    assert args.schedule_feature is None and not ts.schedule
+    args = parser.parse_args(["refine", "--path", "reference", "--out", "r.json"])
+    rs = RefineSettings()
+    assert (args.mode, args.max_encoder_runs, args.arm_model, args.step) == (
+        rs.train.mode, rs.max_encoder_runs, rs.arm_model, rs.step)
