@@ -279,7 +279,7 @@ def print_table(result: dict) -> None:
           f"{result['evaluation_seed']})")
     paths = [r["path"] if r["robot"] == "kr6" else "variant 3" for r in first["rows"]]
     short = {"reference": "ref", "circles": "circ", "vertical_circle": "vcirc", "inclined_circle": "icirc",
-             "vertical_loop": "vloop", "corners": "corn", "variant 3": "var3"}
+             "vertical_loop": "vloop", "corners": "corn", "iso9283": "iso", "variant 3": "var3"}
     width = max(22, *(len(v["variant"]) + 1 for v in result["variants"]))
     header = f"{'variant':<{width}}" + "".join(f"{short.get(p, p[:6]):>8}" for p in paths) + \
         f"{'fl.med':>8}{'fl.p5':>8}{'fl.min':>8}{'runs':>6}"

@@ -25,7 +25,7 @@ def test_paths(model):
 
 
 def test_test_paths_are_named_but_not_builtins():
-    assert set(TEST_PATHS) == {"vertical_circle", "inclined_circle", "vertical_loop", "corners"}
+    assert set(TEST_PATHS) == {"vertical_circle", "inclined_circle", "vertical_loop", "corners", "iso9283"}
     assert not set(TEST_PATHS) & set(BUILTIN_PATHS)
     assert NAMED_PATHS == BUILTIN_PATHS + TEST_PATHS
 
@@ -92,3 +92,21 @@ def test_corners_stop_exactly(test_paths):
 def test_unknown_name_lists_the_test_paths(model):
     with pytest.raises(PathError, match="vertical_loop"):
         builtin_path("vertical_loops", model)
+
+
+def test_iso9283_lies_in_the_cubes_diagonal_plane(test_paths):
+    """ISO 9283's path test: every point in the plane C1-C2-C7-C8, exact stops at E1…E4, the large
+    (0.4 m) and the small (40 mm) circle about the plane's centre, run at speed."""
+    p = test_paths["iso9283"]
+    c = np.array([0.95, 0.0, 0.80])
+    n = np.array([1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    np.testing.assert_allclose((p.x - c) @ n, 0.0, atol=1e-6)
+    v = _tcp_speed(p)
+    for corner in ([0.75, 0.20, 0.60], [1.15, 0.20, 1.00], [1.15, -0.20, 1.00]):
+        at = np.linalg.norm(p.x - corner, axis=1) < 1e-6
+        assert at.any() and v[at].min() < 0.01, corner
+    r = np.linalg.norm(p.x - c, axis=1)
+    for radius, speed in ((0.2, 0.8), (0.02, 0.15)):  # each at its centripetal limit
+        on = np.abs(r - radius) < 1e-5
+        assert np.ptp(p.x[on, 1]) > 1.8 * radius and np.median(v[on]) > speed, radius
+    assert np.linalg.norm(p.x[-1] - c) < 1e-9 and v.max() > 1.2

@@ -15,7 +15,7 @@ console = Console(stderr=True)
 
 #: Help text of every path argument (the specs :func:`flexpath.paths.load_path` takes).
 PATH_SPEC_HELP = ("path spec: reference, circles, calibration, long, the test paths vertical_circle, "
-                  "inclined_circle, vertical_loop, corners, a TOML move program, a CSV TCP path "
+                  "inclined_circle, vertical_loop, corners, iso9283, a TOML move program, a CSV TCP path "
                   "(t,x,y,z), the robot's own joint path (CSV t,A1..A6: an ASPos log or trace export) or a "
                   "run record (RUN.h5: its desired joints)")
 

@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="first variant seed: robots kr6:variant=S … S+robots−1 (default 0)")
     p.add_argument("--paths", default="reference", metavar="P1,P2,…",
                    help="comma-separated path specs: reference, circles, the test paths (vertical_circle, "
-                        "inclined_circle, vertical_loop, corners), TOML/CSV path files, joint CSVs "
+                        "inclined_circle, vertical_loop, corners, iso9283), TOML/CSV path files, joint CSVs "
                         "(t,A1..A6), run records (default reference)")
     p.add_argument("--robot", default="kr6", help="base robot whose variants form the fleet (default kr6)")
     p.add_argument("--train-per-robot", action="store_true",

@@ -79,6 +79,16 @@ seed 100, mm.
     four 0.3 m lines with exact stops (blend 0) at right-angle corners.
     Length 2.20 m; 0.89 m/s top; 11.9 s (989 cycles); standard
     0.23 / 1.15 mm.
+``iso9283``
+    The path test of ISO 9283, as its secondary descriptions give it (the
+    standard's text is not public), in the diagonal plane C1-C2-C7-C8 of a
+    0.5 m test cube centred at (0.95, 0, 0.80): the plane holds the y axis
+    and (1, 0, 1)/√2, tilted 45° about y.  A rectangle with exact stops at
+    its corners E1…E4 (10 % of the plane's extent in from its corners), then
+    the large circle (diameter 80 % of the cube's edge, 0.4 m) and the small
+    one (10 % of the large, 40 mm) about the plane's centre, all at full
+    speed, then in to the centre.  Length 3.78 m; 1.37 m/s top; 8.3 s
+    (693 cycles); standard 1.14 mm rms.
 """
 
 from __future__ import annotations
@@ -101,9 +111,9 @@ __all__ = ["BUILTIN_PATHS", "TEST_PATHS", "NAMED_PATHS", "builtin_path", "long_p
 #: The built-in paths proper: what studies, tests and reports iterate over.
 BUILTIN_PATHS: tuple[str, ...] = ("reference", "circles", "calibration", "long")
 
-#: Named test paths of the generalisation benchmark (untrained planes, places and corners);
+#: Named test paths of the generalisation benchmark (untrained planes, places, corners, ISO 9283's path test);
 #: accepted wherever a built-in name is, but not part of :data:`BUILTIN_PATHS`.
-TEST_PATHS: tuple[str, ...] = ("vertical_circle", "inclined_circle", "vertical_loop", "corners")
+TEST_PATHS: tuple[str, ...] = ("vertical_circle", "inclined_circle", "vertical_loop", "corners", "iso9283")
 
 #: Every name accepted by :func:`builtin_path` (and by ``load_path``).
 NAMED_PATHS: tuple[str, ...] = BUILTIN_PATHS + TEST_PATHS

@@ -4,7 +4,7 @@
 
 * a built-in name (``reference``, ``circles``, ``calibration``, ``long``, or a
   test path ``vertical_circle``, ``inclined_circle``, ``vertical_loop``,
-  ``corners``; see :mod:`flexpath.paths.builtin`);
+  ``corners``, ``iso9283``; see :mod:`flexpath.paths.builtin`);
 * ``file.toml`` — a move program, planned at full speed like the built-ins;
 * ``file.csv`` — a timed TCP path (``t,x,y,z``), followed with its own timing;
 * ``file.csv`` with the joints ``t,A1..A6`` — the robot's own joint path (an
