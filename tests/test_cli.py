@@ -101,5 +101,5 @@ def test_cli_defaults_are_the_settings_defaults():
     assert args.schedule_feature is None and not ts.schedule
     args = parser.parse_args(["refine", "--path", "reference", "--out", "r.json"])
     rs = RefineSettings()
-    assert (args.mode, args.max_encoder_runs, args.arm_model, args.step) == (
-        rs.train.mode, rs.max_encoder_runs, rs.arm_model, rs.step)
+    assert (args.mode, args.max_encoder_runs, args.arm_model, args.step, not args.no_final_check) == (
+        rs.train.mode, rs.max_encoder_runs, rs.arm_model, rs.step, rs.final_check)

@@ -97,8 +97,9 @@ def test_path_mode_from_a_controller_alone_measures_once():
     from flexpath.learn import FeedforwardController
 
     plant = RecordingPlant(twin)
+    # the final measured check off: it is the test below
     res = refine(plant, path, twin.nominal_model, FeedforwardController.standard(),
-                 settings=RefineSettings(max_encoder_runs=2), rng=np.random.default_rng(0))
+                 settings=RefineSettings(max_encoder_runs=2, final_check=False), rng=np.random.default_rng(0))
     assert res.tracker_runs == 1 and res.encoder_runs <= 2
     # the excited encoder run identifies only; a clean measured run of the controller is path mode's first
     assert plant.records[0].x_external is None and plant.records[1].x_external is not None
@@ -287,3 +288,50 @@ def test_resonant_arm_model_is_no_worse_than_the_quasi_static_one(refined):
         RefineSettings(arm_model="rigid")
     with pytest.raises(ValueError, match="step"):
         RefineSettings(step=0.0)
+
+
+class BiasedTrackerPlant(RecordingPlant):
+    """The twin, with ``bias_m`` added normal to the path on the measured runs from the ``from_run``-th on."""
+
+    def __init__(self, plant, *, from_run: int, bias_m: float):
+        super().__init__(plant)
+        self.from_run, self.bias_m, self.measured = from_run, bias_m, 0
+
+    def run(self, path, q_command=None, *, external=False):
+        rec = super().run(path, q_command, external=external)
+        if external:
+            self.measured += 1
+            if self.measured >= self.from_run:
+                # along z: normal to a horizontal path, the tracker's 2-DOF error sees all of it
+                rec.x_external[:, 2] += self.bias_m * np.sin(np.linspace(0.0, 40.0, rec.x_external.shape[0]))
+        return rec
+
+
+@pytest.mark.parametrize("bias_m, kept", [(0.0, True), (2e-3, False)])
+def test_the_final_check_keeps_the_start_if_the_measured_run_is_worse(bias_m, kept):
+    """From a controller file: an excited encoder run, a measured run, encoder runs, then the final measured
+    check (the second tracker run). If the tracker shows the refined commands worse (here a bias on its
+    second run), the start's commands are kept."""
+    twin = TwinPlant("kr6", seed=5)
+    path = load_path("reference", twin.nominal_model)
+    from flexpath.learn import FeedforwardController
+
+    plant = BiasedTrackerPlant(twin, from_run=2, bias_m=bias_m)
+    start = FeedforwardController.standard()
+    res = refine(plant, path, twin.nominal_model, start, settings=RefineSettings(max_encoder_runs=2),
+                 rng=np.random.default_rng(0))
+    assert res.tracker_runs == 2 and res.runs_in_all["tracker"] == 2
+    assert res.history[-1].measured and res.history[-1].check
+    assert plant.records[-1].x_external is not None
+    q_start = start.apply(path.q, limits=twin.nominal_model.limits, kinematics=twin.nominal_model)
+    if kept:
+        assert res.history[-1].error_rms_mm < 0.3 * res.history[0].error_rms_mm
+        np.testing.assert_allclose(res.commands.corrections, plant.records[-1].q_command - path.q)
+        assert res.stop != "checked: the start was better"
+    else:
+        assert res.stop == "checked: the start was better"
+        np.testing.assert_allclose(res.commands.corrections, q_start - path.q)
+    # without the check: one tracker run, the refined commands whatever they do
+    off = refine(RecordingPlant(TwinPlant("kr6", seed=5)), path, twin.nominal_model, start,
+                 settings=RefineSettings(max_encoder_runs=2, final_check=False), rng=np.random.default_rng(0))
+    assert off.tracker_runs == 1 and not any(h.check for h in off.history)

@@ -1,10 +1,11 @@
 """Learn the command trajectory of one path to the end (path mode) on the digital twin:
 ``flexpath refine --robot kr6 --path reference --out refined.json``.
 
-Starts from ``--controller`` (its first run identifies the joint models and, in
-external mode, measures Δx) or trains one first (``flexpath train``) and
-continues from training's joint models and last measured run.  Prints one line
-per run; the result is bound to the path, the robot type and the cycle, and
+Starts from ``--controller`` (an excited encoder run identifies the joint
+models; in external mode a clean measured run gives Δx, and a final measured
+run checks the result: if it is not better, the controller's commands are
+kept) or trains one first (``flexpath train``) and continues from training's
+joint models and last measured run.  Prints one line per run; the result is bound to the path, the robot type and the cycle, and
 ``evaluate``, ``export`` and ``rsi serve`` take it as ``--controller``."""
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Level 2's model of the arm on its gears: one mass per joint with the robot file's gear "
                         "stiffness and damping (resonant), or the identified quasi-static compliance; auto "
                         "(default): resonant unless starting from the standard controller")
+    p.add_argument("--no-final-check", action="store_true",
+                   help="external mode: no final measured run of the result (by default, when the two tracker runs "
+                        "in all leave one — from --controller they do — the result is run once more, measured, and "
+                        "the start's commands are kept if it is not better)")
     p.add_argument("--out", required=True, metavar="REFINED.json", help="path-commands file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     add_json_arg(p)
@@ -53,8 +58,19 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"training iteration {info.iteration}: error rms {info.error_rms_mm:.3f} mm — runs: "
                           f"{info.tracker_runs} tracker, {info.encoder_runs} encoder")
 
+    first: list = []  # path mode's first run: what the final check compares with
+
     def run_line(info) -> None:
-        if not quiet:
+        first[:] = first or [info]
+        if quiet:
+            return
+        if info.check:
+            better = info.error_rms_mm < first[0].error_rms_mm
+            console.print(f"path mode final check: error rms {info.error_rms_mm:.4f} mm measured, "
+                          f"{first[0].error_rms_mm:.4f} mm at the start — "
+                          f"{'these commands kept' if better else 'the start was better: its commands kept'} — "
+                          f"runs: {info.tracker_runs} tracker, {info.encoder_runs} encoder")
+        else:
             console.print(f"path mode run {info.run}: error rms {info.error_rms_mm:.3f} mm "
                           f"({'measured' if info.measured else 'encoders + carried Δx'}), next predicted "
                           f"{info.predicted_rms_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
@@ -63,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     if args.step is not None and not 0 < args.step <= 1:
         raise ValueError(f"--step must be in (0, 1], got {args.step}")
     settings = RefineSettings(train=TrainSettings(mode=args.mode), max_encoder_runs=args.max_encoder_runs,
-                              arm_model=args.arm_model, step=args.step)
+                              arm_model=args.arm_model, step=args.step, final_check=not args.no_final_check)
     result, trained, path = refine_twin(args.robot, args.path, controller=ctrl, seed=args.seed, cycle_s=cycle_s,
                                         settings=settings, on_iteration=train_line, on_run=run_line)
     result.commands.save(args.out, overwrite=args.force)

@@ -1,8 +1,8 @@
 """Path mode: the command trajectory of one path, learned to the end.
 
 The feedforward controller of Eq. 4 generalises, and pays for it: on its
-training path it stops where Eq. 4 cannot follow Level 2's optimum (−83 % on
-``reference``).  A cell that runs one program thousands of times wants the best
+training path it stops where Eq. 4 cannot follow Level 2's optimum (−93.9 %
+on ``reference``, path mode −94.8 %; README).  A cell that runs one program thousands of times wants the best
 commands *for that path*.  Path mode applies Level 2's optimum itself,
 iteratively, on encoder-only runs (norm-optimal ILC with the identified joint
 models)::
@@ -19,18 +19,28 @@ It stops when the predicted gain ``(‖e_i‖ − ‖ê_i+1‖)/‖e_i‖`` fall
 ``tol`` (the run's commands are kept), when a run's error rises above the best
 one (that one is restored), or at the run budget.  The regularisation acts on
 the *increment*, so the iteration converges to the unregularised optimum of
-the model instead of stopping short of it.  In external mode no tracker run is
-added beyond training's two: Δx is the last measured one, carried to each run.
+the model instead of stopping short of it.  In external mode Δx is the last
+measured one, carried to each run.
 
 Starting from a trained :class:`~flexpath.learn.driver.TrainResult` path mode
-continues with its joint model, Δx and compliance model.  Starting from a
-controller file alone (which holds neither) its first run carries excitation
-and, in external mode, is measured (the driver's first run: identification and
-Δx from one tracker run); it makes no update (its error, with the excitation
-taken out by the model, is not the controller's), the next, clean run of the
-controller does.  From a trained controller file on ``reference`` that gives
-−92.9 % instead of −82 % when the excited run made the first update (seed 0),
-from the standard controller 0.08 instead of 0.22 mm after 5 runs.
+continues with its joint model, Δx and compliance model; training's final
+check is its first run.  Starting from a controller file alone (which holds
+neither) its first run carries excitation and only identifies (its error, with
+the excitation taken out by the model, is not the controller's); in external
+mode a clean measured run of the controller then gives Δx and the first
+update (from the controller of ``reference`` −94.2 %; measuring Δx in the
+excited run left ``corners`` at −69.5 %).
+
+The encoder runs judge the commands with a carried Δx, and it can be wrong:
+on ``corners`` the error they see falls from 0.052 to 0.021 mm while the
+measured one stays at 0.052 mm.  So when the tracker budget
+(:attr:`RefineSettings.max_tracker_runs`, two in all, training's included)
+has a run left — from a controller file it has — the commands path mode
+chose are run once more, measured (:attr:`RefineSettings.final_check`), and
+kept only if that error is below the first measured run's; otherwise the
+commands path mode started from are kept (``stop = "checked: the start was
+better"``).  Continuing a training that used its two tracker runs there is
+no final check.
 
 The result (:class:`PathCommands`) is bound to its path (name and a hash of
 its desired joint angles), to the robot *type* (:attr:`RobotParams.type_id`;
@@ -424,6 +434,17 @@ class RefineSettings:
         path answer to the error normal to the motion only: with training's
         0.1 and the along-track term, ``reference`` ends at −85 % instead of
         −92 % (seed 0, README).
+    final_check : bool
+        External mode: when the tracker budget (:attr:`max_tracker_runs`, the
+        runs of the training path mode continues included) has a run left,
+        run the chosen commands once more *measured*, and keep them only if
+        their measured error is below that of the first measured run (the
+        commands path mode started from); otherwise keep those.  The encoder
+        runs see the error with Δx carried by the compliance model, which can
+        fall while the true one does not (``corners``).
+    max_tracker_runs : int
+        Tracker runs in all (training's included) that the final check may
+        bring the total to.
     step : float or None
         The share of Level 2's increment each run applies (a learning gain, in
         (0, 1]); None (default): 0.5 from a learned controller, 1 from the
@@ -446,15 +467,17 @@ class RefineSettings:
     along_track: bool = False
     arm_model: str = "auto"
     step: float | None = None
+    final_check: bool = True
+    max_tracker_runs: int = 2
 
     def __post_init__(self) -> None:
         if not self.max_encoder_runs >= 1:
             raise ValueError(f"max_encoder_runs must be >= 1, got {self.max_encoder_runs!r}")
+        if not self.max_tracker_runs >= 0:
+            raise ValueError(f"max_tracker_runs must be >= 0, got {self.max_tracker_runs!r}")
         if not (self.tol >= 0 and self.joint_weight >= 0 and self.offset_cutoff_hz > 0):
             raise ValueError(f"tol, joint_weight must be >= 0 and offset_cutoff_hz > 0, got {self.tol!r}, "
                              f"{self.joint_weight!r}, {self.offset_cutoff_hz!r}")
-        if not self.tol >= 0:
-            raise ValueError(f"tol must be >= 0, got {self.tol!r}")
         if self.step is not None and not 0 < self.step <= 1:
             raise ValueError(f"step must be in (0, 1] or None, got {self.step!r}")
         if self.arm_model not in ("auto", *ARM_MODELS):
@@ -477,14 +500,19 @@ class RefineSettings:
         return self.step if self.step is not None else (0.5 if small_corrections else 1.0)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"train": self.train.to_dict(), "max_encoder_runs": self.max_encoder_runs, "tol": self.tol,
+        return {"train": self.train.to_dict(), "max_encoder_runs": self.max_encoder_runs,
+                "final_check": self.final_check, "max_tracker_runs": self.max_tracker_runs, "tol": self.tol,
                 "offset_cutoff_hz": self.offset_cutoff_hz, "joint_weight": self.joint_weight,
                 "along_track": self.along_track, "arm_model": self.arm_model, "step": self.step}
 
 
 @dataclass(frozen=True)
 class RefineRun:
-    """One run of path mode: its error and the error predicted for the next commands (mm, rms normal)."""
+    """One run of path mode: its error and the error predicted for the next commands (mm, rms normal).
+
+    ``check``: the final measured check (:attr:`RefineSettings.final_check`);
+    its ``predicted_rms_mm`` is the measured error of the commands kept.
+    """
 
     run: int
     error_rms_mm: float
@@ -493,6 +521,7 @@ class RefineRun:
     tracker_runs: int
     encoder_runs: int
     measured: bool
+    check: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -586,6 +615,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
     else:
         raise TypeError(f"start must be a TrainResult or a FeedforwardController, got {type(start).__name__}")
     q_c = ctrl.apply(path.q, limits=limits, correction_limit_rad=corr, kinematics=kinematics)
+    q_start = q_c
     # the motors follow q_d plus the controller's static compensation on purpose: the encoder rows aim there
     static_q = ctrl.static_offsets(path.q, kinematics) if ctrl.static is not None else None
     tracker = encoder = 0
@@ -667,9 +697,29 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
             q_c = best_q
             break
         q_c, rec = q_new, None
+    before = start.tracker_runs if isinstance(start, TrainResult) else 0
+    if (external and rs.final_check and q_c is not q_start and history[0].measured
+            and before + tracker < rs.max_tracker_runs):
+        # the encoder runs judged the commands with Δx carried from the first measured run; measure them
+        rec = plant.run(path, q_c, external=True)
+        tracker += 1
+        dx, _ = measured_offset(rec, kinematics, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
+        et = error_terms(path, kinematics, rec, h, settings=s, delta_x=dx, compliance=None, delta_x_q=rec.q_motor,
+                         T_p=T_p, mask=mask, static_offsets=static_q)
+        kept = et.rms_mm < history[0].error_rms_mm
+        if not kept:
+            q_c, stop = q_start, "checked: the start was better"
+        info = RefineRun(run=len(history), error_rms_mm=et.rms_mm, error_max_mm=float(et.normal_error.max()) * M_TO_MM,
+                         predicted_rms_mm=et.rms_mm if kept else history[0].error_rms_mm, tracker_runs=tracker,
+                         encoder_runs=encoder, measured=True, check=True)
+        history.append(info)
+        log.info("path mode final check: measured %.3f mm against %.3f mm at the start (%s)", et.rms_mm,
+                 history[0].error_rms_mm, "kept" if kept else "the start's commands kept")
+        if on_run:
+            on_run(info)
     runs = {"tracker": tracker, "encoder": encoder}
     if isinstance(start, TrainResult):
-        runs_all = {"tracker": tracker + start.tracker_runs, "encoder": encoder + start.encoder_runs}
+        runs_all = {"tracker": tracker + before, "encoder": encoder + start.encoder_runs}
     else:
         runs_all = dict(runs)  # the controller's own training is not known here
     trained_on = {"robot": robot_name or getattr(plant, "name", "robot"), "path": path.name, "mode": s.mode,
