@@ -32,6 +32,7 @@ from .generalisation import VARIANTS
 #: Row name -> (TrainSettings overrides, what it is).  ``mode`` may be among the overrides.
 ROWS: dict[str, tuple[dict, str]] = {
     "defaults": ({}, "today's defaults"),
+    "static_joints": VARIANTS["static_joints"],
     "no_servo_model": VARIANTS["no_servo_model"],
     "no_gear_deflection": VARIANTS["no_gear_deflection"],
     "schedule": VARIANTS["lever_arm_schedule"],
@@ -41,7 +42,7 @@ ROWS: dict[str, tuple[dict, str]] = {
     "no_model_prior": VARIANTS["no_model_prior"],
     "no_static": VARIANTS["no_static"],
     "before_2026_12_17": ({"gear_deflection": False, "servo_model": False, "schedule": True, "static": False, "model_prior": 0.0,
-                           "direct_along_weight": 0.1, "direct_ridge": 1e-4, "model_inverse_below_deg": 0.0},
+                           "static_model": "joints", "direct_along_weight": 0.1, "direct_ridge": 1e-4, "model_inverse_below_deg": 0.0},
                           "the defaults before 2026-12-17"),
     "along_0.1": ({"direct_along_weight": 0.1}, "Level 3 also answers a little to the timing"),
     "ridge_1e-4": ({"direct_ridge": 1e-4}, "direct_ridge = 1e-4"),
@@ -55,7 +56,7 @@ ROWS: dict[str, tuple[dict, str]] = {
     "excited_runs_0": ({"excited_runs": 0}, "excitation in every run"),
     "level3_fit": ({"level3": "fit"}, "Eq. 4 fitted to q_c* in joint space only (the paper)"),
     "all_off": ({"direct_along_weight": 1.0, "direct_joint_weight": 1.0, "carry_offset": False, "excited_runs": 0,
-                 "gear_deflection": False, "servo_model": False},
+                 "gear_deflection": False, "servo_model": False, "static_model": "joints"},
                 "the direct weights at 1, servo model, gear deflection, carried Δx and one excited run off"),
     "internal": ({"mode": "internal"}, "the universal controller (encoders only)"),
     "internal_hold": ({"mode": "internal", "model_inverse_below_deg": 15.0}, "universal, A4 and A5 held"),

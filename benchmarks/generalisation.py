@@ -53,14 +53,17 @@ import numpy as np
 VARIANTS: dict[str, tuple[dict, str]] = {
     "defaults": ({}, "the default settings (Eq. 4 on the servo model's inverse along the desired motion plus "
                      "its gear deflection)"),
-    "no_servo_model": ({"servo_model": False},
-                       "Eq. 4 on the desired motion plus its gear deflection (servo_model = False; the defaults "
-                       "of 2026-12-21)"),
+    "static_joints": ({"static_model": "joints"},
+                      "the static compensation's joint terms alone (static_model = 'joints', the default before "
+                      "the full model)"),
+    "no_servo_model": ({"servo_model": False, "static_model": "joints"},
+                       "Eq. 4 on the desired motion plus its gear deflection, the joint terms of the static "
+                       "compensation (the defaults of 2026-12-21)"),
     "no_gear_deflection": ({"gear_deflection": False}, "the servo model's inverse along q_d alone "
                                                        "(gear_deflection = False)"),
     "lever_arm_schedule": ({"schedule": True}, "the gear deflection and the lever-arm schedule of r"),
     "before_2026_12_21": ({"gear_deflection": False, "servo_model": False, "schedule": True,
-                           "model_inverse_below_deg": 15.0, "model_prior_floor": 0.0},
+                           "model_inverse_below_deg": 15.0, "model_prior_floor": 0.0, "static_model": "joints"},
                           "the defaults before: lever-arm schedule, no gear deflection, A4/A5 held, prior per joint"),
     "hold_still_joints": ({"model_inverse_below_deg": 15.0},
                           "joints moving < 15° on the training path held at their model inverse outright"),

@@ -48,6 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="external mode: no static compensation (by default the gear sag and joint zero offsets "
                         "that the tracker calibration's poses show are fitted and added to the commands; "
                         "controller file version 4)")
+    p.add_argument("--static-model", choices=["full", "joints"], default="full",
+                   help="external mode: the static compensation's model — full (default): the gear sag, the joint "
+                        "zeros, the link lengths and the rigid motion the tracker's registration removed; joints: "
+                        "the sag and the zeros alone (the default before 2026-12-22)")
     p.add_argument("--calibration", metavar="TRACKER.toml",
                    help="with --records in external mode: the tracker calibration (flexpath calibrate), whose poses "
                         "give the static compensation")
@@ -124,6 +128,7 @@ def _structure(args: argparse.Namespace) -> dict:
     sched = {} if args.schedule_feature is None else {"schedule": True, "schedule_feature": args.schedule_feature}
     return {**sched, "model_inverse_below_deg": args.model_inverse_below_deg,
             "model_prior": args.model_prior, "model_prior_floor": args.model_prior_floor, "static": not args.no_static,
+            "static_model": args.static_model,
             "gear_deflection": not args.no_gear_deflection, "servo_model": not args.no_servo_model}
 
 

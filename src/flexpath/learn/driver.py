@@ -224,6 +224,25 @@ class TrainSettings:
         residuals (:mod:`flexpath.learn.static`) to the commands from the
         first run on, so that Eq. 4 learns the motion-dependent rest.  Off:
         the static error stays (Eq. 4 cannot express it).
+    static_model : {"full", "joints"}
+        The static compensation's model (:func:`flexpath.learn.static.fit_static`):
+        ``"full"`` (default since 2026-12-22) adds to the joint terms (the
+        type's gear sag ``κ g(q)`` and the zero offsets ``o``) the link
+        lengths and the rigid motion the tracker's registration removed;
+        ``"joints"`` the joint terms alone, the default before.  Measured
+        (12 ms, evaluation seed 100; training seeds 0 / 1 / 3): on the
+        training robot's untrained paths +0.3…+2.6 points (``vertical_circle``
+        −96.5 / −96.9 / −96.8 % against −94.3 / −94.9 / −94.5, ``corners``
+        −83.3 / −83.9 / −80.9 against −81.9 / −83.1 / −79.4); over the fleet
+        ``kr6:variant=0…99`` on ``reference`` the 5th percentile / worst
+        72.8 / 67.4, 72.9 / 67.3, 72.6 / 67.4 % against 71.1 / 65.3, 71.6 /
+        65.6, 71.4 / 65.5 (median within 0.2; robots 1000…1099, seed 0: 68.3
+        / 57.8 against 66.6 / 55.8; 4 ms, seed 1: 52.2 / 44.0 against 49.8 /
+        39.4), unit by unit −2.3…+2.6 points (52 of 100 better).  One of the
+        units that lose is ``kr6:variant=3``: −80.9 against −83.1 % (4 ms,
+        seed 1: −69.2 against −72.3, its geometry's bound −70.8).  Before the
+        servo model the full model made Eq. 4 generalise worse
+        (``vertical_loop`` −60 against −71 %); with it, it does not.
     model_inverse_below_deg : float
         Joints whose range of motion on the training path is below this
         (deg) take Eq. 4's coefficients from the inverse of their identified
@@ -355,6 +374,7 @@ class TrainSettings:
     model_prior: float = 3e-4
     model_prior_floor: float = 1.0
     static: bool = True
+    static_model: str = "full"
     correction_limit_deg: float | tuple[float, ...] = 5.0
     delta_x_tol_mm: float = 0.1
     offset_cutoff_hz: float = 4.0
@@ -407,6 +427,11 @@ class TrainSettings:
         if self.schedule_feature not in SCHEDULE_FEATURES:
             raise ValueError(f"schedule_feature {self.schedule_feature!r} is unknown; use one of "
                              f"{', '.join(map(repr, SCHEDULE_FEATURES))}")
+        from .static import MODELS as STATIC_MODELS
+
+        if self.static_model not in STATIC_MODELS:
+            raise ValueError(f"static_model {self.static_model!r} is unknown; use one of "
+                             f"{', '.join(map(repr, STATIC_MODELS))}")
         if self.arm_model not in ARM_MODELS:
             raise ValueError(f"arm_model {self.arm_model!r} is unknown; use one of {', '.join(map(repr, ARM_MODELS))}")
         if not self.arm_ring_s >= 0:
@@ -914,10 +939,12 @@ def twin_calibration(plant, settings: TrainSettings):
     return plant.calibration() if settings.mode == "external" and settings.static else None
 
 
-def static_from_calibration(calibration, kinematics, messages: list[str] | None = None):
-    """The static compensation fitted to ``calibration``, or None (reason appended to ``messages``)."""
+def static_from_calibration(calibration, kinematics, messages: list[str] | None = None, *,
+                            model: str = "joints"):
+    """The static compensation (``model``: :func:`~flexpath.learn.static.fit_static`) fitted to
+    ``calibration``, or None (reason appended to ``messages``)."""
     try:
-        static = fit_static(calibration, kinematics)
+        static = fit_static(calibration, kinematics, model=model)
     except StaticFitError as exc:
         msg = f"no static compensation: {exc}"
         log.warning("%s", msg)
@@ -1176,7 +1203,7 @@ def train(plant: Plant, path: Path, kinematics, *, settings: TrainSettings | Non
     ctrl = FeedforwardController.standard(cycle_s=cycle, n_d=s.n_d)
     messages: list[str] = []
     if external and s.static and calibration is not None:
-        static = static_from_calibration(calibration, kinematics, messages)
+        static = static_from_calibration(calibration, kinematics, messages, model=s.static_model)
         if static is not None:
             ctrl = replace(ctrl, static=static, trained_on=dict(trained_on))
     model: JointModel | None = None

@@ -267,7 +267,7 @@ def train_records(
     if external and s.static and calibration is not None:
         from ..learn.driver import static_from_calibration
 
-        static = static_from_calibration(calibration, kin, messages)
+        static = static_from_calibration(calibration, kin, messages, model=s.static_model)
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model, static=static,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
                       trained_on=trained_on, current=ran,
