@@ -281,3 +281,26 @@ def test_offline_training_keeps_no_static_when_told(kr6):
         out = learn_step(path, plant.nominal_model, rec, settings=TrainSettings(mode="internal"),
                          id_runs=((qc, rec.q_motor),), current=ran, static=static)
         assert (out.controller.static is not None) == carried
+
+
+def test_offsets_are_kept_for_the_same_path_and_recomputed_for_another(kr6):
+    """Training asks for the offsets of one path several times: the repeats come from the cache, equal to a
+    fresh computation; another path, compensation or kinematics object is computed anew."""
+    from flexpath.learn import static as st
+
+    comp = StaticCompensation(compliance=KAPPA, offset=OFFSET, placements={"A2.x": 3e-4}, frame=np.full(6, 1e-5))
+    path = load_path("reference", kr6, cycle_s=CYCLE_S)
+    st._CACHE.clear()
+    first = comp.offsets(path.q, kr6, CYCLE_S)
+    first[:] = 0.0  # the caller's copy: changing it must not change what the cache gives next
+    again = comp.offsets(path.q, kr6, CYCLE_S)
+    assert len(st._CACHE) == 1 and np.abs(again).max() > 1e-5
+    np.testing.assert_array_equal(again, comp._offsets(path.q, kr6, CYCLE_S))
+    other = StaticCompensation(compliance=KAPPA, offset=2 * OFFSET, placements={"A2.x": 3e-4}, frame=np.full(6, 1e-5))
+    assert not np.allclose(other.offsets(path.q, kr6, CYCLE_S), again)
+    circles = load_path("circles", kr6, cycle_s=CYCLE_S)
+    np.testing.assert_array_equal(comp.offsets(circles.q, kr6, CYCLE_S), comp._offsets(circles.q, kr6, CYCLE_S))
+    variant = RobotModel.from_params(load_robot("kr6:variant=3"))  # another kinematics object: computed on it
+    np.testing.assert_array_equal(comp.offsets(path.q, variant, CYCLE_S), comp._offsets(path.q, variant, CYCLE_S))
+    assert not np.array_equal(comp.offsets(path.q, variant, CYCLE_S), again)
+    assert len(st._CACHE) == st._CACHE_SIZE

@@ -55,24 +55,29 @@ out; a next program that starts from the commanded final pose starts ``δ``
 away from it).  ``O(N)``: one gravity torque, one Jacobian and one
 forward kinematics per sample.
 
-Two models.  Training fits the joint terms only (``model="joints"``): the
-type's sag and the mastering offsets, which carry over to other units of
-the type.  The full model fits the training unit's own poses better (KR6
-twin: 0.013 against 0.045 mm on left-out poses) but trained with it, Eq. 4
-generalised worse (``vertical_loop`` −60 % against −71 % over training
-seeds 0, 1, 3; why is open) and it carries the training unit's geometry to
-other units (variant 3 −77 % against −80 %).  So the full model is for a
-unit's own calibration: a controller carries its training unit's
-joint-term compensation, and
-:meth:`~flexpath.learn.feedforward.FeedforwardController.for_unit` puts
-another unit's in its place (``--unit-calibration``), from that unit's own
-static calibration run (no dynamic run, no training).
+Two models.  ``model="joints"`` fits the joint terms only: the type's sag
+and the mastering offsets, which carry over to other units of the type.
+``"full"`` also fits the link lengths and the rigid motion (KR6 twin:
+0.013 against 0.045 mm on left-out poses), and since the servo model
+(2026-12-22) it is training's default (``TrainSettings.static_model``): on
+the training robot's untrained paths it gains 0.3…2.6 points, over 100 other
+units the weak tail gains (5th percentile +1.2…1.7, worst +1.8…2.1 points;
+unit by unit −2.3…+2.6, median +0.15), and on the URDF robots most (UR5
+``reference`` −94 against −84 %: there the joint terms alone were dropped by
+the rule above).  Before the servo model it made Eq. 4 generalise worse
+(``vertical_loop`` −60 against −71 %).  The link lengths it fits are the
+training unit's; another unit's own calibration
+(:meth:`~flexpath.learn.feedforward.FeedforwardController.for_unit`,
+``--unit-calibration``) puts that unit's full model in their place, from its
+own static calibration run (no dynamic run, no training).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -82,6 +87,10 @@ from numpy.typing import ArrayLike
 from ..conventions import N_JOINTS
 
 __all__ = ["StaticCompensation", "StaticFitError", "fit_static", "ramp_in", "RAMP_S", "STATIC_FEATURE"]
+
+#: Results of :meth:`StaticCompensation.offsets` kept (least recently used dropped first).
+_CACHE_SIZE: int = 4
+_CACHE: "OrderedDict[tuple, tuple[Any, np.ndarray]]" = OrderedDict()
 
 log = logging.getLogger(__name__)
 
@@ -168,7 +177,11 @@ class StaticCompensation:
 
         ``kinematics`` must be the robot type's nominal
         :class:`~flexpath.robot.RobotModel` (gravity torques, Jacobians,
-        link-length sensitivities).
+        link-length sensitivities).  ``O(N)``, a few Pinocchio passes per
+        sample (0.9 s for the 50 000 samples of ``long`` with the full
+        model); training and path mode ask for the same path several times,
+        so the last few results are kept (:data:`_CACHE_SIZE`, keyed by the
+        compensation, the path's angles, the kinematics object and the cycle).
         """
         qd = np.asarray(q_desired, dtype=float)
         if kinematics is None or not hasattr(kinematics, "gravity_torque"):
@@ -176,6 +189,24 @@ class StaticCompensation:
                              "RobotModel of the robot type) to compute the gravity torques for the path")
         if qd.shape[0] == 0:
             return np.zeros((0, N_JOINTS))
+        key = self._cache_key(qd, kinematics, cycle_s)
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key][1].copy()
+        out = self._offsets(qd, kinematics, cycle_s)
+        _CACHE[key] = (kinematics, out.copy())  # the reference keeps id(kinematics) from being reused
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+        return out
+
+    def _cache_key(self, qd: np.ndarray, kinematics, cycle_s: float) -> tuple:
+        h = hashlib.sha256(np.ascontiguousarray(qd).tobytes())
+        for v in (self.compliance, self.offset, self.frame):
+            h.update(np.ascontiguousarray(v, dtype=float).tobytes())
+        h.update(repr(sorted(self.placements.items())).encode())
+        return (h.hexdigest(), qd.shape, id(kinematics), float(cycle_s))
+
+    def _offsets(self, qd: np.ndarray, kinematics, cycle_s: float) -> np.ndarray:
         g = np.array([kinematics.gravity_torque(q) for q in qd])
         delta = g * self.compliance + self.offset
         if self.placements or np.any(self.frame):
