@@ -1,9 +1,9 @@
 """Path mode: the command trajectory of one path, learned to the end.
 
 The feedforward controller of Eq. 4 generalises, and pays for it: on its
-training path it stops where Eq. 4 cannot follow Level 2's optimum (−93.9 %
-on ``reference``, path mode −94.8 %; README).  A cell that runs one program thousands of times wants the best
-commands *for that path*.  Path mode applies Level 2's optimum itself,
+training path it stops where Eq. 4 cannot follow Level 2's optimum (−94.4 %
+on ``reference``, path mode −94.8 %; README).  A cell that runs one program
+thousands of times wants the best commands *for that path*.  Path mode applies Level 2's optimum itself,
 iteratively, on encoder-only runs (norm-optimal ILC with the identified joint
 models)::
 
@@ -28,12 +28,12 @@ check is its first run.  Starting from a controller file alone (which holds
 neither) its first run carries excitation and only identifies (its error, with
 the excitation taken out by the model, is not the controller's); in external
 mode a clean measured run of the controller then gives Δx and the first
-update (from the controller of ``reference`` −94.2 %; measuring Δx in the
-excited run left ``corners`` at −69.5 %).
+update (measuring Δx in the excited run itself left ``corners`` at −69.5 %
+from a controller at −81.9 %).
 
 The encoder runs judge the commands with a carried Δx, and it can be wrong:
-on ``corners`` the error they see falls from 0.052 to 0.021 mm while the
-measured one stays at 0.052 mm.  So when the tracker budget
+on ``corners`` the error they see fell from 0.052 to 0.021 mm while the
+measured one stayed at 0.052 mm (2026-12-22).  So when the tracker budget
 (:attr:`RefineSettings.max_tracker_runs`, two in all, training's included)
 has a run left — from a controller file it has — the commands path mode
 chose are run once more, measured (:attr:`RefineSettings.final_check`), and
