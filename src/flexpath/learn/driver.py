@@ -230,15 +230,15 @@ class TrainSettings:
         type's gear sag ``κ g(q)`` and the zero offsets ``o``) the link
         lengths and the rigid motion the tracker's registration removed;
         ``"joints"`` the joint terms alone, the default before.  Measured
-        (12 ms, evaluation seed 100; training seeds 0 / 1 / 3): on the
-        training robot's untrained paths +0.3…+2.6 points (``vertical_circle``
+        (12 ms, training seeds 0 / 1 / 3, evaluation seed S + 100): on the
+        training robot's untrained paths −0.2…+2.3 points (``vertical_circle``
         −96.5 / −96.9 / −96.8 % against −94.3 / −94.9 / −94.5, ``corners``
         −83.3 / −83.9 / −80.9 against −81.9 / −83.1 / −79.4); over the fleet
         ``kr6:variant=0…99`` on ``reference`` the 5th percentile / worst
         72.8 / 67.4, 72.9 / 67.3, 72.6 / 67.4 % against 71.1 / 65.3, 71.6 /
         65.6, 71.4 / 65.5 (median within 0.2; robots 1000…1099, seed 0: 68.3
         / 57.8 against 66.6 / 55.8; 4 ms, seed 1: 52.2 / 44.0 against 49.8 /
-        39.4), unit by unit −2.3…+2.6 points (52 of 100 better).  One of the
+        39.4), unit by unit on 0…99 −2.2…+2.3 points (52 of 100 better).  One of the
         units that lose is ``kr6:variant=3``: −80.9 against −83.1 % (4 ms,
         seed 1: −69.2 against −72.3, its geometry's bound −70.8).  Before the
         servo model the full model made Eq. 4 generalise worse

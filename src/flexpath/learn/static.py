@@ -60,9 +60,9 @@ and the mastering offsets, which carry over to other units of the type.
 ``"full"`` also fits the link lengths and the rigid motion (KR6 twin:
 0.013 against 0.045 mm on left-out poses), and since the servo model
 (2026-12-22) it is training's default (``TrainSettings.static_model``): on
-the training robot's untrained paths it gains 0.3…2.6 points, over 100 other
+the training robot's untrained paths it changes −0.2…+2.3 points, over 100 other
 units the weak tail gains (5th percentile +1.2…1.7, worst +1.8…2.1 points;
-unit by unit −2.3…+2.6, median +0.15), and on the URDF robots most (UR5
+unit by unit −2.2…+2.3, median +0.15), and on the URDF robots most (UR5
 ``reference`` −94 against −84 %: there the joint terms alone were dropped by
 the rule above).  Before the servo model it made Eq. 4 generalise worse
 (``vertical_loop`` −60 against −71 %).  The link lengths it fits are the
