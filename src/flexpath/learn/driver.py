@@ -939,8 +939,7 @@ def twin_calibration(plant, settings: TrainSettings):
     return plant.calibration() if settings.mode == "external" and settings.static else None
 
 
-def static_from_calibration(calibration, kinematics, messages: list[str] | None = None, *,
-                            model: str = "joints"):
+def static_from_calibration(calibration, kinematics, messages: list[str] | None = None, *, model: str):
     """The static compensation (``model``: :func:`~flexpath.learn.static.fit_static`) fitted to
     ``calibration``, or None (reason appended to ``messages``)."""
     try:

@@ -218,7 +218,7 @@ from ..io import atomic_write_text
 from ..robot.limits import JointLimits
 from ..robot.params import same_robot_type
 from .rls import RecursiveLeastSquares
-from .servo import ServoModel, ServoModelError, load_torque
+from .servo import ServoModel, ServoModelError, load_torque, motion_torques_along
 from .static import StaticCompensation
 
 if TYPE_CHECKING:
@@ -464,20 +464,17 @@ def gear_deflection(kinematics: "Kinematics", q_desired: ArrayLike, cycle_s: flo
     ControllerError
         ``kinematics`` has no rigid-body dynamics (``motion_torques``).
     """
+    return _motion_torques(kinematics, q_desired, cycle_s, "the gear deflection") * np.asarray(gear_compliance,
+                                                                                                 dtype=float)
+
+
+def _motion_torques(kinematics, q_desired: ArrayLike, cycle_s: float, what: str) -> np.ndarray:
+    # τ = M q̈ + C q̇ along q_d (servo.motion_torques_along); ``what`` names the model that needs it
     torques = getattr(kinematics, "motion_torques", None)
     if torques is None:
-        raise ControllerError("this controller feeds the gear deflection forward: pass the nominal RobotModel "
+        raise ControllerError(f"this controller feeds {what} forward: pass the nominal RobotModel "
                               "of the robot type as kinematics= (it has motion_torques)")
-    return _motion_torques(torques, q_desired, cycle_s) * np.asarray(gear_compliance, dtype=float)
-
-
-def _motion_torques(torques, q_desired: ArrayLike, cycle_s: float) -> np.ndarray:
-    # τ = M q̈ + C q̇ along q_d, central differences (zeros for paths of < 3 samples)
-    q = np.asarray(q_desired, dtype=float)
-    if q.shape[0] < 3:
-        return np.zeros_like(q)
-    v = np.gradient(q, cycle_s, axis=0)
-    return torques(q, v, np.gradient(v, cycle_s, axis=0))
+    return motion_torques_along(torques, q_desired, cycle_s)
 
 
 def controller_target(q_desired: ArrayLike, *, kinematics: "Kinematics | None", cycle_s: float,
@@ -505,11 +502,7 @@ def controller_target(q_desired: ArrayLike, *, kinematics: "Kinematics | None", 
                               "of the robot type) to compute the torques of the path")
     if servo is None:
         return qd + gear_deflection(kinematics, qd, cycle_s, gear_compliance)
-    torques = getattr(kinematics, "motion_torques", None)
-    if torques is None:
-        raise ControllerError("this controller feeds the servo model's load forward: pass the nominal RobotModel "
-                              "of the robot type as kinematics= (it has motion_torques)")
-    tau = _motion_torques(torques, qd, cycle_s)  # once, for the deflection and the load
+    tau = _motion_torques(kinematics, qd, cycle_s, "the servo model's load")  # once, for the deflection and the load
     qt = qd if gear_compliance is None else qd + tau * np.asarray(gear_compliance, dtype=float)
     try:
         load = load_torque(kinematics, qd, cycle_s, motion=tau)

@@ -589,6 +589,8 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         from ..robot.derive import learning_scales
 
         s = s.for_robot(learning_scales(params))  # weights and limits in this robot's units, as in train()
+    # Δx measured in a clean run (training's final check, path mode's own) is kept up to a higher frequency
+    s_clean = replace(s, offset_cutoff_hz=rs.offset_cutoff_hz)
     cycle = path.cycle_s
     limits = kinematics.limits
     corr = np.asarray(s.correction_limit_deg, float) * DEG_TO_RAD
@@ -608,7 +610,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
             # training's final check ran the controller clean and measured: it is path mode's first
             # run (no new run), and its Δx is kept up to a higher frequency
             rec = start.check_record
-            delta_x, compliance = measured_offset(rec, kinematics, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
+            delta_x, compliance = measured_offset(rec, kinematics, path, s_clean)
             dx_q = rec.q_motor
     elif isinstance(start, FeedforwardController):
         ctrl, model, delta_x, compliance, dx_q = start, None, None, None, None
@@ -645,7 +647,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         if external:
             rec = plant.run(path, q_c, external=True)
             tracker += 1
-            delta_x, compliance = measured_offset(rec, kinematics, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
+            delta_x, compliance = measured_offset(rec, kinematics, path, s_clean)
             dx_q = rec.q_motor
     h = model.fir_taps()
     while True:
@@ -703,7 +705,7 @@ def refine(plant: Plant, path: Path, kinematics, start: TrainResult | Feedforwar
         # the encoder runs judged the commands with Δx carried from the first measured run; measure them
         rec = plant.run(path, q_c, external=True)
         tracker += 1
-        dx, _ = measured_offset(rec, kinematics, path, replace(s, offset_cutoff_hz=rs.offset_cutoff_hz))
+        dx, _ = measured_offset(rec, kinematics, path, s_clean)
         et = error_terms(path, kinematics, rec, h, settings=s, delta_x=dx, compliance=None, delta_x_q=rec.q_motor,
                          T_p=T_p, mask=mask, static_offsets=static_q)
         kept = et.rms_mm < history[0].error_rms_mm

@@ -67,7 +67,11 @@ from scipy.signal import lfilter
 
 from ..conventions import N_JOINTS
 
-__all__ = ["ServoModel", "ServoModelError", "identify_servo", "load_torque", "FRICTION_SPEED_RAD_S", "TERMS"]
+__all__ = ["ServoModel", "ServoModelError", "identify_servo", "load_torque", "motion_torques_along",
+           "FRICTION_SPEED_RAD_S", "TERMS", "SERVO_MODEL"]
+
+#: The model of the servo block in a controller file (``"servo.model"``).
+SERVO_MODEL: str = "cascade_p_pi"
 
 #: Speed below which the friction's sign is smoothed, ``tanh(θ̇ / ε)``, rad/s (0.11 °/s).
 FRICTION_SPEED_RAD_S: float = 2e-3
@@ -115,8 +119,7 @@ def load_torque(kinematics, q: np.ndarray, cycle_s: float, *, motion: np.ndarray
     if q.shape[0] < 3:
         return np.zeros_like(q)
     if motion is None:
-        v = np.gradient(q, cycle_s, axis=0)
-        motion = torques(q, v, np.gradient(v, cycle_s, axis=0))
+        motion = motion_torques_along(torques, q, cycle_s)
     g = np.array([gravity(qk) for qk in q])
     params = getattr(kinematics, "params", None)
     beta = 0.0
@@ -124,6 +127,19 @@ def load_torque(kinematics, q: np.ndarray, cycle_s: float, *, motion: np.ndarray
         beta = float(params.section("joints").get("balancer_a2", 0.0) or 0.0)
     g[:, 1] *= 1.0 - beta
     return motion + g
+
+
+def motion_torques_along(torques, q: np.ndarray, cycle_s: float) -> np.ndarray:
+    """``M(q) q̈ + C(q, q̇) q̇`` (N, 6) along a joint path, ``q̇``, ``q̈`` by central differences at the cycle.
+
+    ``torques``: the nominal model's ``motion_torques(Q, V, A)``.  Zeros for
+    a path of fewer than 3 samples.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape[0] < 3:
+        return np.zeros_like(q)
+    v = np.gradient(q, cycle_s, axis=0)
+    return torques(q, v, np.gradient(v, cycle_s, axis=0))
 
 
 def _regressors(theta: np.ndarray, cycle_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -224,7 +240,7 @@ class ServoModel:
 
     def to_dict(self) -> dict[str, Any]:
         """The ``"servo"`` block of a controller file."""
-        return {"model": "cascade_p_pi", "terms": list(TERMS), "friction_speed_rad_s": FRICTION_SPEED_RAD_S,
+        return {"model": SERVO_MODEL, "terms": list(TERMS), "friction_speed_rad_s": FRICTION_SPEED_RAD_S,
                 "cycle_s": self.cycle_s, "coef": self.coef.tolist(), "quality": self.quality}
 
     @classmethod
@@ -238,8 +254,8 @@ class ServoModel:
         """
         if not isinstance(doc, dict):
             raise ServoModelError(f"{where}: expected an object, got {type(doc).__name__}")
-        if doc.get("model") != "cascade_p_pi":
-            raise ServoModelError(f"{where}.model: {doc.get('model')!r} is not 'cascade_p_pi'")
+        if doc.get("model") != SERVO_MODEL:
+            raise ServoModelError(f"{where}.model: {doc.get('model')!r} is not {SERVO_MODEL!r}")
         if list(doc.get("terms", [])) != list(TERMS):
             raise ServoModelError(f"{where}.terms: expected {list(TERMS)}, got {doc.get('terms')!r}")
         if doc.get("friction_speed_rad_s") != FRICTION_SPEED_RAD_S:
