@@ -3,7 +3,7 @@
 ``python -m benchmarks ablation [--ablation-rows NAME,NAME,…] [--ablation-seed 0] [--ablation-cycle-ms 12] [--quick]``
 
 Each row trains one controller on the twin ``kr6`` along ``reference`` (seed
-``S``, default 0; at the cycle ``--ablation-cycle-ms``, 12 or 4 ms) with the default :class:`~flexpath.learn.TrainSettings` and
+``S``, default 0; at the cycle ``--ablation-cycle-ms``, 12 or 4 ms) with the default :class:`~flexpath.training.driver.TrainSettings` and
 the row's overrides (:data:`ROWS`) — ``train_twin("kr6", "reference",
 seed=S, settings=TrainSettings(...))`` — and evaluates it with
 ``compare(..., seed=S + 100, keep_records=True)`` on ``reference``,
@@ -87,8 +87,9 @@ def along_track_mm(record, path) -> float:
 
 
 def _row(name: str, planned: dict, seed: int) -> dict:
-    from flexpath.evaluate import compare
-    from flexpath.learn import TrainSettings, train_twin
+    from flexpath.studies.compare import compare
+    from flexpath.training.driver import TrainSettings
+    from flexpath.studies.twin import train_twin
 
     overrides = dict(ROWS[name][0])
     mode = overrides.pop("mode", "external")
@@ -110,7 +111,7 @@ def _row(name: str, planned: dict, seed: int) -> dict:
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     names = list(ROWS) if not args.ablation_rows else [n.strip() for n in args.ablation_rows.split(",") if n.strip()]
     unknown = [n for n in names if n not in ROWS]

@@ -16,7 +16,7 @@ controller there:
   at 4 Hz), with path mode's (error normal to the motion only, Δx at 10 Hz),
   and with path mode's but the twin's *true* Δx (what a perfect deformation
   model would give): Level 1's model and the Δx model against the optimum;
-* ``path mode``: :func:`flexpath.learn.refine.refine` from the training
+* ``path mode``: :func:`flexpath.training.refine.refine` from the training
   result (2 tracker runs, 6 encoder runs in all): what the encoder-only
   iterations add to the one Level-2 step;
 * ``Eq. 4 fitted to path mode's commands``: the recursive Kalman fit of Eq. 4
@@ -24,7 +24,7 @@ controller there:
   represents them in joint space;
 * ``Eq. 4 direct on the check run``: the coefficients of Eq. 4 that minimise
   the error *predicted* for the check run with path mode's terms
-  (:func:`flexpath.learn.direct.direct_feedforward`, training's ridge): the
+  (:func:`flexpath.method.direct.direct_feedforward`, training's ridge): the
   best the structure gives on the training path by the model;
 * ``predicted``: the normal error the joint model predicts for the check run
   with the controller (``now``), with Level 2's ``q_c*`` of training's terms,
@@ -65,7 +65,7 @@ class _Commands:
 
 
 def _evaluate(ctrl, path, cycle_s: float, *, others: bool) -> dict:
-    from flexpath.evaluate import compare
+    from flexpath.studies.compare import compare
 
     def one(robot, p):
         c = compare(ctrl, robot, p, seed=EVAL_SEED, cycle_s=cycle_s)
@@ -83,13 +83,22 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     """The floor decomposition at one cycle (module docstring); a JSON-serialisable dict."""
     from flexpath.conventions import DEG_TO_RAD, M_TO_MM
     from flexpath.evaluate.metrics import motion_frame, motion_mask
-    from flexpath.learn.driver import (TrainSettings, error_terms, learn_step, level3_direct, measured_offset,
-                                       model_inverse, still_joints, train, twin_calibration)
-    from flexpath.learn.feedforward import fit_feedforward
-    from flexpath.learn.optimize import predict_error_change, solve_terms
-    from flexpath.learn.refine import RefineSettings, refine
+    from flexpath.training.driver import (
+        TrainSettings,
+        error_terms,
+        learn_step,
+        level3_direct,
+        measured_offset,
+        model_inverse,
+        still_joints,
+        train,
+        twin_calibration,
+    )
+    from flexpath.controller.fit import fit_feedforward
+    from flexpath.method.optimize import predict_error_change, solve_terms
+    from flexpath.training.refine import RefineSettings, refine
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     t0 = time.perf_counter()
     plant = TwinPlant("kr6", cycle_s=cycle_s, seed=seed)

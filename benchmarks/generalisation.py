@@ -4,7 +4,7 @@
 [--generalisation-robots 20] [--generalisation-seed 0] [--generalisation-fleet-start 1000]
 [--generalisation-no-self] [--quick]``
 
-For each structure variant (a set of :class:`~flexpath.learn.TrainSettings`
+For each structure variant (a set of :class:`~flexpath.training.driver.TrainSettings`
 overrides, :data:`VARIANTS`) one controller is trained on the twin
 ``kr6`` (seed 0) along ``reference`` (``two_paths``: ``reference`` and
 ``circles`` joined into one program) in external mode — what ``flexpath train
@@ -112,7 +112,7 @@ def _paths():
 
 
 def _settings(name: str):
-    from flexpath.learn import TrainSettings
+    from flexpath.training.driver import TrainSettings
 
     if name not in VARIANTS:
         raise ValueError(f"generalisation variant {name!r} unknown; use one of {', '.join(VARIANTS)}")
@@ -121,7 +121,7 @@ def _settings(name: str):
 
 def joined_program(names) -> dict:
     """The built-in programs ``names`` run one after the other (a line from each end to the next start)."""
-    from flexpath.paths.io import builtin_program
+    from flexpath.paths.program import builtin_program
 
     progs = [builtin_program(n) for n in names]
     moves = []
@@ -138,13 +138,13 @@ def _training_path(name: str, planned: dict, nominal):
     names = VARIANTS[name][0].get("train_paths")
     if not names:
         return planned["reference"]
-    from flexpath.paths.io import plan_program
+    from flexpath.paths.program import plan_program
 
     return plan_program(joined_program(names), nominal, where="+".join(names), default_name="+".join(names))
 
 
 def _train(robot: str, path, settings, seed: int) -> tuple[object, float]:
-    from flexpath.learn import train_twin
+    from flexpath.studies.twin import train_twin
 
     t0 = time.perf_counter()
     res, _ = train_twin(robot, path, seed=seed, settings=settings)
@@ -152,7 +152,9 @@ def _train(robot: str, path, settings, seed: int) -> tuple[object, float]:
 
 
 def _eval(controller, robot: str, path, seed: int) -> dict:
-    from flexpath.evaluate import band_split, compare, geometry_floor
+    from flexpath.evaluate.metrics import band_split
+    from flexpath.studies.compare import compare
+    from flexpath.studies.geometry import geometry_floor
 
     c = compare(controller, robot, path, seed=seed + EVAL_OFFSET, keep_records=True)
     low, high = band_split(c.controller_record)  # at BAND_SPLIT_HZ, as flexpath evaluate
@@ -196,7 +198,7 @@ def _variant(name: str, planned: dict, fleet_robots: list[str], seed: int, nomin
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     quick = args.quick
     names = [n.strip() for n in args.generalisation_variants.split(",") if n.strip()]

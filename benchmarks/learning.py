@@ -9,16 +9,16 @@ Both learners start from the standard controller (``q_c = q_d``) on a twin
 flexpath's external mode gets: the encoders of every run and the tracker (after
 the same static calibration).
 
-* **flexpath** — :func:`flexpath.learn.driver.train` in external mode with the
+* **flexpath** — :func:`flexpath.training.driver.train` in external mode with the
   default :class:`TrainSettings` (exactly what ``flexpath train`` runs, seeded
   like :func:`train_twin`).  It measures with the tracker once (plus once for
   the final Δx check) and otherwise uses clean encoder runs (only the first,
   measured run carries excitation).
-* **flexpath path mode** — :func:`flexpath.learn.refine.refine` continuing
+* **flexpath path mode** — :func:`flexpath.training.refine.refine` continuing
   from that training result on the same twin (encoder runs only, Δx carried
   from training's final measured check); the commands of each of its runs
   are evaluated like the ILC's.
-* **P-type ILC** — :func:`flexpath.learn.ilc.p_type_ilc`, external
+* **P-type ILC** — :func:`flexpath.studies.ilc.p_type_ilc`, external
   measurement: the tracker on **every** run (normal to the motion) plus the
   encoders (along the motion and in the joint directions the tracker does not
   see).  Three families, each scanned over the gains ``--ilc-gains``:
@@ -42,7 +42,7 @@ every evaluation, so every candidate sees the same scatter); ``desired − arm``
 rms (Table-1 metric, the twin's true arm), relative to the standard
 controller on the same evaluation twin.  Evaluation runs are not counted as
 learning runs.  flexpath's per-iteration controllers are taken from the
-driver as it fits them (the benchmark wraps ``flexpath.learn.driver.learn_step``
+driver as it fits them (the benchmark wraps ``flexpath.training.driver.learn_step``
 for the duration of the call and records the controller of every step it
 returns); the driver's final choice (``TrainResult.controller``) is evaluated
 too.
@@ -100,8 +100,8 @@ class _Evaluator:
         self.standard = self.rms(path.q)
 
     def rms(self, q_command: np.ndarray) -> float:
-        from flexpath.evaluate import path_metrics
-        from flexpath.robot.twin import TwinPlant
+        from flexpath.evaluate.metrics import path_metrics
+        from flexpath.twin.plant import TwinPlant
 
         plant = TwinPlant("kr6", cycle_s=self.path.cycle_s, seed=self.seed)
         return float(path_metrics(plant.run(self.path, q_command)).desired_arm.rms_mm)
@@ -134,12 +134,12 @@ def _reaching_for_good(curve: list[dict]) -> int | None:
 
 
 def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
-    from flexpath.learn import driver as train_mod
-    from flexpath.learn.driver import TrainSettings
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.training import driver as train_mod
+    from flexpath.training.driver import TrainSettings
+    from flexpath.twin.plant import TwinPlant
 
     if not hasattr(train_mod, "learn_step"):
-        raise RuntimeError("flexpath.learn.driver has no learn_step any more; update benchmarks/learning.py "
+        raise RuntimeError("flexpath.training.driver has no learn_step any more; update benchmarks/learning.py "
                            "to record the controller of each iteration another way")
     plant = TwinPlant("kr6", cycle_s=path.cycle_s, seed=seed)
     settings = TrainSettings(mode="external")
@@ -180,7 +180,7 @@ def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
                            f"fitted in iteration {info.iteration}"))
     final = point(res.encoder_runs + res.tracker_runs, res.tracker_runs, res.controller, "final (driver's choice)")
     # path mode continues from the training result on the same twin: encoder runs only
-    from flexpath.learn.refine import refine
+    from flexpath.training.refine import refine
 
     ran: list[np.ndarray] = []
 
@@ -224,9 +224,9 @@ def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
 
 def _ilc_train(path, seed: int, *, gain: float, lead: int, q_hz: float | None, runs: int,
                measurement: str = "external") -> dict:
-    from flexpath.learn.ilc import p_type_ilc
-    from flexpath.robot.simulate import SimulationError
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.studies.ilc import p_type_ilc
+    from flexpath.twin.dynamics import SimulationError
+    from flexpath.twin.plant import TwinPlant
 
     plant = TwinPlant("kr6", cycle_s=path.cycle_s, seed=seed)
     t0 = time.perf_counter()
@@ -264,7 +264,7 @@ def _ilc_curve(entry: dict, ev: _Evaluator) -> list[dict]:
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     quick = args.quick
     runs = getattr(args, "ilc_runs", None) or (6 if quick else 10)

@@ -39,7 +39,7 @@ from collections.abc import Callable
 import numpy as np
 
 from flexpath.conventions import CYCLE_S, N_JOINTS
-from flexpath.learn.optimize import dense_solve, solve_commands, sparse_solve
+from flexpath.method.optimize import dense_solve, solve_commands, sparse_solve
 
 log = logging.getLogger(__name__)
 

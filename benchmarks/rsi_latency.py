@@ -2,8 +2,8 @@
 
 ``python -m benchmarks rsi_latency [--rsi-cycles N] [--rsi-cycle-ms 4] [--rsi-realtime]``
 
-The server (:class:`flexpath.rsi.RsiServer`) runs in its own process, as it
-would on the sensor PC; the robot side (:class:`flexpath.rsi.RsiRobot`, the
+The server (:class:`flexpath.cell.rsi.RsiServer`) runs in its own process, as it
+would on the sensor PC; the robot side (:class:`flexpath.cell.rsi.RsiRobot`, the
 elastic twin, or ideal axes with ``--rsi-bare``) in this one.  The path is a
 seeded multi-sine joint motion from rest to rest that lasts the whole run,
 streamed with a learned-style controller (a lead of 2–3.5 cycles), so every
@@ -26,7 +26,7 @@ it took longer than one cycle.
 
 Then the **learned run of ``reference``** (``--rsi-no-reference`` skips it):
 a controller trained on the twin (``--rsi-controller FILE``, or trained
-here by :func:`flexpath.learn.train_twin`, external mode, seed 0) streamed
+here by :func:`flexpath.studies.twin.train_twin`, external mode, seed 0) streamed
 on ``reference`` through the server process, lock-step and — with
 ``--rsi-realtime`` — in real time: the path error desired − arm the twin
 achieved in each, next to the standard controller's (direct simulation),
@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 from flexpath.conventions import CYCLE_FAST_S, DEG_TO_RAD
-from flexpath.rsi.step import STREAM
+from flexpath.cell.rsi.step import STREAM
 
 TARGETS = {"reply_p99_us_max": 1000.0, "late_max": 0, "work_p50_us_max": 50.0}
 _LEAD, _TAIL = 25, 25
@@ -113,7 +113,7 @@ def _path(n: int, cycle_s: float, seed: int, model):
 
 
 def _controller(cycle_s: float):
-    from flexpath.learn.feedforward import FeedforwardController
+    from flexpath.controller.feedforward import FeedforwardController
 
     i = np.arange(1, 16)
     r = np.stack([np.exp(-0.5 * ((i - 2.0 - 0.3 * j) / 1.2) ** 2) for j in range(6)], axis=1)
@@ -129,7 +129,7 @@ def _pin(cpu: int | None) -> None:
 
 def _plan(spec, cycle_s: float, seed: int, params, model):
     """(path, StreamPlan): the multi-sine of ``spec`` cycles, or ``reference`` with the controller ``spec``."""
-    from flexpath.rsi import StreamPlan
+    from flexpath.cell.rsi import StreamPlan
 
     if isinstance(spec, int):
         path = _path(spec, cycle_s, seed, model)
@@ -143,13 +143,13 @@ def _plan(spec, cycle_s: float, seed: int, params, model):
 def _serve(conn, spec, cycle_s: float, seed: int, correction: str, busy_poll: bool, cpu: int | None,
            rt_priority: int | None) -> None:
     """Server process: plan, bind, report the port, serve, send back the timings."""
-    from flexpath.rsi import set_realtime_priority
+    from flexpath.cell.rsi import set_realtime_priority
 
     _pin(cpu)
     rt = set_realtime_priority(rt_priority) if rt_priority else False
     from flexpath.robot.model import RobotModel
     from flexpath.robot.params import load_robot
-    from flexpath.rsi import RsiServer, parse_config
+    from flexpath.cell.rsi import RsiServer, parse_config
 
     params = load_robot("kr6")
     model = RobotModel.from_params(params)
@@ -199,7 +199,8 @@ def _loop(args, spec, cycles: int, cycle_s: float, *, realtime: bool, path, dyna
     """Server process ↔ twin robot here; returns (robot result, server summary, wall s)."""
     import os
 
-    from flexpath.rsi import RsiRobot, parse_config, set_realtime_priority
+    from flexpath.twin.rsi_robot import RsiRobot
+    from flexpath.cell.rsi import parse_config, set_realtime_priority
 
     cpus = sorted(os.sched_getaffinity(0)) if args.rsi_pin and hasattr(os, "sched_getaffinity") else []
     if len(cpus) < 2:
@@ -286,11 +287,11 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def _reference_controller(args, cycle_s: float):
-    from flexpath.learn.feedforward import FeedforwardController
+    from flexpath.controller.feedforward import FeedforwardController
 
     if args.rsi_controller:
         return FeedforwardController.load(args.rsi_controller, expect_cycle_s=cycle_s), args.rsi_controller
-    from flexpath.learn import train_twin
+    from flexpath.studies.twin import train_twin
 
     t0 = time.perf_counter()
     res, _ = train_twin("kr6", "reference", mode="external", seed=0, cycle_s=cycle_s)
@@ -299,10 +300,10 @@ def _reference_controller(args, cycle_s: float):
 
 def _direct_arm_rms(params, model, q_command: np.ndarray, path, cycle_s: float, seed: int) -> float:
     """desired − arm (mm rms) of ``q_command`` straight through the twin, in the registered frame."""
-    from flexpath.evaluate import path_metrics
+    from flexpath.evaluate.metrics import path_metrics
     from flexpath.records import Record
-    from flexpath.robot.simulate import simulate
-    from flexpath.robot.twin import static_arm_registration
+    from flexpath.twin.dynamics import simulate
+    from flexpath.twin.plant import static_arm_registration
 
     sim = simulate(params, model, q_command, cycle_s, rng=np.random.default_rng(seed))
     R, p = static_arm_registration(params, model, model, cycle_s)
@@ -314,8 +315,8 @@ def _direct_arm_rms(params, model, q_command: np.ndarray, path, cycle_s: float, 
 
 def _reference_runs(args, controller, cycle_s: float, model) -> dict:
     """The learned run of ``reference`` through the server: lock-step, and real time if asked."""
-    from flexpath.evaluate import path_metrics
-    from flexpath.learn.feedforward import FeedforwardController
+    from flexpath.evaluate.metrics import path_metrics
+    from flexpath.controller.feedforward import FeedforwardController
     from flexpath.robot.params import load_robot
 
     params = load_robot("kr6")
@@ -366,11 +367,12 @@ def lost_study(controller, cycle_s: float, *, n_lost: int = 8, seed: int = 0) ->
     """
     import threading
 
-    from flexpath.evaluate import path_metrics
+    from flexpath.evaluate.metrics import path_metrics
     from flexpath.paths import load_path
     from flexpath.robot.model import RobotModel
     from flexpath.robot.params import load_robot
-    from flexpath.rsi import RsiRobot, RsiServer, StreamPlan, parse_config
+    from flexpath.twin.rsi_robot import RsiRobot
+    from flexpath.cell.rsi import RsiServer, StreamPlan, parse_config
 
     params = load_robot("kr6")
     model = RobotModel.from_params(params)

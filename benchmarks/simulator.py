@@ -31,7 +31,7 @@ robot).
 
 Where the time goes (steady state, ``reference``): the twin's Pinocchio calls
 (one ``computeABADerivatives``, one gravity and one gravity-derivative call
-per linearisation window, see :mod:`flexpath.robot.simulate`) timed alone on
+per linearisation window, see :mod:`flexpath.twin.dynamics`) timed alone on
 the states of the run × the number of calls; the rest is the per-tick
 matrix–vector loop and the per-cycle numpy work.  A cProfile table of the top
 functions by own and cumulative time is printed as well.
@@ -157,7 +157,7 @@ def _split(plant, sim, wall: float, cpu: float, cycles: int) -> dict:
     """Share of the plain (unprofiled) steady-state run spent in Pinocchio, by isolation."""
     import pinocchio as pin
 
-    from flexpath.robot.simulate import ElasticTwin
+    from flexpath.twin.dynamics import ElasticTwin
 
     twin = ElasticTwin(plant.params, plant.model, plant.cycle_s, rng=np.random.default_rng(0),
                        dynamics=plant.dynamics)
@@ -206,7 +206,7 @@ def _noise_free(robot: str = "kr6"):
 def _naive_simulate(params, model, q_command: np.ndarray, cycle_s: float, *, method: str) -> tuple[np.ndarray, dict]:
     """The twin's controller per tick + ``solve_ivp`` on the coupled equations; arm angles at t_k.
 
-    Same equations as :mod:`flexpath.robot.simulate` (noise-free): encoder
+    Same equations as :mod:`flexpath.twin.dynamics` (noise-free): encoder
     quantisation, linear fine interpolation, P position loop, PI velocity
     loop with torque limit and anti-windup, A2 balancer held over the tick;
     link ``q̈ = aba(q, q̇, τ_s + τ_b)``, motor ``B θ̈ = τ_m − τ_s − F_c tanh(θ̇/ε) − F_v θ̇``
@@ -215,7 +215,7 @@ def _naive_simulate(params, model, q_command: np.ndarray, cycle_s: float, *, met
     import pinocchio as pin
     from scipy.integrate import solve_ivp
 
-    from flexpath.robot.simulate import ElasticTwin
+    from flexpath.twin.dynamics import ElasticTwin
 
     twin = ElasticTwin(params, model, cycle_s, rng=np.random.default_rng(0))
     if twin.cubic:
@@ -272,7 +272,7 @@ def _naive_simulate(params, model, q_command: np.ndarray, cycle_s: float, *, met
 
 def _naive(n_cycles: int, repeats: int) -> dict:
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     params = _noise_free()
     plant = TwinPlant(params, cycle_s=CYCLE_S, seed=0)
@@ -379,7 +379,7 @@ _WHOLE_SCRIPT = """
 import time
 t0 = time.process_time()
 from flexpath.paths import load_path
-from flexpath.robot.twin import TwinPlant
+from flexpath.twin.plant import TwinPlant
 t_import = time.process_time() - t0
 plant = TwinPlant({robot!r}, seed=0)
 path = load_path({path!r}, plant.nominal_model)
@@ -421,8 +421,8 @@ def _whole_process(argv: list[str], sim_s: float | None, repeats: int) -> dict:
 
 
 def _import_cpu(repeats: int) -> float:
-    """CPU time of ``import flexpath.robot.twin, flexpath.paths, flexpath.evaluate`` in a fresh interpreter, s."""
-    row = _whole_process(["-c", "import time; t = time.process_time(); import flexpath.robot.twin, "
+    """CPU time of ``import flexpath.twin.plant, flexpath.paths, flexpath.evaluate`` in a fresh interpreter, s."""
+    row = _whole_process(["-c", "import time; t = time.process_time(); import flexpath.twin.plant, "
                           "flexpath.paths, flexpath.evaluate; print('IMPORT_CPU', time.process_time() - t, "
                           "'SIM_S', 0)"], None, repeats)
     return row["import_cpu_s"]
@@ -433,7 +433,7 @@ def run(args: argparse.Namespace) -> dict:
     import tempfile
 
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     quick = args.quick
     repeats = args.repeats

@@ -5,7 +5,7 @@
 What is timed, external mode, default :class:`TrainSettings` (what ``flexpath
 train --mode external`` runs; ``--max-iterations`` 8 as the CLI's default):
 
-* ``reference`` (6.7 s path): :func:`flexpath.learn.train_twin` in this
+* ``reference`` (6.7 s path): :func:`flexpath.studies.twin.train_twin` in this
   process, and the real command line ``flexpath train --robot kr6 --path
   reference --out …`` in a subprocess (start-up, imports and the controller
   file included);
@@ -50,7 +50,8 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
 
 
 def _train(path_name_or_path, *, seed: int, max_iterations: int, cycle_s: float = CYCLE_S) -> dict:
-    from flexpath.learn import TrainSettings, train_twin
+    from flexpath.training.driver import TrainSettings
+    from flexpath.studies.twin import train_twin
 
     settings = TrainSettings(mode="external", max_iterations=max_iterations)
     c0, t0 = time.process_time(), time.perf_counter()
@@ -96,7 +97,7 @@ def _cli(seed: int) -> dict:
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
     from flexpath.paths import load_path
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     quick = args.quick
     long_iters = getattr(args, "training_long_iterations", None) or (2 if quick else 8)

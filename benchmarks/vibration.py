@@ -17,7 +17,7 @@ path:
   angles and high-passed the same way (rms of ``HP(x_a − f(θ)) − HP(J (q̂ − θ))``):
 
   - *quasi-static*: the compliance training identified,
-    ``q̂ = θ − c ∘ θ̈`` (:class:`flexpath.learn.elastic.Compliance`, what
+    ``q̂ = θ − c ∘ θ̈`` (:class:`flexpath.method.elastic.Compliance`, what
     Level 2 and the model prior use);
   - *per joint, mean inertia*: one mass on its gear per joint, ``M̄_jj q̈ =
     K_j (θ − q) + D_j (θ̇ − q̇)`` with ``M̄_jj`` the nominal robot type's
@@ -111,9 +111,10 @@ def arm_angles(theta: np.ndarray, model, stiffness: np.ndarray, damping: np.ndar
 def _path_row(ctrl, compliance, path, seed: int, stiffness, damping) -> dict:
     from scipy.signal import butter, sosfiltfilt
 
-    from flexpath.evaluate import band_split, compare
+    from flexpath.evaluate.metrics import band_split
+    from flexpath.studies.compare import compare
     from flexpath.evaluate.metrics import BAND_SPLIT_HZ, motion_mask
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     c = compare(ctrl, "kr6", path, seed=seed + EVAL_OFFSET, keep_records=True)
     rec = c.controller_record
@@ -151,10 +152,10 @@ def _path_row(ctrl, compliance, path, seed: int, stiffness, damping) -> dict:
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
     from flexpath.evaluate.metrics import BAND_SPLIT_HZ
-    from flexpath.learn import train_twin
+    from flexpath.studies.twin import train_twin
     from flexpath.paths import load_path
     from flexpath.robot.params import load_robot
-    from flexpath.robot.twin import TwinPlant
+    from flexpath.twin.plant import TwinPlant
 
     seed = args.vibration_seed
     t_all = time.perf_counter()

@@ -15,8 +15,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from flexpath.evaluate import compare
-from flexpath.learn import TrainSettings, train_twin
+from flexpath.studies.compare import compare
+from flexpath.training.driver import TrainSettings
+from flexpath.studies.twin import train_twin
 
 
 def main(out_dir: str = "flexpath-example") -> None:

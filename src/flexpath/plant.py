@@ -1,7 +1,7 @@
 """The plant protocol: the seam between learning and whatever runs the commands.
 
-The learning code (:mod:`flexpath.learn`) only ever calls ``plant.run``.  The
-digital twin (:class:`flexpath.robot.twin.TwinPlant`), a real robot over RSI
+The learning code (:mod:`flexpath.training`) only ever calls ``plant.run``.  The
+digital twin (:class:`flexpath.twin.plant.TwinPlant`), a real robot over RSI
 and a log importer all implement it, so the same training driver learns on
 any of them.  Besides the plant, the learning code uses the *nominal*
 kinematics of the robot type (:class:`Kinematics`, e.g.
@@ -16,8 +16,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .paths.path import Path
-from .records import Record
+from flexpath.paths.path import Path
+from flexpath.records import Record
 
 
 @runtime_checkable

@@ -56,8 +56,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .conventions import N_JOINTS, RAD_TO_DEG
-from .io import atomic_path, refuse_existing
+from flexpath.conventions import N_JOINTS, RAD_TO_DEG
+from flexpath.io import atomic_path, refuse_existing
 
 logger = logging.getLogger(__name__)
 

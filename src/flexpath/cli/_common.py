@@ -10,6 +10,7 @@ from typing import Any, Iterator
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from flexpath.io import atomic_write_text
 
 console = Console(stderr=True)
 
@@ -42,7 +43,6 @@ def write_json(target: str | None, payload: dict[str, Any], *, force: bool = Tru
     if target == "-":
         sys.stdout.write(text)
         return
-    from ..io import atomic_write_text
 
     atomic_write_text(target, text, overwrite=force)
 

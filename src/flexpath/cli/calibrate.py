@@ -12,7 +12,11 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_json_arg, console, write_json
+from flexpath.cli._common import add_json_arg, console, write_json
+from rich.table import Table
+from flexpath.io import refuse_existing
+from flexpath.cell.logs import calibrate_logs
+from flexpath.cli.import_ import print_reports
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,12 +38,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.table import Table
-
-    from ..io import refuse_existing
-    from ..logs import calibrate_logs
-    from .import_ import print_reports
-
     refuse_existing(args.out, overwrite=args.force)
     if bool(args.joints) == bool(args.bag):
         raise ValueError("give the calibration run as --joints FILE --tracker FILE or as --bag DIR --tracker-topic "

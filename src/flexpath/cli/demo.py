@@ -10,7 +10,21 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import console
+from flexpath.cli._common import console
+from rich.table import Table
+from flexpath.studies.demo import VARIANT_SEED
+from flexpath.report.html import percent
+from flexpath.report.table1 import CASES
+from flexpath.report.table1 import HEADLINES
+from flexpath.report.table1 import QUANTITIES
+from rich import box
+from rich.progress import BarColumn
+from rich.progress import Progress
+from rich.progress import TextColumn
+from rich.progress import TimeElapsedColumn
+from flexpath.studies.demo import check_out_dir
+from flexpath.studies.demo import run_demo
+from flexpath.report.html import percent_range
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,13 +57,6 @@ _SHORT = {
 
 def _table(result):
     """Table 1, twin row above the paper's (dim): fits an 80-column terminal."""
-    from rich.table import Table
-
-    from ..report.demo import VARIANT_SEED
-    from ..report.html import percent
-    from ..report.table1 import CASES, HEADLINES, QUANTITIES
-
-    from rich import box
 
     table = Table(title="Table 1 on the twin (paper in grey), mm", title_justify="left", box=box.SIMPLE_HEAD,
                   pad_edge=False)
@@ -82,9 +89,6 @@ def _table(result):
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from ..report.demo import check_out_dir, run_demo
 
     check_out_dir(args.out, force=args.force)  # refuse before minutes of work
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
@@ -106,9 +110,6 @@ def run(args: argparse.Namespace) -> int:
                   "block's standard row; ★ = the reductions the paper's text quotes (−68 %, −69 %, −48 %).")
     spread = result.observations.get("spread")
     if spread:
-        from ..report.html import percent_range
-        from ..report.table1 import HEADLINES
-
         parts = [f"{_SHORT[c]} {percent_range(spread[c]['desired_arm_reduction']['min'], spread[c]['desired_arm_reduction']['max'])}"
                  for c in HEADLINES]
         console.print(f"Δ d−a rms over {len(result.observations['seeds_run'])} seeds (training and evaluation "

@@ -5,7 +5,14 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from rich.table import Table
+from flexpath.studies.compare import compare
+from flexpath.studies.geometry import geometry_floor
+from flexpath.robot.params import load_robot
+from flexpath.evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ
+from flexpath.evaluate.metrics import band_split
+from flexpath.controller.files import load_controller
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,14 +30,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.table import Table
-
-    from ..evaluate.compare import compare
-    from ..evaluate.geometry import geometry_floor
-    from ..robot.params import load_robot
-    from ..evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ, band_split
-    from ..learn.refine import load_controller
-
     ctrl = load_controller(args.controller)
     cmp_ = compare(ctrl, args.robot, args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg,
                    unit_calibration=args.unit_calibration, keep_records=True)

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from flexpath.conventions import RAD_TO_DEG
+from flexpath.cell.logs import make_commands
+from flexpath.cell.logs import write_commands
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,9 +41,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..conventions import RAD_TO_DEG
-    from ..logs import make_commands, write_commands
-
     if args.seed is not None and not args.excitation:
         raise ValueError("--seed is the excitation's seed; add --excitation (or drop --seed)")
     commands = make_commands(args.path, robot=args.robot, controller=None if args.standard else args.controller,

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_json_arg, console, progress_bar, write_json
+from flexpath.cli._common import add_json_arg, console, progress_bar, write_json
+from rich.table import Table
+from flexpath.studies import fleet
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,8 +61,6 @@ def _pct(v) -> str:
 
 
 def _print_summary(summary: dict, *, trained: bool) -> None:
-    from rich.table import Table
-
     blocks = [("fleet controller", summary)]
     if trained and "trained" in summary:
         blocks.append(("trained per robot", summary["trained"]))
@@ -111,8 +111,6 @@ def _print_summary(summary: dict, *, trained: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import fleet
-
     quiet = args.json == "-"
 
     def on_event(kind: str, info: dict) -> None:

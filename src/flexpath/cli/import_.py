@@ -10,13 +10,20 @@ frame and clock, m or mm) is mapped with the calibration and synchronised from
 the run's motion.  Gaps, duplicated stamps, NaNs, out-of-order rows and
 dropouts are reported with their rows; unusable files are refused with what to
 fix.  Column names, units, separators: ``--map columns.toml`` (see
-``flexpath.logs.mapping``)."""
+``flexpath.cell.logs.mapping``)."""
 
 from __future__ import annotations
 
 import argparse
 
-from ._common import add_json_arg, console, write_json
+from flexpath.cli._common import add_json_arg, console, write_json
+from pathlib import Path
+from rich.markup import escape
+from flexpath.evaluate.metrics import path_metrics
+from flexpath.io import refuse_existing
+from flexpath.cell.logs import import_run
+from flexpath.records import save_h5
+from flexpath.cli.simulate import print_metrics
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,9 +57,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def print_reports(reports) -> None:
     """Findings of the log readers: damage in yellow, inferences dimmed."""
-    from pathlib import Path
-
-    from rich.markup import escape
 
     for rep in reports:
         for issue in rep.issues:
@@ -61,12 +65,6 @@ def print_reports(reports) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..evaluate import path_metrics
-    from ..io import refuse_existing
-    from ..logs import import_run
-    from ..records import save_h5
-    from .simulate import print_metrics
-
     refuse_existing(args.out, overwrite=args.force)
     if bool(args.joints) == bool(args.bag):
         raise ValueError("give the joint log as --joints FILE (CSV or KUKA.Trace .dat) or as --bag DIR, one of them")

@@ -1,7 +1,11 @@
 """``flexpath`` command line: one small module per sub-command.
 
 Each sub-command module defines ``add_arguments(parser)`` and ``run(args)``;
-``run`` parses nothing itself and calls one library function.
+``run`` parses nothing itself and calls one library function.  A sub-command
+module imports what it runs at its top; so that ``flexpath --help`` and one
+sub-command do not load every other one's dependencies (Pinocchio, SciPy,
+matplotlib: seconds), only the module of the sub-command named on the command
+line is imported, the others appear in the help by their one-line text.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from .. import __version__
+from flexpath import __version__
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -36,7 +40,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def chosen_command(argv: list[str]) -> str | None:
+    """The sub-command named in ``argv`` (the first word that is one), or None."""
+    for word in argv:
+        if word in COMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser, with the full arguments of ``command`` (of every sub-command when None; of none when "")."""
     parser = argparse.ArgumentParser(
         prog="flexpath",
         description="Learned feedforward control for robots with elastic joints.",
@@ -45,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
+        if command is not None and name != command:
+            sub.add_parser(name, help=help_text)
+            continue
         mod = importlib.import_module(f"flexpath.cli.{module}")
         p = sub.add_parser(name, help=help_text, description=(mod.__doc__ or help_text).strip())
         mod.add_arguments(p)
@@ -53,7 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = chosen_command(argv)
+    parser = build_parser(command or "")
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

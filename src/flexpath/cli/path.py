@@ -7,7 +7,13 @@ import argparse
 
 import numpy as np
 
-from ._common import PATH_SPEC_HELP, console
+from flexpath.cli._common import PATH_SPEC_HELP, console
+from flexpath.conventions import RAD_TO_DEG
+from flexpath.paths import load_path
+from flexpath.paths import write_joint_path_csv
+from flexpath.paths import write_path_csv
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import load_robot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,11 +29,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..conventions import RAD_TO_DEG
-    from ..paths import load_path, write_joint_path_csv, write_path_csv
-    from ..robot.model import RobotModel
-    from ..robot.params import load_robot
-
     model = RobotModel.from_params(load_robot(args.robot).nominal())
     path = load_path(args.spec, model, cycle_s=args.cycle_ms / 1e3)
     v = np.linalg.norm(np.gradient(path.x, path.cycle_s, axis=0), axis=1)

@@ -12,7 +12,12 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_json_arg, add_robot_path_args, console, write_json
+from flexpath.cli._common import add_json_arg, add_robot_path_args, console, write_json
+from flexpath.io import refuse_existing
+from flexpath.training.driver import TrainSettings
+from flexpath.controller.feedforward import FeedforwardController
+from flexpath.training.refine import RefineSettings
+from flexpath.studies.twin import refine_twin
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,11 +46,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..io import refuse_existing
-    from ..learn.driver import TrainSettings
-    from ..learn.feedforward import FeedforwardController
-    from ..learn.refine import RefineSettings, refine_twin
-
     refuse_existing(args.out, overwrite=args.force)  # fail before minutes of learning
     cycle_s = args.cycle_ms / 1e3
     ctrl = None

@@ -8,7 +8,10 @@ import argparse
 import math
 import sys
 
-from ._common import console
+from flexpath.cli._common import console
+from flexpath.robot.explain import explain
+from flexpath.robot.params import load_robot
+from flexpath.robot.derive import init_robot
 
 
 def _lock(text: str) -> tuple[str, float]:
@@ -38,12 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..robot.explain import explain
-    from ..robot.params import load_robot
-
     if args.action == "init":
-        from ..robot.derive import init_robot
-
         out, robot = init_robot(args.urdf, args.out, tcp=args.tcp, lock=dict(args.lock), name=args.name,
                                 overwrite=args.force)
         for note in robot.notes:

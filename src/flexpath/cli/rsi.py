@@ -16,7 +16,27 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from flexpath.conventions import DEG_TO_RAD
+from flexpath.conventions import check_cycle
+from flexpath.controller.feedforward import FeedforwardController
+from flexpath.controller.files import load_controller
+from flexpath.paths import load_path
+from flexpath.io import refuse_existing
+from flexpath.records import save_h5
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import load_robot
+from flexpath.cell.rsi import RsiServer
+from flexpath.cell.rsi import SafetyLimits
+from flexpath.cell.rsi import StreamPlan
+from flexpath.cell.rsi import load_config
+from flexpath.cell.rsi import parse_hostport
+from flexpath.cell.rsi import set_realtime_priority
+from flexpath.controller.files import for_unit
+from flexpath.robot.derive import learning_scales
+from rich.table import Table
+import numpy as np
+from flexpath.twin.rsi_robot import RsiRobot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -131,16 +151,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from ..conventions import DEG_TO_RAD, check_cycle
-    from ..learn.feedforward import FeedforwardController
-    from ..learn.refine import load_controller
-    from ..paths import load_path
-    from ..io import refuse_existing
-    from ..records import save_h5
-    from ..robot.model import RobotModel
-    from ..robot.params import load_robot
-    from ..rsi import RsiServer, SafetyLimits, StreamPlan, load_config, parse_hostport, set_realtime_priority
-
     if args.record:
         refuse_existing(args.record, overwrite=args.force)  # refuse before anything moves
     config = load_config(args.config, context=args.context)
@@ -154,8 +164,6 @@ def _serve(args: argparse.Namespace) -> int:
         controller = load_controller(args.controller, expect_cycle_s=want)  # or path commands (refine)
         cycle_s = check_cycle(controller.cycle_s)
     if args.unit_calibration:
-        from ..learn.refine import for_unit
-
         controller = for_unit(controller, args.unit_calibration, model)
     if args.path is None:
         if args.controller != "standard" or not args.record or args.stream != "corrections":
@@ -167,7 +175,6 @@ def _serve(args: argparse.Namespace) -> int:
     tol = dict(ramp_s=args.ramp_s, fade_s=args.fade_s, start_tolerance_deg=args.start_tolerance_deg,
                path_tolerance_deg=args.path_tolerance_deg, following_tolerance_deg=args.following_tolerance_deg,
                max_lost_cycles=args.max_lost_cycles)
-    from ..robot.derive import learning_scales
 
     scales = learning_scales(params)
     bounds = {k: v for k, v in (("max_correction_deg", args.max_correction_deg),
@@ -218,8 +225,6 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _print_serve(result) -> None:
-    from rich.table import Table
-
     style = "green" if result.complete else "yellow" if result.status == "finished" else "red"
     console.print(f"[{style}]{result.status}[/]: {result.message}")
     table = Table(title="RSI telegrams")
@@ -244,16 +249,6 @@ def _print_serve(result) -> None:
 
 
 def _robot(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from ..conventions import DEG_TO_RAD, check_cycle
-    from ..io import refuse_existing
-    from ..paths import load_path
-    from ..records import save_h5
-    from ..robot.model import RobotModel
-    from ..robot.params import load_robot
-    from ..rsi import RsiRobot, load_config, parse_hostport, set_realtime_priority
-
     cycle_s = check_cycle(args.cycle_ms / 1e3)
     if args.record:
         if not args.path:

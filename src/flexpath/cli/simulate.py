@@ -5,7 +5,22 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_json_arg, add_robot_path_args, console, progress_bar, write_json
+from flexpath.cli._common import add_json_arg, add_robot_path_args, console, progress_bar, write_json
+from rich.table import Table
+from flexpath.evaluate.metrics import path_metrics
+from flexpath.records import save_h5
+from flexpath.twin.plant import simulate_path
+from flexpath.evaluate.iso9283 import iso9283_path
+from flexpath.paths import load_path
+from flexpath.twin.plant import TwinPlant
+from pathlib import Path
+from flexpath.io import refuse_existing
+from flexpath.cell.logs import read_commands
+from flexpath.twin.files import simulate_logs
+from flexpath.cell.logs import write_twin_bag
+from flexpath.twin.files import write_twin_logs
+from flexpath.cell.logs import write_twin_trace
+from flexpath.cell.logs import write_tracker_log
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,8 +56,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def print_metrics(title: str, metrics: dict) -> None:
-    from rich.table import Table
-
     table = Table(title=title)
     table.add_column("path difference")
     table.add_column("rms / mm", justify="right")
@@ -54,10 +67,6 @@ def print_metrics(title: str, metrics: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..evaluate import path_metrics
-    from ..records import save_h5
-    from ..robot.twin import simulate_path
-
     if args.commands or args.out_joints or args.out_tracker or args.out_trace or args.out_bag:
         return _run_logs(args)
     if not args.path:
@@ -80,10 +89,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _iso9283(args: argparse.Namespace, first) -> dict:
     """AT_p / RT_p (ISO 9283) of the true arm path over ``args.repeats`` runs of one command set."""
-    from ..evaluate import iso9283_path
-    from ..paths import load_path
-    from ..robot.twin import TwinPlant
-
     plant = TwinPlant(args.robot, cycle_s=args.cycle_ms / 1e3, seed=args.seed + 1)
     path = load_path(args.path, plant.nominal_model, cycle_s=args.cycle_ms / 1e3)
     runs = [first.x_arm] + [plant.run(path).x_arm for _ in range(args.repeats - 1)]
@@ -98,12 +103,6 @@ def _iso9283(args: argparse.Namespace, first) -> dict:
 
 
 def _run_logs(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from ..io import refuse_existing
-    from ..logs import read_commands, simulate_logs, write_twin_bag, write_twin_logs, write_twin_trace
-    from ..robot.twin import TwinPlant
-
     outputs = (args.out_joints, args.out_trace, args.out_bag)
     if not any(outputs) or args.out or args.external:
         raise ValueError("with --commands give --out-joints, --out-trace or --out-bag (and not --out/--external): the "
@@ -129,8 +128,6 @@ def _run_logs(args: argparse.Namespace) -> int:
     if args.commands:
         q_command = commands.q_command
     else:
-        from ..paths import load_path
-
         q_command = load_path(args.path, plant.nominal_model, cycle_s=cycle_s).q
     measure = bool(args.out_tracker or args.bag_tracker_topic)
     logs = simulate_logs(plant, q_command, tracker=measure)
@@ -143,8 +140,6 @@ def _run_logs(args: argparse.Namespace) -> int:
                                   layout=args.trace_layout.upper(), overwrite=args.force)
         written += [str(hp), str(dp)]
         if args.out_tracker and not args.out_joints:
-            from ..logs import write_tracker_log
-
             write_tracker_log(args.out_tracker, logs.tracker, overwrite=args.force)
             written.append(args.out_tracker)
     if args.out_bag:

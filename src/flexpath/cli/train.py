@@ -8,7 +8,16 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_json_arg, add_robot_path_args, console, write_json
+from flexpath.cli._common import add_json_arg, add_robot_path_args, console, write_json
+from flexpath.io import refuse_existing
+from flexpath.training.driver import TrainSettings
+from flexpath.studies.twin import train_twin
+from pathlib import Path
+from flexpath.cell.logs import load_records
+from flexpath.cell.logs import nominal_model
+from flexpath.cell.logs import train_records
+from flexpath.method.calibration import Calibration
+from flexpath.paths import load_path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,9 +71,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..io import refuse_existing
-    from ..learn.driver import TrainSettings, train_twin
-
     refuse_existing(args.out, overwrite=args.force)  # fail before minutes of training
     if args.frame != "position" and args.mode == "external":
         raise ValueError("--frame applies to --mode internal; external mode uses the 2 DOF normal to the motion "
@@ -104,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print_servo(ctrl) -> None:
-    """One line of the identified servo cascade (flexpath.learn.servo), if the controller has one."""
+    """One line of the identified servo cascade (flexpath.method.servo), if the controller has one."""
     if ctrl.servo is None:
         return
     par, ok = ctrl.servo.parameters(), ctrl.servo.identified
@@ -133,24 +139,15 @@ def _structure(args: argparse.Namespace) -> dict:
 
 
 def _run_records(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from ..learn.driver import TrainSettings
-    from ..logs import load_records, nominal_model, train_records
-
     records = load_records(args.records)
     calibration = None
     if args.calibration:
-        from ..measure import Calibration
-
         calibration = Calibration.from_toml(args.calibration)
     robot = args.robot or records[-1].meta.get("robot")
     if not robot:
         raise ValueError(f"{args.records[-1]}: no robot in the record's meta; pass --robot")
     path = None
     if args.path:
-        from ..paths import load_path
-
         path = load_path(args.path, nominal_model(robot), cycle_s=records[-1].cycle_s)
     result = train_records(records, settings=TrainSettings(mode=args.mode, frame=args.frame, **_structure(args)),
                            robot=robot, path=path, calibration=calibration,

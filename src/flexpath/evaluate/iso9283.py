@@ -33,8 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..conventions import CYCLE_S, M_TO_MM
-from .metrics import V_MIN_M_S, motion_direction
+from flexpath.conventions import CYCLE_S, M_TO_MM
+from flexpath.evaluate.metrics import V_MIN_M_S, motion_direction
 
 __all__ = ["Iso9283Result", "iso9283_path", "plane_crossings"]
 

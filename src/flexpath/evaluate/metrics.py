@@ -30,10 +30,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..conventions import M_TO_MM
+from flexpath.conventions import M_TO_MM
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
-    from ..records import Record
+    from flexpath.records import Record
+from scipy.signal import butter
+from scipy.signal import sosfiltfilt
 
 __all__ = [
     "V_MIN_M_S",
@@ -632,7 +634,7 @@ def band_split(record: "Record", *, cutoff_hz: float = BAND_SPLIT_HZ,
     (main-axis modes of 11–22 Hz on the KR6 twin): the part that the tracker
     data of training, low-passed at ``TrainSettings.offset_cutoff_hz``
     (4 Hz), do not show, and that the quasi-static compliance model of
-    :mod:`flexpath.learn.elastic` does not predict.
+    :mod:`flexpath.method.elastic` does not predict.
 
     Parameters
     ----------
@@ -655,8 +657,6 @@ def band_split(record: "Record", *, cutoff_hz: float = BAND_SPLIT_HZ,
         No arm position in the record, a cut-off at or above the Nyquist
         frequency, or a record too short for the filter.
     """
-    from scipy.signal import butter, sosfiltfilt
-
     cycle_s = record.cycle_s
     nyquist = 0.5 / cycle_s
     if not 0.0 < cutoff_hz < nyquist:

@@ -98,11 +98,12 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import CYCLE_S, RAD_TO_DEG
-from .io import builtin_program, plan_program
-from .path import Path, PathError
-from .workspace import (BASE_CLEARANCE_M, KR6_JOINT_SPEED_DEG_S, PLACED_JOINT_SPEED_FRACTION, arm_geometry, base_lift,
+from flexpath.conventions import CYCLE_S, RAD_TO_DEG
+from flexpath.paths.program import builtin_program, plan_program
+from flexpath.paths.path import Path, PathError
+from flexpath.paths.workspace import (BASE_CLEARANCE_M, KR6_JOINT_SPEED_DEG_S, PLACED_JOINT_SPEED_FRACTION, arm_geometry, base_lift,
                         is_pose_program, place_program, radial_direction, raise_poses)
+from scipy.spatial.transform import Rotation
 
 logger = logging.getLogger(__name__)
 
@@ -253,8 +254,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def _tilted(rng: np.random.Generator) -> list[float]:
     """Tool-down orientation tilted ≤ 15° about a horizontal axis and turned ≤ 30° about z."""
-    from scipy.spatial.transform import Rotation
-
     tilt_axis = np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a), 0.0])
     R = (Rotation.from_rotvec(tilt_axis * np.radians(rng.uniform(0, 15)))
          * Rotation.from_rotvec([0, 0, np.radians(rng.uniform(-30, 30))])

@@ -50,8 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ..conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from .path import PathError
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
+from flexpath.paths.path import PathError
 
 logger = logging.getLogger(__name__)
 

@@ -37,7 +37,7 @@ Joint CSV (``t,A1..A6``)
   increase; a path not starting at ``t = 0`` is shifted to start there.
 
 Resampling to the cycle — the rules of the joint-log importer
-(:mod:`flexpath.logs.joint_log`): sample ``k`` is at ``t0 + k·T`` (``t0``
+(:mod:`flexpath.cell.logs.joint_log`): sample ``k`` is at ``t0 + k·T`` (``t0``
 the first stamp).  A file with one row per cycle (median step = the cycle
 ±2 %, every stamp within 0.3 cycles of its cycle, no two rows on one cycle)
 is *snapped*: each row is the sample of its nearest cycle, exactly (a file
@@ -74,11 +74,14 @@ from pathlib import Path as FsPath
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ..conventions import CYCLE_S, DEG_TO_RAD, N_JOINTS, RAD_TO_DEG, check_cycle
-from ..io import atomic_write_text
-from .ik import limit_message
-from .path import Path, PathError, read_path_text
-from .planner import path_kinematics
+from flexpath.conventions import CYCLE_S, DEG_TO_RAD, N_JOINTS, RAD_TO_DEG, check_cycle
+from flexpath.io import atomic_write_text
+from flexpath.paths.ik import limit_message
+from flexpath.paths.path import Path, PathError, read_path_text
+from flexpath.paths.planner import path_kinematics
+from flexpath.records import RecordError
+from flexpath.records import load_h5
+from flexpath.records import read_csv
 
 logger = logging.getLogger(__name__)
 
@@ -318,7 +321,7 @@ def resample_to_cycle(t: np.ndarray, q: np.ndarray, cycle_s: float, *, rows: np.
     """Samples ``q`` (M, 6) at stamps ``t`` (from 0, increasing) → the cycle grid ``k·T``.
 
     Snap or interpolate by the rules of the module docstring (those of
-    :func:`flexpath.logs.resample_joints` in ``"auto"`` mode).
+    :func:`flexpath.cell.logs.resample_joints` in ``"auto"`` mode).
 
     Returns
     -------
@@ -408,8 +411,6 @@ def read_record_path(file: str | os.PathLike[str], model, *, cycle_s: float = CY
         The file is not a readable record (the record reader's reason), or
         its joints leave the robot's range or speed.
     """
-    from ..records import RecordError, load_h5, read_csv
-
     file = FsPath(file)
     cycle_s = check_cycle(cycle_s)
     try:

@@ -78,9 +78,9 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 from scipy.spatial.transform import Rotation
 
-from ..conventions import CYCLE_S, RAD_TO_DEG, check_cycle
-from . import ik as _ik
-from .path import Path, PathError, matrix_from_quaternion, quaternion_from_matrix
+from flexpath.conventions import CYCLE_S, RAD_TO_DEG, check_cycle
+from flexpath.paths import ik as _ik
+from flexpath.paths.path import Path, PathError, matrix_from_quaternion, quaternion_from_matrix
 
 logger = logging.getLogger(__name__)
 

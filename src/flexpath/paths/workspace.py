@@ -74,7 +74,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from .planner import PlannerLimits
+from flexpath.paths.planner import PlannerLimits
 
 #: The KR 6/2's shoulder point (m) and reach (m), from its DH table.
 KR6_SHOULDER = np.array([0.0, 0.0, 0.675])

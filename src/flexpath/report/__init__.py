@@ -1,24 +1,13 @@
-"""Figures and the HTML report of the paper's experiment on the digital twin.
+"""Figures and the HTML report: they draw and write what a study computed, and compute nothing.
 
-* :mod:`.demo` — :func:`run_demo`: train, evaluate the eight cases of Table 1,
-  write ``results.json``, the controllers, the figures and ``report.html``;
-* :mod:`.table1` — the paper's Table 1 and the eight cases;
+* :mod:`.table1` — the paper's Table 1, the eight cases and the demo's rows (:class:`DemoResult`);
 * :mod:`.figures` — matplotlib figures (analogs of Figures 3, 7–9, error
   along the path, error per learning iteration);
 * :mod:`.html` — the self-contained report page.
+
+The demo that fills them is :func:`flexpath.studies.demo.run_demo`.
 """
 
-from .demo import DEMO_FILES, VARIANT_SEED, DemoProgress, DemoResult, DemoRow, demo_seeds, run_demo
-from .table1 import CASES, PAPER_TABLE1
+from flexpath.report.table1 import CASES, PAPER_TABLE1, DemoResult, DemoRow
 
-__all__ = [
-    "CASES",
-    "DEMO_FILES",
-    "PAPER_TABLE1",
-    "VARIANT_SEED",
-    "DemoProgress",
-    "DemoResult",
-    "DemoRow",
-    "demo_seeds",
-    "run_demo",
-]
+__all__ = ["CASES", "PAPER_TABLE1", "DemoResult", "DemoRow"]

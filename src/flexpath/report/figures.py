@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..conventions import M_TO_MM
+from flexpath.conventions import M_TO_MM
 
 __all__ = [
     "CircleGeometry",
@@ -460,7 +460,7 @@ def learning_figure(histories: dict[str, Sequence], colors: dict[str, str], *,
     Parameters
     ----------
     histories : dict
-        Controller label → sequence of :class:`flexpath.learn.driver.IterationInfo`.
+        Controller label → sequence of :class:`flexpath.training.driver.IterationInfo`.
     colors : dict
         Controller label → colour.
     evaluated : dict
@@ -558,3 +558,13 @@ def paths_figure(paths: Sequence, *, circle: CircleGeometry | None = None, title
     if sc is not None:
         fig.colorbar(sc, ax=fig.axes, label="TCP speed, m/s", shrink=0.8)
     return fig
+
+#: Figure files: name -> what it shows.
+FIGURES: dict[str, str] = {
+    "figure3.png": "the desired paths",
+    "figure7.png": "standard controller on the small circle: internal vs external measurement",
+    "figure8.png": "small circle, arm side: standard, universal, explicitly learned",
+    "figure9.png": "another robot: standard vs the first robot's controller",
+    "error_along_path.png": "path error normal to the motion against time",
+    "learning.png": "training error against learning iteration",
+}

@@ -1,6 +1,6 @@
 """The demo's report: one self-contained HTML page.
 
-:func:`render_report` turns a :class:`flexpath.report.demo.DemoResult` and
+:func:`render_report` turns a :class:`flexpath.studies.demo.DemoResult` and
 the figures' PNG bytes into a page with inline CSS and the images embedded as
 ``data:image/png;base64`` URIs — no scripts, no fonts, no links to anything
 outside the file, so it can be mailed or archived as it is.
@@ -18,10 +18,12 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
-from .table1 import CASES, HEADLINES, QUANTITIES, QUANTITY_LABELS
+from flexpath.report.table1 import CASES, HEADLINES, QUANTITIES, QUANTITY_LABELS
+
+from flexpath.report.figures import FIGURES
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
-    from .demo import DemoResult
+    from flexpath.report.table1 import DemoResult
 
 __all__ = ["render_report", "percent", "percent_range", "data_uri"]
 
@@ -445,8 +447,6 @@ def render_report(result: "DemoResult", images: Mapping[str, bytes]) -> str:
     str
         A complete HTML5 document; its only references are ``data:`` URIs.
     """
-    from .demo import FIGURES
-
     caps = _captions(result)
     st = result.settings
     quick = ('<p class="warn"><b>Quick run</b> (smoke test): training stopped after '

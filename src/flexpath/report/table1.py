@@ -19,6 +19,10 @@ row is 5.473 mm).  :data:`HEADLINES` are the three reductions of
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import field
+from pathlib import Path as FsPath
+from typing import Any
+from flexpath.evaluate.metrics import ErrorStats
 
 __all__ = ["QUANTITIES", "QUANTITY_LABELS", "Case", "CASES", "PAPER_TABLE1", "HEADLINES", "paper_reduction"]
 
@@ -127,3 +131,119 @@ def paper_reduction(case: str, *, quantity: str = "desired_arm") -> float:
         raise ValueError(f"case {case!r} has no standard row to compare with; use one of {', '.join(learned)}")
     base = by_case[case].baseline
     return 1.0 - PAPER_TABLE1[case][quantity][0] / PAPER_TABLE1[base][quantity][0]
+
+
+@dataclass(frozen=True)
+class DemoRow:
+    """One row of Table 1: rms / max of the three path differences, mm.
+
+    Attributes
+    ----------
+    case : str
+        Identifier from :data:`flexpath.report.table1.CASES`.
+    group, label : str
+        The paper's block and row text.
+    path, robot : str
+        Path and robot it ran on (twin specs, or the paper's names).
+    controller : str
+        ``standard``, ``universal``, ``explicit`` or ``explicit-circles``.
+    controller_file : str or None
+        The controller's file in the output directory.
+    desired_motor, motor_arm, desired_arm : ErrorStats
+        The 2-DOF path differences normal to the motion (mm).
+    """
+
+    case: str
+    group: str
+    label: str
+    path: str
+    robot: str
+    controller: str
+    controller_file: str | None
+    desired_motor: ErrorStats
+    motor_arm: ErrorStats
+    desired_arm: ErrorStats
+
+    def stats(self, quantity: str) -> ErrorStats:
+        """The statistics of one of ``desired_motor``, ``motor_arm``, ``desired_arm``."""
+        if quantity not in QUANTITIES:
+            raise ValueError(f"quantity {quantity!r} is unknown; use one of {', '.join(QUANTITIES)}")
+        return getattr(self, quantity)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The row as in ``results.json``."""
+        out: dict[str, Any] = {"case": self.case, "path": self.path, "robot": self.robot,
+                               "controller": self.controller, "controller_file": self.controller_file,
+                               "group": self.group, "label": self.label}
+        for q in QUANTITIES:
+            out[q] = self.stats(q).to_dict()
+        return out
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """Everything :func:`run_demo` computed and wrote.
+
+    Attributes
+    ----------
+    out_dir : pathlib.Path
+        The output directory.
+    rows : tuple of DemoRow
+        The eight cases on the twin, in the paper's order.
+    paper : tuple of DemoRow
+        Table 1 of the paper, same cases.
+    settings : dict
+        Seeds, cycle, flexpath version, training summaries, run times.
+    observations : dict
+        The numbers the report's text is made of (circle geometry, shape and
+        lag on the circle, share of the error in the circle).
+    files : tuple of pathlib.Path
+        The files written (see :data:`DEMO_FILES`).
+    """
+
+    out_dir: FsPath
+    rows: tuple[DemoRow, ...]
+    paper: tuple[DemoRow, ...]
+    settings: dict[str, Any]
+    observations: dict[str, Any] = field(default_factory=dict)
+    files: tuple[FsPath, ...] = ()
+
+    def row(self, case: str, *, paper: bool = False) -> DemoRow:
+        """The twin's (or the paper's) row of ``case``."""
+        for r in self.paper if paper else self.rows:
+            if r.case == case:
+                return r
+        raise KeyError(f"case {case!r} is unknown; use one of {', '.join(c.case for c in CASES)}")
+
+    def reduction(self, case: str, *, quantity: str = "desired_arm", paper: bool = False) -> float:
+        """``1 − rms(case) / rms(its standard row)``; e.g. 0.68 means −68 %."""
+        base = {c.case: c.baseline for c in CASES}[case]
+        if base is None:
+            raise ValueError(f"case {case!r} is a standard row; it has no baseline")
+        a = self.row(case, paper=paper).stats(quantity).rms_mm
+        b = self.row(base, paper=paper).stats(quantity).rms_mm
+        return 1.0 - a / b
+
+    def reductions(self) -> list[dict[str, Any]]:
+        """Reductions of every learned row against its standard row, twin and paper."""
+        out = []
+        for c in CASES:
+            if c.baseline is None:
+                continue
+            out.append({
+                "case": c.case, "versus": c.baseline,
+                "headline": c.case in HEADLINES,
+                **{q: {"twin": self.reduction(c.case, quantity=q),
+                       "paper": self.reduction(c.case, quantity=q, paper=True)} for q in QUANTITIES},
+            })
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The content of ``results.json``."""
+        return {
+            "rows": [r.to_dict() for r in self.rows],
+            "paper": [r.to_dict() for r in self.paper],
+            "reductions": self.reductions(),
+            "settings": self.settings,
+            "observations": self.observations,
+        }

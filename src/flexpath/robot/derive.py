@@ -60,10 +60,20 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from .limits import KR6_LIMITS
-from .model import CONTINUOUS_RANGE_RAD, RobotModel, check_urdf_inertias, read_urdf
-from .params import RobotParams, RobotSpecError, _builtin_data, _validate, load_robot
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
+from flexpath.robot.limits import KR6_LIMITS
+from flexpath.robot.model import CONTINUOUS_RANGE_RAD, RobotModel, check_urdf_inertias, read_urdf
+from flexpath.robot.params import RobotParams, RobotSpecError, _builtin_data, _validate, load_robot
+from flexpath.paths.workspace import arm_geometry
+from flexpath.paths.ik import NumericIK
+from flexpath.paths.ik import PathError
+import copy
+import pinocchio as pin
+from flexpath.robot.model import DEFAULT_TOOL_FRAMES
+import xml.etree.ElementTree as ET
+import json
+from flexpath.io import atomic_path
+import tomllib
 
 logger = logging.getLogger(__name__)
 
@@ -109,8 +119,6 @@ class KR6Reference:
 @lru_cache(maxsize=1)
 def kr6_reference() -> KR6Reference:
     """The ratios of the built-in KR6 at its mastering pose."""
-    from ..paths.workspace import arm_geometry
-
     p = load_robot("kr6")
     m = RobotModel.from_params(p)
     inertia = np.diag(m.mass_matrix(p.arr("kinematics", "mastering_deg") * DEG_TO_RAD))
@@ -153,9 +161,6 @@ def home_pose(model: RobotModel) -> np.ndarray:
     RobotSpecError
         No seed reaches the pose within the limits.
     """
-    from ..paths.ik import NumericIK, PathError
-    from ..paths.workspace import arm_geometry
-
     geo = arm_geometry(model)
     x = geo.place(np.array([0.90, 0.0, 0.75]))
     R = np.diag([1.0, -1.0, -1.0])
@@ -248,8 +253,6 @@ def derive_from_urdf(urdf: str | os.PathLike[str], *, tcp: str | None = None,
         The URDF cannot be read, has an unphysical inertia, not six free
         revolute joints, or no such frame ``tcp``.
     """
-    import copy
-
     urdf = str(FsPath(urdf).resolve())
     if not FsPath(urdf).is_file():
         raise RobotSpecError(f"{urdf}: URDF file not found")
@@ -294,7 +297,6 @@ def derive_from_urdf(urdf: str | os.PathLike[str], *, tcp: str | None = None,
     q_home = home_pose(model)
     data["kinematics"]["mastering_deg"] = _r(q_home * RAD_TO_DEG, 4)
     inertia = np.diag(model.mass_matrix(q_home))
-    from ..paths.workspace import arm_geometry
 
     reach = arm_geometry(model).reach
     effort = np.array(pm.effortLimit)
@@ -330,9 +332,6 @@ def _fallback_tool_frame(pm, notes: list[str]) -> str | None:
     names it, so the file says which frame is used, and the note lists the
     URDF's frames on that joint for ``--tcp``.
     """
-    import pinocchio as pin
-
-    from .model import DEFAULT_TOOL_FRAMES
 
     own = [f for f in pm.frames if f.type != pin.FrameType.OP_FRAME]  # the URDF's frames, not flexpath's
     if any(str(f.name) in DEFAULT_TOOL_FRAMES for f in own):
@@ -347,8 +346,6 @@ def _fallback_tool_frame(pm, notes: list[str]) -> str | None:
 
 
 def _continuous_joints(urdf: str) -> list[str]:
-    import xml.etree.ElementTree as ET
-
     return [j.get("name") for j in ET.parse(urdf).getroot().iter("joint") if j.get("type") == "continuous"]
 
 
@@ -412,8 +409,6 @@ _COMMENTS: dict[str, dict[str, str]] = {
 
 
 def _toml_value(v: Any) -> str:
-    import json
-
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
@@ -470,8 +465,6 @@ def init_robot(urdf: str | os.PathLike[str], out: str | os.PathLike[str], *, tcp
     URDF lies inside it, else by its absolute path.  The written file is loaded
     back and validated before it is put in place.
     """
-    from ..io import atomic_path
-
     out = FsPath(out)
     if out.suffix != ".toml":
         raise RobotSpecError(f"{out}: a robot file must end in .toml")
@@ -482,7 +475,6 @@ def init_robot(urdf: str | os.PathLike[str], out: str | os.PathLike[str], *, tcp
     except ValueError:
         urdf_ref = str(urdf_abs)
     text = robot_file_text(robot, urdf_ref=urdf_ref)
-    import tomllib
 
     tomllib.loads(text)  # it must read back
     # Validated under a temporary name next to ``out`` (so a relative URDF
@@ -600,8 +592,6 @@ class LearningScales:
 
 def learning_scales(spec: str | RobotParams) -> LearningScales:
     """The :class:`LearningScales` of a robot type (its nominal robot; exactly 1 for the KR6)."""
-    from ..paths.workspace import arm_geometry
-
     nominal = load_robot(spec).nominal()
     kr6 = load_robot("kr6")
     model = RobotModel.from_params(nominal)

@@ -16,10 +16,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from .model import RobotModel
-from .params import RobotParams, load_robot
-from .stability import check_dynamics
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import RobotParams, load_robot
+from flexpath.robot.stability import check_dynamics
+from flexpath.robot.derive import correction_limits_deg
+from flexpath.paths import load_path
+from flexpath.paths.path import PathError
+from flexpath.paths.workspace import on_the_floor
+from flexpath.robot.derive import RULES
+from flexpath.robot.derive import derive_from_urdf
+from flexpath.robot.params import _builtin_data
 
 
 @dataclass(frozen=True)
@@ -120,12 +127,7 @@ def explain(spec: str | RobotParams, *, derived: bool = True, paths: bool = Fals
         problems.append(f"A{i + 1}: gravity at the home pose needs {100 * share[i]:.0f} % of the torque limit "
                         "(raise joints.torque_limit or lower the payload)")
     provenance = _provenance(params) if derived else {}
-    from .derive import correction_limits_deg
     if paths:
-        from ..paths import load_path
-        from ..paths.path import PathError
-        from ..paths.workspace import on_the_floor
-
         nominal = RobotModel.from_params(params.nominal())
         for name in ("reference", "circles", "calibration"):
             try:
@@ -161,9 +163,6 @@ def explain(spec: str | RobotParams, *, derived: bool = True, paths: bool = Fals
 
 def _provenance(params: RobotParams) -> dict[str, str]:
     """``section.key`` → derived (rule) / from URDF / given / kr6, for the keys the rules cover."""
-    from .derive import RULES, derive_from_urdf
-    from .params import _builtin_data
-
     out: dict[str, str] = {}
     nominal = params.nominal()
     if nominal.urdf_path:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD
+from flexpath.conventions import DEG_TO_RAD
 
 
 @dataclass(frozen=True)

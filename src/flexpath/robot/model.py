@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ..conventions import DEG_TO_RAD, N_JOINTS
-from .params import RobotParams, RobotSpecError
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS
+from flexpath.robot.params import RobotParams, RobotSpecError
+import xml.etree.ElementTree as ET
 
 TCP_FRAME = "tcp"
 FLANGE_FRAME = "flange"
@@ -151,8 +152,6 @@ def urdf_xml(path: str) -> str:
     RobotSpecError
         Unreadable XML.
     """
-    import xml.etree.ElementTree as ET
-
     try:
         root = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as exc:
@@ -184,8 +183,6 @@ def check_urdf_inertias(path: str) -> None:
     RobotSpecError
         Naming the first unphysical link and the fix.
     """
-    import xml.etree.ElementTree as ET
-
     try:
         root = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as exc:

@@ -22,8 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD, N_JOINTS
-from .limits import JointLimits
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS
+from flexpath.robot.limits import JointLimits
+import hashlib
+import json
+import tomli_w
 
 BUILTIN_ROBOTS = ("kr6",)
 
@@ -153,9 +156,6 @@ class RobotParams:
         (:func:`same_robot_type`: only the hash is compared, so the same robot
         under another name or file name is the same type).
         """
-        import hashlib
-        import json
-
         nom = self.nominal()
         key = {k: nom.data.get(k) for k in ("kinematics", "limits", "tcp_frame", "locked_joints")
                if nom.data.get(k) is not None}
@@ -178,8 +178,6 @@ class RobotParams:
 
     def to_toml(self) -> str:
         """The full parameter set as TOML text (what ``flexpath robot show`` prints)."""
-        import tomli_w
-
         out = {k: v for k, v in self.data.items() if k != "base"}
         if self.urdf_path:
             out["urdf"] = self.urdf_path

@@ -2,7 +2,7 @@
 
 :func:`check_dynamics` analyses a robot (parameters + rigid-body model) at its
 mastering pose ``q_M`` and returns a :class:`DynamicsReport`; the twin
-(:class:`flexpath.robot.simulate.ElasticTwin`, :class:`flexpath.robot.twin.TwinPlant`)
+(:class:`flexpath.twin.dynamics.ElasticTwin`, :class:`flexpath.twin.plant.TwinPlant`)
 builds one before it runs and refuses a robot whose report lists problems, with
 one line naming the joint, the mode and the fix — a run never "diverges"
 half-way.  ``flexpath robot check`` prints the report (:meth:`DynamicsReport.lines`).
@@ -22,7 +22,7 @@ The coupled open-loop plant, linearised at ``q_M`` (``x = [θ, q, θ̇, q̇]``):
 
 has modes ``λ`` with frequency ``|λ|`` and damping ``−Re λ / |λ|``.  The
 integrator (trapezoidal on the gear spring–damper, see
-:mod:`flexpath.robot.simulate`) is stable at any step; its step is chosen for
+:mod:`flexpath.twin.dynamics`) is stable at any step; its step is chosen for
 accuracy: the fewest power-of-two sub-steps per servo tick with
 
     ω_max · h ≤ OMEGA_H_MAX                          (h = 1 / (f_s · substeps))
@@ -54,9 +54,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..conventions import DEG_TO_RAD, N_JOINTS
-from .model import RobotModel
-from .params import RobotParams, RobotSpecError
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import RobotParams, RobotSpecError
+from scipy.linalg import expm
 
 #: Accuracy bound of the integration step on the highest underdamped mode, ω·h.
 OMEGA_H_MAX = 0.5
@@ -194,8 +195,6 @@ def servo_loop_modes(M: np.ndarray, B: np.ndarray, K: np.ndarray, D: np.ndarray,
     ``τ = Bwv ((1 + ω_i dt) e_v + ω_i ∫e_v)``, ``e_v = −K_p θ − f_s (θ − θ_prev)``,
     ``x⁺ = Φ x + Γ τ`` with ``[Φ Γ] = expm([[A, Bτ], [0, 0]] dt)``.
     """
-    from scipy.linalg import expm
-
     n = len(B)
     dt = 1.0 / f_s
     A = plant_matrix(M, B, K, D, Fv)

@@ -1,0 +1,732 @@
+"""The digital twin's dynamics: elastic joints under a KRC-like cascaded controller.
+
+Plant (reduced flexible-joint model, Spong), all joint quantities on the arm
+side of the gears, motor angle ``θ``, link angle ``q``::
+
+    M(q) q̈ + C(q, q̇) q̇ + g(q) = τ_s + τ_b                             (link, Pinocchio)
+    B θ̈ = τ_m − τ_s − F_c tanh(θ̇ / ε) − F_v θ̇ + τ_d                    (motor, ε: friction_eps)
+    τ_s = K (θ − q) + D (θ̇ − q̇)                                          (gear spring/damper)
+    τ_b = β g_2(q) e_2                                                    (A2 weight balancer)
+
+The encoders are mastered at a reference pose ``q_M`` under load: the
+encoder zero absorbs the static deflection there, ``δ_M = −K⁻¹ g_net(q_M)``
+with ``g_net = g − τ_b``; a variant adds its own zero errors.
+
+Controller (KRC-like cascade, Figure 2 of the paper), at the servo rate
+``f_s`` (1 kHz default) on the *measured* motor angle
+``θ_m = quant(θ + δ_enc + n)`` (encoder zero offset ``δ_enc``, noise ``n``,
+quantisation to the encoder resolution)::
+
+    q_ref(t)  fine interpolation of the cycle commands q_c(k), causal:
+              linear from q_c(k−1) at t_k to q_c(k) at t_{k+1}, or a cubic
+              Hermite segment with backward-difference tangents
+    v_ref = K_p (q_ref − θ_m)                                   position P loop
+    e_v   = v_ref − θ̇_m,  θ̇_m = (θ_m − θ_m,prev) f_s
+    τ_m   = clip(B ω_v (e_v + ω_i ∫ e_v dt), ±τ_max)            velocity PI loop, torque limit
+
+The command sent in cycle ``k`` is reached by the interpolator at ``t_{k+1}``:
+the measured ``q(k+1)`` depends on ``q_c(k), q_c(k−1), …`` as in Eq. 1.
+
+Integration
+-----------
+The torque ``τ_m + τ_d`` and the Coulomb term (at the tick's start velocity)
+are held over a servo tick; the tick is cut into ``substeps`` steps of
+``h``, chosen by :func:`flexpath.robot.stability.check_dynamics` from the
+highest mode (``controller.substeps`` overrides it).  Each step treats the
+gear spring–damper and the viscous friction *implicitly* (trapezoidal rule),
+the rigid-body terms explicitly::
+
+    τ̄_s = K Δ + Ĉ (Δ̇ + Δ̇'),   Ĉ = D/2 + hK/4,   Δ = θ − q     (mean spring torque over the step)
+    B (θ̇' − θ̇) = h (u − τ̄_s − F_v (θ̇ + θ̇')/2),   u = τ_m + τ_d − F_c tanh(θ̇/ε)
+    M(q) (q̇' − q̇) = h (τ_b + τ̄_s − C q̇ − g)
+    θ' = θ + h (θ̇ + θ̇')/2,   q' = q + h (q̇ + q̇')/2
+
+Eliminating ``θ̇'`` (``P = 1/(B + hF_v/2 + hĈ)``, ``G = Ĉ (1 − PhĈ)``)::
+
+    θ̂ = P ((B − hF_v/2) θ̇ + h (u − KΔ − ĈΔ̇))                 (motor velocity, link held)
+    (M + hG) ã = τ_b + KΔ + ĈΔ̇ + Ĉ θ̂ − G q̇ − C q̇ − g          (one ABA with armature hG)
+    q̇' = q̇ + h ã,   θ̇' = θ̂ + PhĈ q̇'
+
+so a step costs one articulated-body solve on the model with the diagonal
+"armature" ``hG`` — no matrix inversion — and is A-stable on the spring–
+damper: a stiff gear on a light link cannot make it diverge, the step only
+sets the accuracy (frequency warping ``(ωh)²/12``).
+
+*Fast path* (default, ``linearise=True``): the rigid-body terms vary slowly
+against the servo loop, so over a window of ``LINEARISE_S`` (two 12 ms cycles,
+six 4 ms cycles) they are linearised about the state predicted for the
+window's middle, ``q* = q + q̇ T_w/2``::
+
+    ã ≈ ã* + ∂ã/∂q (q − q*) + ∂ã/∂q̇ (q̇ − q̇*) + (M + hG)⁻¹ (τ − τ*)    (Pinocchio ABA derivatives)
+    g_2(q) ≈ g_2(q*) + ∇g_2 (q − q*)
+
+Then a step is an affine map of ``[θ, q, θ̇, q̇, u, 1]``; the ``substeps``
+steps of a tick are composed by repeated squaring, and the controller is folded
+in, so that one servo tick is a single 54 × 73 matrix–vector product on a
+row ``[z | x]`` of a per-cycle buffer, ``z = [θ, q, θ̇, q̇, ∫e_v, n_prev, n,
+tanh-argument, τ/τ_max]`` (encoder counts ``n``; the last slot is output
+only) and ``x`` the tick's inputs (fine interpolated reference, disturbance
+torque, 1, next encoder constant; the buffer is filled once per cycle), plus
+an ``rint`` (quantisation) and a ``tanh`` (friction).  The torque limit is
+tested once per cycle: if some tick exceeds it, the cycle is redone from that
+tick with the limit (and anti-windup) applied tick by tick — the same run as
+testing every tick.  The window's ``M_b`` and input map come out of one
+product ``Tₖ R'`` of the composed step map (its state rows; the rows of
+``n'`` and of the tanh-argument are scaled copies of those of ``θ'``, ``θ̇'``).
+``tests/twin/test_simulate.py`` checks the fast path
+against the nonlinear steps (``linearise=False``, one ABA per step) at a four
+times smaller step (within 0.01 mm at the TCP); ``tests/twin/test_twin.py`` checks
+that halving the step changes the desired−arm rms by less than 1 %;
+``benchmarks/simulator.py`` compares with ``scipy.integrate.solve_ivp``.
+
+Cost: per servo tick O(54 · 73) flops in 3 numpy calls; per window one
+``computeABADerivatives``, one gravity and one gravity-derivative call and
+log2(substeps) + ~15 small matrix operations (``benchmarks/simulator.py``
+measures it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import RobotParams
+from flexpath.robot.stability import check_dynamics
+
+#: Velocity scale of the smooth Coulomb friction model, rad/s (the least; see :func:`friction_eps`).
+FRICTION_EPS = 2e-3
+#: Window over which the fast path holds its linearisation of the rigid-body terms, s
+#: (rounded to whole command cycles).
+LINEARISE_S = 0.024
+
+
+def friction_eps(params: RobotParams, servo_rate_hz: float | None = None) -> np.ndarray:
+    """Velocity scale ``ε_j`` of each joint's smooth Coulomb friction ``F_c tanh(θ̇/ε)``, rad/s.
+
+    The friction is evaluated at the start of each servo tick and held over
+    it; near zero speed its slope ``F_c/ε`` acts as a damper on the motor
+    inertia ``B``, which a held (explicit) value integrates without chatter
+    only if ``dt F_c / (ε B) ≤ 1``.  So ``ε_j = max(FRICTION_EPS, dt F_c,j / B_j)``
+    (``dt`` the servo tick): the friction law resolved at the servo rate.
+    """
+    f_s = float(servo_rate_hz or params.section("controller")["servo_rate_hz"])
+    Fc, B = params.arr("joints", "coulomb_friction"), params.arr("joints", "motor_inertia")
+    return np.maximum(FRICTION_EPS, Fc / (B * f_s))
+
+
+class SimulationError(RuntimeError):
+    """The simulation diverged or was given commands it cannot run."""
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Signals of one simulated run at the command cycle.
+
+    Attributes
+    ----------
+    q_motor : (N, 6) ndarray
+        Measured motor angles (joint units, quantised, with encoder offset), rad,
+        sampled at ``t_k`` — what the robot reports.
+    q_arm : (N, 6) ndarray
+        True arm-side angles at ``t_k``, rad.
+    theta : (N, 6) ndarray
+        True motor angles at ``t_k``, rad.
+    tau : (N, 6) ndarray
+        Motor torque (arm side) during the last tick before ``t_k``, N·m.
+    saturated : (6,) ndarray of int
+        Servo ticks spent at the torque limit, per joint.
+    t_fine, q_arm_fine : ndarray or None
+        Arm angles at a finer rate (for the external device), if asked for.
+    """
+
+    q_motor: np.ndarray
+    q_arm: np.ndarray
+    theta: np.ndarray
+    tau: np.ndarray
+    saturated: np.ndarray
+    t_fine: np.ndarray | None = None
+    q_arm_fine: np.ndarray | None = None
+
+
+def net_gravity(model: RobotModel, params: RobotParams, q: np.ndarray) -> np.ndarray:
+    """Gravity torque the gears carry at ``q``: g(q) minus the A2 balancer, N·m."""
+    g = model.gravity_torque(q)
+    g[1] *= 1.0 - float(params.section("joints")["balancer_a2"])
+    return g
+
+
+def static_equilibrium(model: RobotModel, params: RobotParams, theta: np.ndarray) -> np.ndarray:
+    """Link angles ``q`` at rest for motor angles ``θ``: K (θ − q) = g_net(q)."""
+    K = params.arr("joints", "gear_stiffness")
+    q = theta.copy()
+    for _ in range(8):
+        q = theta - net_gravity(model, params, q) / K
+    return q
+
+
+def mastering_offset(model: RobotModel, params: RobotParams) -> np.ndarray:
+    """Encoder zero offset from mastering under load: ``δ_M = −K⁻¹ g_net(q_M)``, rad."""
+    q_m = params.arr("kinematics", "mastering_deg") * DEG_TO_RAD
+    return -net_gravity(model, params, q_m) / params.arr("joints", "gear_stiffness")
+
+
+class ElasticTwin:
+    """The twin's servo loop and elastic dynamics, stepped one command cycle at a time.
+
+    Each cycle ``k``: :meth:`read` returns the encoder reading at ``t_k`` (what
+    the robot reports), then :meth:`step` takes the command ``q_c(k)`` and runs
+    the servo ticks of ``[t_k, t_{k+1})``.  Batch simulation
+    (:func:`simulate`) and the RSI robot endpoint both drive this class, so
+    they produce identical runs for identical commands and seeds.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The (possibly variant) robot.
+    model : RobotModel
+        Its rigid-body model (true kinematics/inertias of this robot).
+    cycle_s : float
+        Command cycle, s; a whole number of servo ticks.
+    rng : numpy.random.Generator
+        Source of the run-to-run scatter.
+    substeps, servo_rate_hz : optional
+        Override the controller table / the derived step (step-convergence test).
+    fine_rate_hz : float, optional
+        Also keep the arm angles at this rate (for the external device).
+    linearise : bool
+        True (default): the fast path (rigid-body terms linearised per window,
+        one matrix–vector product per tick); False: one nonlinear ABA per
+        integration step (the reference the tests compare with).
+    dynamics : DynamicsReport, optional
+        The robot's :func:`~flexpath.robot.stability.check_dynamics` report, if
+        already made (it is made here otherwise).
+
+    Raises
+    ------
+    DynamicsError
+        The robot is not physical or its servo loop is unstable (the report's first problem).
+
+    Attributes
+    ----------
+    q, theta, dq, dtheta : (6,) ndarray
+        Arm-side (link) and motor-side angles and velocities now, rad, rad/s
+        (views of the state; copy them to keep them).
+    tau : (6,) ndarray
+        Motor torque commanded in the last servo tick, N·m (after the limit).
+    tau_max : (6,) ndarray
+        Motor torque limits, N·m (``[joints] torque_limit``).
+    dynamics : DynamicsReport
+        Modes, step and servo-loop check of this robot.
+    """
+
+    #: layout of the state vector z (see the module docstring)
+    #: θ, q, θ̇, q̇ 0:24 | ∫e_v 24:30 | n_prev 30:36 | n 36:42 | tanh(θ̇/ε) 42:48 | τ/τ_max 48:54 (output only)
+    _X, _I, _NP, _N, _F, _T = slice(0, 24), slice(24, 30), slice(30, 36), slice(36, 42), slice(42, 48), slice(48, 54)
+
+    def __init__(self, params: RobotParams, model: RobotModel, cycle_s: float, *,
+                 rng: np.random.Generator, substeps: int | None = None,
+                 servo_rate_hz: float | None = None, fine_rate_hz: float | None = None,
+                 linearise: bool = True, dynamics=None):
+        ctl = params.section("controller")
+        self.params, self.model, self.rng = params, model, rng
+        self.f_s = float(servo_rate_hz or ctl["servo_rate_hz"])
+        self.ticks = int(round(cycle_s * self.f_s))
+        if self.ticks < 1 or abs(self.ticks / self.f_s - cycle_s) > 1e-9:
+            raise SimulationError(
+                f"cycle {cycle_s * 1e3:g} ms is not a whole number of servo ticks at {self.f_s:g} Hz")
+        if dynamics is None or abs(dynamics.servo_rate_hz - self.f_s) > 1e-9:
+            chk = params if servo_rate_hz is None else params.updated({"controller": {"servo_rate_hz": self.f_s}})
+            dynamics = check_dynamics(chk, model)
+        dynamics.raise_if_invalid()
+        self.dynamics = dynamics
+        self.cycle_s = cycle_s
+        self.nsub = int(substeps or dynamics.substeps)
+        self.linearise = bool(linearise)
+        self.dt = 1.0 / self.f_s
+        self.h = self.dt / self.nsub
+        self.cubic = ctl["interpolation"] == "cubic"
+        self.K = K = params.arr("joints", "gear_stiffness")
+        self.D = D = params.arr("joints", "gear_damping")
+        self.B = B = params.arr("joints", "motor_inertia")
+        self.Fc = params.arr("joints", "coulomb_friction")
+        self.Fv = Fv = params.arr("joints", "viscous_friction")
+        self.eps = friction_eps(params, self.f_s)
+        self.inv_eps = 1.0 / self.eps
+        self.tau_max = params.arr("joints", "torque_limit")
+        self.Kp = params.arr("controller", "position_gain")
+        self.wi = params.arr("controller", "velocity_integral")
+        # velocity-loop gain tuned for motor + link inertia at the mastering pose
+        self.J_tune = B + np.asarray(dynamics.link_inertia)
+        self.Bwv = self.J_tune * params.arr("controller", "velocity_bandwidth")
+        self.res = params.encoder_resolution
+        self.inv_res = 1.0 / self.res
+        self.offset = params.encoder_offset + mastering_offset(model, params)
+        self.beta = float(params.section("joints")["balancer_a2"])
+        noise = params.section("noise")
+        a = float(np.exp(-2 * np.pi * float(noise["disturbance_corner_hz"]) * self.dt))
+        # first-order low-pass over one cycle in matrix form:
+        # d_j = a^(j+1) d_(-1) + Σ_{i≤j} a^(j−i) sqrt(1 − a²) w_i
+        jj = np.arange(self.ticks)
+        self._dist_pow = (a ** (jj + 1))[:, None]
+        self._dist_L = np.tril(a ** (jj[:, None] - jj[None, :]).astype(float)) * np.sqrt(1 - a * a)
+        self._dist_sigma = params.arr("noise", "disturbance_torque")
+        self.enc_counts = float(noise["encoder_noise_counts"])
+        self.fine_every = int(round(self.f_s / fine_rate_hz)) if fine_rate_hz else 0
+        self.fine: list[np.ndarray] = []
+        self.saturated = np.zeros(N_JOINTS, dtype=int)
+        self._frac = (np.arange(1, self.ticks + 1) / self.ticks)[:, None]
+        # --- implicit trapezoidal step on the gear spring-damper (module docstring) ---
+        h = self.h
+        self._C = Ch = D / 2 + h * K / 4
+        self._P = P = 1.0 / (B + h * Fv / 2 + h * Ch)
+        self._G = G = Ch * (1.0 - P * h * Ch)
+        self._arm_model = pin.Model(model.model)
+        self._arm_model.armature = np.asarray(model.model.armature, float) + h * G
+        self._arm_data = self._arm_model.createData()
+        self._lin_cycles = max(1, int(round(LINEARISE_S / cycle_s)))
+        self._build_constant_rows()
+        self._half_window = 0.5 * self._lin_cycles * cycle_s
+        self._z = [self._buf[0, 0:54]]  # the state now: row 0 of the tick buffer (a view)
+        self.tick = 0
+
+    # --- state views ------------------------------------------------------
+    @property
+    def theta(self) -> np.ndarray:
+        return self._z[0][0:6]
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._z[0][6:12]
+
+    @property
+    def dtheta(self) -> np.ndarray:
+        return self._z[0][12:18]
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self._z[0][18:24]
+
+    @property
+    def tau(self) -> np.ndarray:
+        return self._z[0][48:54] * self.tau_max
+
+    @property
+    def integ(self) -> np.ndarray:
+        """Velocity-loop integrator state ``∫e_v dt`` (view)."""
+        return self._z[0][24:30]
+
+    @property
+    def meas_prev(self) -> np.ndarray:
+        """Encoder reading of the previous servo tick, rad (a copy)."""
+        return self._z[0][30:36] * self.res
+
+    # --- linear pieces of one step ----------------------------------------
+    def _build_constant_rows(self) -> None:
+        """The parts of the step and tick maps that never change (module docstring).
+
+        Step quantities are rows over ``b = [θ, q, θ̇, q̇, u, 1]`` (31); the
+        step map is ``S = S_c + W_c · ã`` with ``ã`` the 6 × 31 rows of the
+        (linearised) link acceleration.
+        """
+        K, B, Fv, h, Ch, P, G = self.K, self.B, self.Fv, self.h, self._C, self._P, self._G
+        E = [np.zeros((6, 31)) for _ in range(5)]
+        for k in range(5):
+            E[k][:, 6 * k:6 * k + 6] = np.eye(6)
+        E_th, E_q, E_dth, E_dq, E_u = E
+        col = lambda v: np.asarray(v, float)[:, None]  # noqa: E731 - diagonal scaling of rows
+        dlt, ddlt = E_th - E_q, E_dth - E_dq
+        # θ̂ = P((B − hF_v/2) θ̇ + h(u − KΔ − ĈΔ̇))
+        th_hat = col(P * (B - h * Fv / 2)) * E_dth + col(P * h) * (E_u - col(K) * dlt - col(Ch) * ddlt)
+        # τ_link without the balancer: KΔ + ĈΔ̇ + Ĉθ̂ − G q̇
+        self._tau_rows = col(K) * dlt + col(Ch) * ddlt + col(Ch) * th_hat - col(G) * E_dq
+        phc = col(P * h * Ch)
+        # θ' = θ + h/2 (θ̇ + θ̇'), θ̇' = θ̂ + PhĈ q̇', q̇' = q̇ + h ã, q' = q + h/2 (q̇ + q̇')
+        S_c = np.zeros((31, 31))
+        S_c[0:6] = E_th + 0.5 * h * (E_dth + th_hat + phc * E_dq)
+        S_c[6:12] = E_q + h * E_dq
+        S_c[12:18] = th_hat + phc * E_dq
+        S_c[18:24] = E_dq
+        S_c[24:31, 24:31] = np.eye(7)
+        W_c = np.zeros((31, 6))
+        W_c[0:6] = np.diag(0.5 * h * h * phc[:, 0])
+        W_c[6:12] = 0.5 * h * h * np.eye(6)
+        W_c[12:18] = np.diag(h * phc[:, 0])
+        W_c[18:24] = h * np.eye(6)
+        self._S_c, self._W_c = S_c, W_c
+        # controller: e_v = K_p ref + c_n n + c_np n_prev ; τ = g_e e_v + B ω_v ω_i ∫e_v
+        dt, f_s, Kp, wi, Bwv, res, tmax = self.dt, self.f_s, self.Kp, self.wi, self.Bwv, self.res, self.tau_max
+        c_n, c_np = -(Kp + f_s) * res, f_s * res
+        g_e = Bwv * (1 + wi * dt)
+        c_i, cn, cnp, c_r = Bwv * wi, g_e * c_n, g_e * c_np, g_e * Kp
+        self._c_r = c_r
+        # fixed rows of the tick matrix over z: ∫e_v', n_prev' = n, τ/τ_max
+        Mb = np.zeros((54, 54))
+        Mb[24:30, 24:30] = np.eye(6)
+        Mb[24:30, 36:42] = np.diag(dt * c_n)
+        Mb[24:30, 30:36] = np.diag(dt * c_np)
+        Mb[30:36, 36:42] = np.eye(6)
+        Mb[48:54, 24:30] = np.diag(c_i / tmax)
+        Mb[48:54, 36:42] = np.diag(cn / tmax)
+        Mb[48:54, 30:36] = np.diag(cnp / tmax)
+        # one column-major array [M_b | 0 | W^T] (54 × 73) over the tick buffer's row [z (54) | x (19)]:
+        # the tick matrix (the τ/τ_max slot is no input) and the per-tick input map W (19 × 54, a view);
+        # the rows that follow the plant are written per window
+        big = np.zeros((54, 73), order="F")
+        big[:, 0:48] = Mb[:, 0:48]
+        self._big, self._W = big, big[:, 54:73].T
+        # R': b = [x, u, 1] → [z | the inputs ref, τ_d, 1], with u = τ + τ_d − F_c tanh(θ̇/ε) and τ
+        # over z (ref enters u through g_e K_p, τ_d with 1); the encoder constant bypasses the plant
+        Rp = np.zeros((31, 67))
+        Rp[0:24, 0:24] = np.eye(24)
+        Rp[24:30, 24:30] = np.diag(c_i)
+        Rp[24:30, 36:42] = np.diag(cn)
+        Rp[24:30, 30:36] = np.diag(cnp)
+        Rp[24:30, 42:48] = np.diag(-self.Fc)
+        Rp[24:30, 54:60] = np.diag(c_r)
+        Rp[24:30, 60:66] = np.eye(6)
+        Rp[30, 66] = 1.0
+        self._Rp = Rp
+        # rows of z that follow the plant (0:24, 36:48): x' (24), n' = x'_θ / res, tanh-argument = x'_θ̇ / ε
+        self._Y = np.empty((24, 67))
+        self._inv_res_c, self._inv_eps_c = self.inv_res[:, None], self.inv_eps[:, None]
+        # the response of z to u over one tick (τ_d's input columns; zero on the controller rows)
+        self._LTu = big[:, 60:66]
+        # per-tick inputs x = [ref (6), τ_d (6), 1, next encoder constant (6)] → z: U = x W
+        W = self._W
+        W[0:6, 24:30] = np.diag(dt * Kp)
+        W[0:6, 48:54] = np.diag(c_r / tmax)
+        W[13:19, 36:42] = np.eye(6)
+        self._ones = np.ones((self.ticks, 1))
+        # tick buffer of one cycle: row j = [z at tick j | inputs of tick j]; the views the loop uses
+        t = self.ticks
+        buf = self._buf = np.zeros((t + 1, 73))
+        self._rows = [(buf[j], buf[j + 1, 0:54], buf[j + 1, 36:42], buf[j + 1, 42:48]) for j in range(t)]
+
+    def _linearise(self) -> None:
+        """Affine step map about the state predicted for the middle of the next window; the tick matrix."""
+        z = self._z[0]
+        theta, q, dq = z[0:6], z[6:12], z[18:24]
+        pm, pd = self.model.model, self.model.data
+        q_s = q + dq * self._half_window
+        v_s = dq.copy()
+        g = pin.computeGeneralizedGravity(pm, pd, q_s)[1]
+        dg = pin.computeGeneralizedGravityDerivatives(pm, pd, q_s)[1]
+        tau_s = self.K * (theta - q)
+        tau_s[1] += self.beta * g
+        dadq, dadv, Minv = pin.computeABADerivatives(self._arm_model, self._arm_data, q_s, v_s, tau_s)
+        # ã = ã* + ∂ã/∂q (q − q*) + ∂ã/∂q̇ (q̇ − q̇*) + (M + hG)⁻¹ (τ_link − τ*),  τ_b = β (g_2* + ∇g_2 (q − q*))
+        T = self._tau_rows.copy()
+        T[1, 6:12] += self.beta * dg
+        T[1, 30] += self.beta * (g - dg @ q_s)
+        T[:, 30] -= tau_s
+        acc = Minv @ T
+        acc[:, 6:12] += dadq
+        acc[:, 18:24] += dadv
+        acc[:, 30] += self._arm_data.ddq - dadq @ q_s - dadv @ v_s
+        Tk = self._S_c + self._W_c @ acc
+        n = self.nsub
+        while n > 1 and n % 2 == 0:
+            Tk = Tk @ Tk
+            n //= 2
+        if n > 1:
+            Tk = np.linalg.matrix_power(Tk, n)
+        # plant rows 0:24 of z over [z | ref, τ_d, 1]; n' = x'_θ / res, tanh-arg. = x'_θ̇ / ε: scaled copies
+        big = self._big
+        Y = np.dot(Tk[0:24], self._Rp, out=self._Y)
+        big[0:24, 0:67] = Y
+        np.multiply(Y[0:6], self._inv_res_c, out=big[36:42, 0:67])
+        np.multiply(Y[12:18], self._inv_eps_c, out=big[42:48, 0:67])
+        self._since_lin = 0
+
+    # --- cycle ----------------------------------------------------------------
+    def reset(self, q_start: np.ndarray, *, cycles: int | None = None) -> None:
+        """Rest at ``q_start`` (measured), link deflected by gravity, integrators loaded.
+
+        ``cycles``: the number of :meth:`step` calls to come, if known — the
+        scatter of all of them is then drawn at once (the same numbers as
+        cycle by cycle).
+        """
+        q_start = np.asarray(q_start, dtype=float)
+        z = self._z[0]
+        z[:] = 0.0
+        theta = q_start - self.offset
+        q = static_equilibrium(self.model, self.params, theta)
+        z[0:6], z[6:12] = theta, q
+        tau_s0 = self.K * (theta - q)
+        z[24:30] = tau_s0 / (self.Bwv * self.wi)
+        z[48:54] = tau_s0 / self.tau_max
+        z[30:36] = np.round((theta + self.offset) * self.inv_res)
+        self.cmd_prev = q_start.copy()
+        self.cmd_prev2 = q_start.copy()
+        self._e_last = np.zeros(N_JOINTS)
+        self.tick = 0
+        self.fine = []
+        self.saturated[:] = 0
+        self._since_lin = self._lin_cycles
+        self._block = cycles is not None
+        self._dist, self._cenc = self._draw(1 + (int(cycles) if self._block else 0))
+        self._k = 0
+        # encoder reading and friction argument at t_0
+        z[36:42] = np.rint(theta * self.inv_res + self._cenc[0])
+        z[42:48] = z[12:18] * self.inv_eps
+        np.tanh(z[42:48], out=z[42:48])
+
+    def _draw(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """Scatter of the next ``m`` cycles: disturbance torque and encoder constants, (m·ticks, 6) each.
+
+        Per cycle, white noise ``w`` (2, ticks, 6): a first-order low-pass of
+        ``w_0`` in matrix form, ``e_j = a^(j+1) e_(-1) + Σ_{i≤j} a^(j−i) sqrt(1 − a²) w_0,i``,
+        ``τ_d = σ e``; encoder ``n = rint((θ + δ)/res + c)``, ``c = δ/res + σ_n w_1``.
+        """
+        w = self.rng.standard_normal((m, 2, self.ticks, N_JOINTS))
+        Lw = np.matmul(self._dist_L, w[:, 0])
+        e = np.empty_like(Lw)
+        last = self._e_last
+        for c in range(m):
+            e[c] = self._dist_pow * last + Lw[c]
+            last = e[c, -1]
+        self._e_last = last
+        dist = (e * self._dist_sigma).reshape(-1, N_JOINTS)
+        cenc = (self.offset * self.inv_res + w[:, 1] * self.enc_counts).reshape(-1, N_JOINTS)
+        return dist, cenc
+
+    def read(self) -> np.ndarray:
+        """Encoder reading at the start of the current cycle, rad (a copy)."""
+        return self._z[0][36:42] * self.res
+
+    def _references(self, q_c: np.ndarray, p: np.ndarray | None = None, p2: np.ndarray | None = None,
+                    s: np.ndarray | None = None) -> np.ndarray:
+        """Fine interpolation of the ticks of a cycle (or, with broadcast arrays, of many cycles at once)."""
+        p = self.cmd_prev if p is None else p
+        p2 = self.cmd_prev2 if p2 is None else p2
+        s = self._frac if s is None else s
+        if not self.cubic:
+            return p + s * (q_c - p)
+        # cubic Hermite from q_c(k-1) to q_c(k), backward-difference tangents
+        m0, m1 = p - p2, q_c - p
+        return ((2 * s**3 - 3 * s**2 + 1) * p + (s**3 - 2 * s**2 + s) * m0
+                + (-2 * s**3 + 3 * s**2) * q_c + (s**3 - s**2) * m1)
+
+    def run(self, q_command: np.ndarray, *, progress=None) -> np.ndarray:
+        """All cycles of ``q_command`` (N, 6) at once, after ``reset(q_command[0], cycles=N)``.
+
+        The same run as N calls of :meth:`step` (bit for bit), with the per-cycle
+        bookkeeping done once for the whole run.  Returns the state ``z`` (N, 54)
+        at every ``t_k`` (before cycle k; layout in the class docstring).
+        """
+        q_command = np.asarray(q_command, dtype=float)
+        N, t = q_command.shape[0], self.ticks
+        if not self._block or self._k + (N + 1) * t > self._dist.shape[0]:
+            raise SimulationError("run() needs reset(q_start, cycles=N) with N ≥ the number of commands")
+        prev = np.vstack([self.cmd_prev[None], q_command[:-1]])
+        prev2 = np.vstack([self.cmd_prev2[None], prev[:-1]])
+        refs = self._references(q_command[:, None, :], prev[:, None, :], prev2[:, None, :], self._frac[None])
+        X = self._inputs(refs.reshape(N * t, N_JOINTS), self._k) if self.linearise else None
+        Z = np.empty((N, 54))
+        report_every = max(1, N // 50)
+        for k in range(N):
+            Z[k] = self._z[0]
+            if X is None:
+                self._step_exact(refs[k])
+            else:
+                self._step_fast(refs[k], X[k * t:(k + 1) * t])
+            self._k += t
+            self.tick += t
+            if progress is not None and (k % report_every == 0 or k == N - 1):
+                progress(k + 1, N)
+        self.cmd_prev2, self.cmd_prev = prev[-1].copy(), q_command[-1].copy()
+        bad = ~np.isfinite(Z[:, 0:24]).all(axis=1)
+        x = self._z[0][0:24]
+        if bad.any() or not math.isfinite(x @ x):
+            k = int(np.argmax(bad)) if bad.any() else N
+            raise SimulationError(
+                f"simulation produced non-finite states at t = {k * self.cycle_s:.3f} s; "
+                "check the robot with 'flexpath robot check'")
+        return Z
+
+    def step(self, q_c: np.ndarray) -> None:
+        """Run the servo ticks of one cycle towards the command ``q_c`` (6,), rad."""
+        ref = self._references(q_c)
+        if not self._block:  # cycle by cycle: draw the next cycle's scatter now
+            t = self.ticks
+            d, c = self._draw(1)
+            self._dist = np.concatenate([self._dist[-t:], d])
+            self._cenc = np.concatenate([self._cenc[-t:], c])
+            self._k = 0
+        elif self._k + 2 * self.ticks > self._dist.shape[0]:
+            raise SimulationError(f"more steps than the {self._dist.shape[0] // self.ticks - 1} cycles given "
+                                  "to reset()")
+        if self.linearise:
+            self._step_fast(ref)
+        else:
+            self._step_exact(ref)
+        self._k += self.ticks
+        self.tick += self.ticks
+        self.cmd_prev2 = self.cmd_prev
+        self.cmd_prev = np.array(q_c, dtype=float)
+        x = self._z[0][0:24]
+        if not math.isfinite(x @ x):
+            raise SimulationError(
+                f"simulation produced non-finite states at t = {self.tick * self.dt:.3f} s; "
+                "check the robot with 'flexpath robot check'")
+
+    def _inputs(self, ref: np.ndarray, k: int) -> np.ndarray:
+        """Per-tick inputs ``[ref, τ_d, 1, next encoder constant]`` of the ticks from ``k``, (len(ref), 19)."""
+        n = ref.shape[0]
+        ones = self._ones if n == self.ticks else np.ones((n, 1))
+        return np.concatenate([ref, self._dist[k:k + n], ones, self._cenc[k + 1:k + n + 1]], axis=1)
+
+    def _step_fast(self, ref: np.ndarray, x: np.ndarray | None = None) -> None:
+        if self._since_lin >= self._lin_cycles:
+            self._linearise()
+        self._since_lin += 1
+        t, buf, rows = self.ticks, self._buf, self._rows
+        # row j of the buffer: [z_j | x_j]; z_(j+1) = [M_b 0 W^T] [z_j | x_j], then the encoder
+        # quantisation and the friction nonlinearity
+        buf[0:t, 54:73] = self._inputs(ref, self._k) if x is None else x
+        dot, rint, tanh = self._big.dot, np.rint, np.tanh
+        for src, dst, n, f in rows:
+            dot(src, out=dst)
+            rint(n, out=n)
+            tanh(f, out=f)
+        # torque limit: |τ/τ_max| > 1 in some tick → redo from the first such tick, limiting each tick
+        r = buf[1:, 48:54]
+        if r.max() > 1.0 or r.min() < -1.0:
+            lim = np.abs(r).max(axis=1) > 1.0
+            for src, dst, n, f in rows[int(np.argmax(lim)):]:
+                dot(src, out=dst)
+                self._limit(src, dst)
+                rint(n, out=n)
+                tanh(f, out=f)
+        if self.fine_every:
+            for j in range(-self.tick % self.fine_every, t, self.fine_every):
+                self.fine.append(buf[j, 6:12].copy())
+        buf[0, 0:54] = buf[t, 0:54]
+
+    def _limit(self, za: np.ndarray, zb: np.ndarray) -> None:
+        """Torque limit with anti-windup on the tick just computed (``za`` before, ``zb`` after)."""
+        r = zb[48:54]
+        sat = np.abs(r) > 1.0
+        if not sat.any():
+            return
+        self.saturated += sat
+        clipped = np.clip(r, -1.0, 1.0)
+        zb[0:54] += self._LTu @ ((clipped - r) * self.tau_max)
+        zb[24:30][sat] = za[24:30][sat]  # anti-windup: undo the integrator step
+        r[:] = clipped
+
+    def _step_exact(self, ref: np.ndarray) -> None:
+        """Reference path: the same controller and step, one nonlinear ABA per integration step."""
+        z = self._z[0]
+        theta, q, dtheta, dq = z[0:6], z[6:12], z[12:18], z[18:24]
+        integ, n_prev, n = z[24:30], z[30:36], z[36:42]
+        K, Ch, P, G, B, Fv, h = self.K, self._C, self._P, self._G, self.B, self.Fv, self.h
+        pm, pd = self.model.model, self.model.data
+        am, ad = self._arm_model, self._arm_data
+        k = self._k
+        for j in range(self.ticks):
+            if self.fine_every and (self.tick + j) % self.fine_every == 0:
+                self.fine.append(q.copy())
+            # e_v = K_p (q_ref − θ_m) − θ̇_m ;  τ = clip(B ω_v (e_v + ω_i ∫e_v), ±τ_max)
+            e_v = self.Kp * ref[j] + (-(self.Kp + self.f_s) * self.res) * n + (self.f_s * self.res) * n_prev
+            integ += e_v * self.dt
+            tau = self.Bwv * (e_v + self.wi * integ)
+            sat = np.abs(tau) > self.tau_max
+            if sat.any():
+                self.saturated += sat
+                integ -= np.where(sat, e_v * self.dt, 0.0)
+                tau = np.clip(tau, -self.tau_max, self.tau_max)
+            z[48:54] = tau / self.tau_max
+            n_prev[:] = n
+            u = tau + self._dist[k + j] - self.Fc * np.tanh(dtheta * self.inv_eps)
+            for _ in range(self.nsub):
+                dlt, ddlt = theta - q, dtheta - dq
+                th_hat = P * ((B - h * Fv / 2) * dtheta + h * (u - K * dlt - Ch * ddlt))
+                tau_l = K * dlt + Ch * ddlt + Ch * th_hat - G * dq
+                tau_l[1] += self.beta * pin.computeGeneralizedGravity(pm, pd, q)[1]
+                acc = pin.aba(am, ad, q, dq, tau_l)
+                dq_new = dq + h * acc
+                dth_new = th_hat + P * h * Ch * dq_new
+                q += 0.5 * h * (dq + dq_new)
+                theta += 0.5 * h * (dtheta + dth_new)
+                dq[:] = dq_new
+                dtheta[:] = dth_new
+            n[:] = np.rint(theta * self.inv_res + self._cenc[k + j + 1])
+        z[42:48] = np.tanh(dtheta * self.inv_eps)
+
+
+def simulate(
+    params: RobotParams,
+    model: RobotModel,
+    q_command: np.ndarray,
+    cycle_s: float,
+    *,
+    rng: np.random.Generator,
+    substeps: int | None = None,
+    servo_rate_hz: float | None = None,
+    fine_rate_hz: float | None = None,
+    progress=None,
+    linearise: bool = True,
+    dynamics=None,
+) -> SimResult:
+    """Run joint commands through the elastic twin and its cascaded controller.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The (possibly variant) robot; its controller, joint and noise tables.
+    model : RobotModel
+        Its rigid-body model (the true kinematics/inertias of this robot).
+    q_command : (N, 6) ndarray
+        Commands, one per cycle, rad.  The robot rests at ``q_command[0]``
+        before the first cycle.
+    cycle_s : float
+        Command cycle, s; must be a whole number of servo ticks.
+    rng : numpy.random.Generator
+        Source of the run-to-run scatter (disturbance torque, encoder noise).
+    substeps, servo_rate_hz : optional
+        Override the controller table (used by the step-convergence test).
+    fine_rate_hz : float, optional
+        Also return the arm angles at this rate (a divisor of the servo rate).
+    progress : callable, optional
+        Called as ``progress(done_cycles, total_cycles)`` now and then.
+    linearise : bool
+        The fast path (default) or the nonlinear reference steps (see :class:`ElasticTwin`).
+    dynamics : DynamicsReport, optional
+        The robot's :func:`~flexpath.robot.stability.check_dynamics` report, if already made.
+
+    Returns
+    -------
+    SimResult
+
+    Notes
+    -----
+    Cost O(N · ticks) matrix–vector products of size 54 (fast path), plus one
+    ABA linearisation per window; O(N · ticks · substeps) ABA calls with
+    ``linearise=False`` (``benchmarks/simulator.py`` measures it).
+    """
+    q_command = np.asarray(q_command, dtype=float)
+    if q_command.ndim != 2 or q_command.shape[1] != N_JOINTS or q_command.shape[0] < 2:
+        raise SimulationError(f"q_command must be (N, 6) with N ≥ 2, got {q_command.shape}")
+    if not np.all(np.isfinite(q_command)):
+        raise SimulationError("q_command holds non-finite values")
+    twin = ElasticTwin(params, model, cycle_s, rng=rng, substeps=substeps, servo_rate_hz=servo_rate_hz,
+                       fine_rate_hz=fine_rate_hz, linearise=linearise, dynamics=dynamics)
+    N = q_command.shape[0]
+    twin.reset(q_command[0], cycles=N)
+    Z = twin.run(q_command, progress=progress)
+    # the state layout of ElasticTwin: θ 0:6, q 6:12, τ/τ_max 48:54, encoder counts 36:42
+    out_qm = Z[:, 36:42] * twin.res
+    out_qa = Z[:, 6:12].copy()
+    out_th = Z[:, 0:6].copy()
+    out_tau = Z[:, 48:54] * twin.tau_max
+    t_fine = q_arm_fine = None
+    if twin.fine_every:
+        q_arm_fine = np.array(twin.fine)
+        t_fine = np.arange(len(twin.fine)) * twin.fine_every * twin.dt
+    return SimResult(out_qm, out_qa, out_th, out_tau, twin.saturated.copy(), t_fine, q_arm_fine)

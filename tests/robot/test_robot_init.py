@@ -1,0 +1,173 @@
+"""``robot init`` on vendor URDFs: what it writes, what it refuses (fast: no training)."""
+
+from __future__ import annotations
+
+import pytest
+
+from flexpath.cli.main import main
+from flexpath.robot import derive
+from flexpath.robot.params import load_robot
+
+from urdfs import vendor_urdf
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def test_a_file_that_fails_validation_is_never_put_in_place(tmp_path, capsys, monkeypatch):
+    urdf = vendor_urdf("ur5_robot.urdf")
+    f = tmp_path / "ur5.toml"
+    assert main(["robot", "init", "--urdf", str(urdf), "--out", str(f)]) == 0
+    good = f.read_text()
+    load_robot(str(f))
+    real = derive.robot_file_text
+    monkeypatch.setattr(derive, "robot_file_text",
+                        lambda *a, **k: real(*a, **k) + "\n[bogus_section]\nx = 1\n")
+    capsys.readouterr()
+    assert main(["robot", "init", "--urdf", str(urdf), "--out", str(f), "--force"]) == 2
+    err = _one_line(capsys)
+    assert "ur5.toml" in err and ".tmp" not in err
+    assert f.read_text() == good  # the old file is untouched
+    g = tmp_path / "new.toml"
+    assert main(["robot", "init", "--urdf", str(urdf), "--out", str(g)]) == 2
+    capsys.readouterr()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ur5.toml"]  # nothing left behind
+
+
+PANDA_LOCKS = ["--lock", "panda_joint7=0.785", "--lock", "panda_finger_joint2=0.02"]
+
+
+@pytest.mark.parametrize("lock, needle", [
+    ("panda_finger_joint1=0.05", "panda_finger_joint1 = 0.05 is outside the joint's range [0, 0.04]"),
+    ("panda_finger_joint1=-0.01", "panda_finger_joint1 = -0.01 is outside the joint's range [0, 0.04]"),
+])
+def test_a_lock_value_outside_the_joints_urdf_range_is_one_line(tmp_path, capsys, lock, needle):
+    urdf = vendor_urdf("ur5_robot.urdf").parents[2] / "panda_description/urdf/panda.urdf"
+    if not urdf.is_file():
+        pytest.skip("example-robot-data has no panda.urdf")
+    f = tmp_path / "panda.toml"
+    assert main(["robot", "init", "--urdf", str(urdf), "--tcp", "panda_hand_tcp", *PANDA_LOCKS,
+                 "--lock", lock, "--out", str(f)]) == 2
+    err = _one_line(capsys)
+    assert needle in err and "panda.urdf" in err and not f.exists()
+    assert main(["robot", "init", "--urdf", str(urdf), "--tcp", "panda_hand_tcp", *PANDA_LOCKS,
+                 "--lock", "panda_finger_joint1=0.04", "--out", str(f)]) == 0  # the range's end is in it
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_a_non_finite_lock_value_is_refused(tmp_path, capsys, value):
+    with pytest.raises(SystemExit):
+        main(["robot", "init", "--urdf", str(vendor_urdf("ur5_robot.urdf")), "--lock", f"x={value}",
+              "--out", str(tmp_path / "a.toml")])
+    assert "finite VALUE" in capsys.readouterr().err
+
+
+def test_without_a_tool_frame_the_file_names_the_frame_used_and_the_note_says_how_to_choose(tmp_path, capsys):
+    text = vendor_urdf("ur5_robot.urdf").read_text()
+    urdf = tmp_path / "ur5_bare.urdf"  # the UR5 with its tool frames renamed
+    urdf.write_text(text.replace('"ee_link"', '"wrist_cap"').replace('"tool0"', '"mount_plate"'))
+    f = tmp_path / "bare.toml"
+    assert main(["robot", "init", "--urdf", str(urdf), "--out", str(f)]) == 0
+    out = " ".join(capsys.readouterr().err.split())  # the console (stderr) wraps long lines
+    note = out[out.index("no tool frame"):out.index("wrote")]
+    assert "tcp_frame = 'wrist_3_joint'" in note and "wrist_cap" in note and "--tcp FRAME" in note
+    written = f.read_text()
+    assert 'tcp_frame = "wrist_3_joint"' in written and 'tcp_frame = "tool0"' not in written
+    assert load_robot(str(f)).data["tcp_frame"] == "wrist_3_joint"
+    # with a tool frame there is no such note, and the file keeps the default
+    g = tmp_path / "ur5.toml"
+    assert main(["robot", "init", "--urdf", str(vendor_urdf("ur5_robot.urdf")), "--out", str(g)]) == 0
+    assert "no tool frame" not in capsys.readouterr().err
+    assert "\ntcp_frame" not in g.read_text()
+
+
+def test_an_unreachable_home_pose_suggests_the_tool_frame(monkeypatch):
+    from flexpath.paths.ik import NumericIK, PathError
+    from flexpath.robot.model import RobotModel
+    from flexpath.robot.params import RobotSpecError
+    from flexpath.robot.derive import home_pose
+
+    def never(self, *a, **k):
+        raise PathError("out of reach")
+
+    monkeypatch.setattr(NumericIK, "solve", never)
+    with pytest.raises(RobotSpecError, match=r"mastering_deg by hand, or, if the tool frame .* pass --tcp FRAME"):
+        home_pose(RobotModel.from_params(load_robot("kr6")))
+
+
+@pytest.fixture(scope="module")
+def ur5_file(tmp_path_factory):
+    f = tmp_path_factory.mktemp("ur5") / "ur5.toml"
+    assert main(["robot", "init", "--urdf", str(vendor_urdf("ur5_robot.urdf")), "--out", str(f)]) == 0
+    return f
+
+
+def test_placed_paths_keep_the_tcp_above_the_base_plane(ur5_file):
+    import numpy as np
+
+    from flexpath.paths import builtin as bi
+    from flexpath.paths.program import builtin_program
+    from flexpath.paths.workspace import BASE_CLEARANCE_M, arm_geometry, place_program
+    from flexpath.robot.model import RobotModel
+
+    model = RobotModel.from_params(load_robot(str(ur5_file)))
+    path = bi.builtin_path("calibration", model)
+    place = path.meta["placement"]
+    assert place["raised_to_m"] == BASE_CLEARANCE_M and "lift_m" not in place
+    assert path.x[:, 2].min() == pytest.approx(BASE_CLEARANCE_M, abs=1e-6)
+    home = model.params.arr("kinematics", "mastering_deg")
+    geo = arm_geometry(model)
+    assert place["scale"] == geo.scale  # the full box: nothing shrunk
+    low = bi._plan("calibration", place_program(builtin_program("calibration"), geo, q_seed_deg=home),
+                   model, path.cycle_s, "x", {})
+    assert low.x[:, 2].min() < 0.0  # the rule alone goes below the base plane
+
+    # the 14 static poses: those below the clearance raised to it, the others where the rule put them
+    def poses(p):
+        return np.array([p.x[int(round(0.5 * (a + b) / p.cycle_s))] for a, b in p.meta["holds"]])
+
+    a, b = poses(path), poses(low)
+    assert a.shape == b.shape == (14, 3)
+    np.testing.assert_allclose(a[:, :2], b[:, :2], atol=1e-9)
+    np.testing.assert_allclose(a[:, 2], np.maximum(b[:, 2], BASE_CLEARANCE_M), atol=1e-9)
+    assert np.sum(b[:, 2] < BASE_CLEARANCE_M) == 5 and np.sum(a[:, 2] > BASE_CLEARANCE_M + 0.1) == 5
+    ref = bi.builtin_path("reference", model)  # high enough already: not moved
+    assert "lift_m" not in ref.meta["placement"] and ref.x[:, 2].min() > BASE_CLEARANCE_M
+
+
+def test_a_path_is_lifted_as_a_whole_and_only_pose_programs_are_raised_pose_by_pose(ur5_file, monkeypatch):
+    import numpy as np
+
+    from flexpath.paths import builtin as bi
+    from flexpath.paths.program import builtin_program
+    from flexpath.paths.workspace import is_pose_program, raise_poses
+    from flexpath.robot.model import RobotModel
+
+    assert is_pose_program(builtin_program("calibration"))
+    assert not is_pose_program(builtin_program("reference")) and not is_pose_program(builtin_program("circles"))
+    prog = {"start": [0.0, 0.0, -0.1], "move": [{"type": "LIN", "to": [0.1, 0.0, 0.3]}, {"type": "WAIT", "time": 1.0}],
+            "limits": {"blend": 0.0}}
+    up = raise_poses(prog, 0.05)
+    assert up["start"] == [0.0, 0.0, 0.05] and up["move"][0]["to"] == [0.1, 0.0, 0.3] and prog["start"][2] == -0.1
+    assert not is_pose_program({**prog, "limits": {}})  # the default blend rounds the corners over
+    model = RobotModel.from_params(load_robot(str(ur5_file)))
+    ref = bi.builtin_path("reference", model)
+    monkeypatch.setattr(bi, "base_lift", lambda z_min, gravity: 0.02)  # pretend reference is too low
+    lifted = bi.builtin_path("reference", model)
+    assert lifted.meta["placement"]["lift_m"] == 0.02 and "raised_to_m" not in lifted.meta["placement"]
+    np.testing.assert_allclose(lifted.x.min(0) - ref.x.min(0), [0.0, 0.0, 0.02], atol=1e-6)
+    np.testing.assert_allclose(lifted.x.max(0) - ref.x.max(0), [0.0, 0.0, 0.02], atol=1e-6)
+
+
+def test_robot_check_flags_a_path_below_the_base_plane(ur5_file, monkeypatch, capsys):
+    from flexpath.paths import builtin as bi
+
+    assert main(["robot", "check", str(ur5_file)]) == 0
+    assert "below the base plane" not in capsys.readouterr().out
+    monkeypatch.setattr(bi, "base_lift", lambda z_min, gravity: 0.0)  # the placement rule alone
+    main(["robot", "check", str(ur5_file)])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "path calibration: the TCP goes to z = -0.0" in out and "below the base plane" in out
