@@ -10,6 +10,7 @@ runs them again and compares. Only fields that record *when* or *how long* are l
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import sys
@@ -36,10 +37,35 @@ COMMANDS: tuple[tuple[str, list[str]], ...] = (
                 "--max-encoder-runs", "1", "--seed", "3", "--out", "{out}/refined.json"]),
 )
 
+#: The file loop of ``examples/file_loop.sh`` (one round), run inside ``{out}/files`` with
+#: relative names as a user types them: every step of the cell workflow (export, the twin
+#: playing the cell, calibrate, import, train by records, evaluate).
+FILE_LOOP: tuple[tuple[str, list[str]], ...] = (
+    ("export-cal", ["export", "--standard", "--path", "calibration", "--out", "cal.csv"]),
+    ("cell-cal", ["simulate", "--commands", "cal.csv", "--robot", "kr6", "--seed", "11",
+                  "--out-joints", "cal_joints.csv", "--out-tracker", "cal_tracker.csv"]),
+    ("calibrate", ["calibrate", "--tracker", "cal_tracker.csv", "--joints", "cal_joints.csv", "--out", "tracker.toml"]),
+    ("export-0", ["export", "--standard", "--path", "reference", "--excitation", "--out", "c0.csv"]),
+    ("cell-0", ["simulate", "--commands", "c0.csv", "--robot", "kr6", "--seed", "11",
+                "--out-joints", "j0.csv", "--out-tracker", "t0.csv"]),
+    ("import-0", ["import", "--commands", "c0.csv", "--joints", "j0.csv", "--tracker", "t0.csv",
+                  "--calibration", "tracker.toml", "--out", "run0.h5"]),
+    ("train-1", ["train", "--records", "run0.h5", "--mode", "external", "--calibration", "tracker.toml",
+                 "--out", "ctrl1.json"]),
+    ("export-1", ["export", "--controller", "ctrl1.json", "--path", "reference", "--out", "c1.csv"]),
+    ("cell-1", ["simulate", "--commands", "c1.csv", "--robot", "kr6", "--seed", "11", "--out-joints", "j1.csv"]),
+    ("import-1", ["import", "--commands", "c1.csv", "--joints", "j1.csv", "--out", "run1.h5"]),
+    ("train-2", ["train", "--records", "run0.h5", "run1.h5", "--mode", "external", "--calibration",
+                 "tracker.toml", "--out", "ctrl2.json"]),
+    ("evaluate", ["evaluate", "--controller", "ctrl2.json", "--robot", "kr6", "--path", "reference",
+                  "--seed", "5", "--json", "evaluate.json"]),
+)
+
 #: the files compared, relative to the output directory
 FILES = ("demo/results.json", "demo/controller-universal.json", "demo/controller-explicit.json",
          "demo/controller-explicit-circles.json", "internal.json", "commands.csv", "commands.meta.json",
-         "refined.json")
+         "refined.json", "files/tracker.toml", "files/j0.csv", "files/t0.csv", "files/ctrl1.json", "files/c1.csv",
+         "files/ctrl2.json", "files/evaluate.json")
 
 
 def strip_volatile(x):
@@ -52,11 +78,14 @@ def strip_volatile(x):
 
 
 def canonical(path: Path) -> str:
-    """The file's content as compared: JSON re-dumped without volatile keys, CSV as written."""
+    """The file's content as compared: JSON re-dumped and TOML without volatile keys, CSV as written."""
     if path.suffix == ".json":
         return json.dumps(strip_volatile(json.loads(path.read_text(encoding="utf-8"))), indent=1,
                           sort_keys=True, ensure_ascii=False) + "\n"
-    return path.read_text(encoding="utf-8")
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".toml":
+        text = "".join(line for line in text.splitlines(keepends=True) if line.split("=")[0].strip() not in VOLATILE)
+    return text
 
 
 def produce(out: Path) -> dict[str, str]:
@@ -66,6 +95,12 @@ def produce(out: Path) -> dict[str, str]:
         code = main([a.format(out=out) for a in argv])
         if code != 0:
             raise RuntimeError(f"golden command {name!r} exited {code}")
+    (out / "files").mkdir(exist_ok=True)
+    with contextlib.chdir(out / "files"):
+        for name, argv in FILE_LOOP:
+            code = main(argv)
+            if code != 0:
+                raise RuntimeError(f"golden command {name!r} (file loop) exited {code}")
     return {f: canonical(out / f) for f in FILES}
 
 
