@@ -88,7 +88,7 @@ def along_track_mm(record, path) -> float:
 
 def _row(name: str, planned: dict, seed: int) -> dict:
     from flexpath.studies.compare import compare
-    from flexpath.training.driver import TrainSettings
+    from flexpath.training.settings import TrainSettings
     from flexpath.studies.twin import train_twin
 
     overrides = dict(ROWS[name][0])

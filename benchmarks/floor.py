@@ -83,17 +83,10 @@ def decompose(cycle_s: float, *, path_name: str = "reference", seed: int = 0) ->
     """The floor decomposition at one cycle (module docstring); a JSON-serialisable dict."""
     from flexpath.conventions import DEG_TO_RAD, M_TO_MM
     from flexpath.evaluate.metrics import motion_frame, motion_mask
-    from flexpath.training.driver import (
-        TrainSettings,
-        error_terms,
-        learn_step,
-        level3_direct,
-        measured_offset,
-        model_inverse,
-        still_joints,
-        train,
-        twin_calibration,
-    )
+    from flexpath.training.driver import learn_step, train, twin_calibration
+    from flexpath.training.errors import error_terms, measured_offset
+    from flexpath.training.level3 import level3_direct, model_inverse, still_joints
+    from flexpath.training.settings import TrainSettings
     from flexpath.controller.fit import fit_feedforward
     from flexpath.method.optimize import predict_error_change, solve_terms
     from flexpath.training.refine import RefineSettings, refine

@@ -112,7 +112,7 @@ def _paths():
 
 
 def _settings(name: str):
-    from flexpath.training.driver import TrainSettings
+    from flexpath.training.settings import TrainSettings
 
     if name not in VARIANTS:
         raise ValueError(f"generalisation variant {name!r} unknown; use one of {', '.join(VARIANTS)}")

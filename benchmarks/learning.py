@@ -135,7 +135,7 @@ def _reaching_for_good(curve: list[dict]) -> int | None:
 
 def _flexpath(path, seed: int, ev: _Evaluator) -> dict:
     from flexpath.training import driver as train_mod
-    from flexpath.training.driver import TrainSettings
+    from flexpath.training.settings import TrainSettings
     from flexpath.twin.plant import TwinPlant
 
     if not hasattr(train_mod, "learn_step"):

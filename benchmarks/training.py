@@ -50,7 +50,7 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
 
 
 def _train(path_name_or_path, *, seed: int, max_iterations: int, cycle_s: float = CYCLE_S) -> dict:
-    from flexpath.training.driver import TrainSettings
+    from flexpath.training.settings import TrainSettings
     from flexpath.studies.twin import train_twin
 
     settings = TrainSettings(mode="external", max_iterations=max_iterations)

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from flexpath.studies.compare import compare
-from flexpath.training.driver import TrainSettings
+from flexpath.training.settings import TrainSettings
 from flexpath.studies.twin import train_twin
 
 

@@ -88,7 +88,7 @@ def test_cli_defaults_are_the_settings_defaults():
     parser); each must be the settings dataclass's own, so a changed default cannot drift apart."""
     from flexpath.cli import train as train_cli
     from flexpath.cli.main import build_parser
-    from flexpath.training.driver import TrainSettings
+    from flexpath.training.settings import TrainSettings
     from flexpath.training.refine import RefineSettings
 
     parser = build_parser()

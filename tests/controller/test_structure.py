@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from flexpath.conventions import CYCLE_S
-from flexpath.controller import feedforward as ff
-from flexpath.training.driver import TrainSettings
+from flexpath.training.settings import TrainSettings
 from flexpath.method.feedforward import ControllerError, schedule_values
 from flexpath.controller.feedforward import FeedforwardController
 from flexpath.controller.fit import fit_feedforward
@@ -157,8 +156,8 @@ def test_edited_version_3_files_are_refused(tmp_path, edit, match):
 
 def test_an_older_reader_refuses_version_3_cleanly(tmp_path, monkeypatch):
     f = _v3_controller().save(tmp_path / "v3.json")
-    monkeypatch.setattr(ff, "READ_VERSIONS", (1, 2))
-    monkeypatch.setattr(ff, "FORMAT_VERSION", 2)
+    monkeypatch.setattr("flexpath.controller.fileformat.READ_VERSIONS", (1, 2))
+    monkeypatch.setattr("flexpath.controller.fileformat.FORMAT_VERSION", 2)
     with pytest.raises(ControllerError, match=r"'version' is 3.*newer flexpath; upgrade"):
         FeedforwardController.load(f)
 

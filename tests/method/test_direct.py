@@ -151,7 +151,7 @@ def test_model_prior_keeps_what_the_data_do_not_see_at_the_model():
 
 
 def test_model_prior_metric_fits_the_layout_of_theta():
-    from flexpath.training.driver import model_prior_metric
+    from flexpath.training.level3 import model_prior_metric
     from flexpath.controller.feedforward import FeedforwardController
 
     n_d, n = 4, 50

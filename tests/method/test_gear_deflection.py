@@ -11,8 +11,8 @@ import pinocchio as pin
 import pytest
 
 from flexpath.conventions import CYCLE_S
-from flexpath.controller import feedforward as ff
-from flexpath.training.driver import TrainSettings, gear_compliance
+from flexpath.training.level3 import gear_compliance
+from flexpath.training.settings import TrainSettings
 from flexpath.method.feedforward import ControllerError, gear_deflection
 from flexpath.controller.feedforward import FeedforwardController
 from flexpath.controller.fit import fit_feedforward
@@ -119,7 +119,7 @@ def test_the_file_is_version_5_and_edited_files_are_refused(tmp_path, kr6):
 def test_an_older_reader_refuses_version_5(tmp_path, kr6, monkeypatch):
     f = FeedforwardController(cycle_s=CYCLE_S, n_d=15, r=np.zeros((15, 6)),
                               gear_compliance=gear_compliance(kr6)).save(tmp_path / "c.json")
-    monkeypatch.setattr(ff, "READ_VERSIONS", (1, 2, 3, 4))
+    monkeypatch.setattr("flexpath.controller.fileformat.READ_VERSIONS", (1, 2, 3, 4))
     with pytest.raises(ControllerError, match=r"'version' is 5.*newer flexpath; upgrade"):
         FeedforwardController.load(f)
 

@@ -9,7 +9,8 @@ import pytest
 
 from flexpath.conventions import CYCLE_S
 from flexpath.method.excitation import excitation
-from flexpath.controller.feedforward import FORMAT_VERSION_SERVO, FeedforwardController
+from flexpath.controller.feedforward import FeedforwardController
+from flexpath.controller.fileformat import FORMAT_VERSION_SERVO
 from flexpath.method.feedforward import ControllerError
 from flexpath.method.servo import TERMS, ServoModel, ServoModelError, identify_servo, load_torque
 from flexpath.paths import load_path
@@ -114,10 +115,9 @@ def test_a_controller_with_a_servo_model_is_written_as_version_6_and_edited_file
 
 
 def test_an_older_reader_refuses_version_6(run, monkeypatch):
-    import flexpath.controller.feedforward as ff
 
     doc = FeedforwardController(cycle_s=CYCLE_S, n_d=15, r=np.zeros((15, 6)), servo=run["servo"]).to_dict()
-    monkeypatch.setattr(ff, "READ_VERSIONS", (1, 2, 3, 4, 5))
+    monkeypatch.setattr("flexpath.controller.fileformat.READ_VERSIONS", (1, 2, 3, 4, 5))
     with pytest.raises(ControllerError, match="newer flexpath; upgrade"):
         FeedforwardController.from_dict(doc)
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flexpath.conventions import CYCLE_S
-from flexpath.training.driver import TrainSettings
+from flexpath.training.settings import TrainSettings
 from flexpath.studies.twin import train_twin
 from flexpath.method.feedforward import ControllerError
 from flexpath.controller.feedforward import FeedforwardController

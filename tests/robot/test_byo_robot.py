@@ -63,7 +63,7 @@ def test_kr6_builtin_paths_are_the_programs_as_written():
 
 
 def test_kr6_learning_units_are_the_identity():
-    from flexpath.training.driver import TrainSettings
+    from flexpath.training.settings import TrainSettings
     from flexpath.robot.derive import LearningScales, learning_scales
 
     for spec in ("kr6", "kr6:variant=3"):

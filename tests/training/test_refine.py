@@ -11,7 +11,8 @@ from flexpath.cli.main import main
 from flexpath.studies.compare import compare
 from flexpath.evaluate.metrics import path_metrics
 from flexpath.method.feedforward import ControllerError
-from flexpath.training.driver import TrainSettings, train
+from flexpath.training.driver import train
+from flexpath.training.settings import TrainSettings
 from flexpath.controller.files import PathCommands, desired_hash
 from flexpath.training.refine import RefineSettings, refine
 from flexpath.controller.files import load_controller

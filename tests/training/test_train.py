@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from flexpath.studies.compare import compare
-from flexpath.training.driver import TrainSettings, train
+from flexpath.training.driver import train
+from flexpath.training.settings import TrainSettings
 from flexpath.training import driver as train_module
 from flexpath.studies.twin import train_twin
 from flexpath.paths import load_path
@@ -115,7 +116,7 @@ def test_pose_rows_are_the_first_order_change_of_the_pose_error():
     """frame="pose": e = [x_d − x; L log(R_d Rᵀ)] and A = [J_v; L J_ω], so e(q + δ) ≈ e(q) − A δ."""
     from dataclasses import replace as dc_replace
 
-    from flexpath.training.driver import cartesian_error
+    from flexpath.training.errors import cartesian_error
 
     plant = TwinPlant("kr6", seed=0)
     kin = plant.nominal_model
@@ -171,7 +172,7 @@ def test_level3_weights_and_ridge_change_the_predicted_normal_error(external_res
     """
     from flexpath.conventions import DEG_TO_RAD
     from flexpath.training.driver import learn_step
-    from flexpath.training.driver import error_terms
+    from flexpath.training.errors import error_terms
     from flexpath.method.optimize import predict_error_change
 
     result, path = external_result
@@ -230,7 +231,7 @@ def test_training_converges_at_the_floor_with_its_final_check():
 
 
 def test_still_joints_are_those_moving_less_than_the_threshold_on_the_moving_samples():
-    from flexpath.training.driver import still_joints
+    from flexpath.training.level3 import still_joints
 
     q = np.zeros((10, 6))
     q[:, 0] = np.linspace(0.0, np.radians(30.0), 10)  # A1 30°

@@ -10,6 +10,7 @@ from typing import Any, Iterator
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
 from flexpath.io import atomic_write_text
 
 console = Console(stderr=True)

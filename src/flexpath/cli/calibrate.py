@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import argparse
 
-from flexpath.cli._common import add_json_arg, console, write_json
 from rich.table import Table
-from flexpath.io import refuse_existing
+
 from flexpath.cell.logs import calibrate_logs
+from flexpath.cli._common import add_json_arg, console, write_json
 from flexpath.cli.import_ import print_reports
+from flexpath.io import refuse_existing
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -10,21 +10,14 @@ from __future__ import annotations
 
 import argparse
 
-from flexpath.cli._common import console
-from rich.table import Table
-from flexpath.studies.demo import VARIANT_SEED
-from flexpath.report.html import percent
-from flexpath.report.table1 import CASES
-from flexpath.report.table1 import HEADLINES
-from flexpath.report.table1 import QUANTITIES
 from rich import box
-from rich.progress import BarColumn
-from rich.progress import Progress
-from rich.progress import TextColumn
-from rich.progress import TimeElapsedColumn
-from flexpath.studies.demo import check_out_dir
-from flexpath.studies.demo import run_demo
-from flexpath.report.html import percent_range
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from flexpath.cli._common import console
+from flexpath.report.html import percent, percent_range
+from flexpath.report.table1 import CASES, HEADLINES, QUANTITIES
+from flexpath.studies.demo import VARIANT_SEED, check_out_dir, run_demo
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

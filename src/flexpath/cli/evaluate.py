@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import argparse
 
-from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
 from rich.table import Table
-from flexpath.studies.compare import compare
-from flexpath.studies.geometry import geometry_floor
-from flexpath.robot.params import load_robot
+
+from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
+from flexpath.controller.files import load_controller
 from flexpath.evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ
 from flexpath.evaluate.metrics import band_split
-from flexpath.controller.files import load_controller
+from flexpath.robot.params import load_robot
+from flexpath.studies.compare import compare
+from flexpath.studies.geometry import geometry_floor
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

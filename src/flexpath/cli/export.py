@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import argparse
 
+from flexpath.cell.logs import make_commands, write_commands
 from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
 from flexpath.conventions import RAD_TO_DEG
-from flexpath.cell.logs import make_commands
-from flexpath.cell.logs import write_commands
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

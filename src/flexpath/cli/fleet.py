@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import argparse
 
-from flexpath.cli._common import add_json_arg, console, progress_bar, write_json
 from rich.table import Table
+
+from flexpath.cli._common import add_json_arg, console, progress_bar, write_json
 from flexpath.studies import fleet
 
 

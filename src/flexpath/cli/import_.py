@@ -15,15 +15,16 @@ fix.  Column names, units, separators: ``--map columns.toml`` (see
 from __future__ import annotations
 
 import argparse
-
-from flexpath.cli._common import add_json_arg, console, write_json
 from pathlib import Path
+
 from rich.markup import escape
+
+from flexpath.cell.logs import import_run
+from flexpath.cli._common import add_json_arg, console, write_json
+from flexpath.cli.simulate import print_metrics
 from flexpath.evaluate.metrics import path_metrics
 from flexpath.io import refuse_existing
-from flexpath.cell.logs import import_run
 from flexpath.records import save_h5
-from flexpath.cli.simulate import print_metrics
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -9,9 +9,7 @@ import numpy as np
 
 from flexpath.cli._common import PATH_SPEC_HELP, console
 from flexpath.conventions import RAD_TO_DEG
-from flexpath.paths import load_path
-from flexpath.paths import write_joint_path_csv
-from flexpath.paths import write_path_csv
+from flexpath.paths import load_path, write_joint_path_csv, write_path_csv
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import load_robot
 

@@ -13,11 +13,11 @@ from __future__ import annotations
 import argparse
 
 from flexpath.cli._common import add_json_arg, add_robot_path_args, console, write_json
-from flexpath.io import refuse_existing
-from flexpath.training.driver import TrainSettings
 from flexpath.controller.feedforward import FeedforwardController
-from flexpath.training.refine import RefineSettings
+from flexpath.io import refuse_existing
 from flexpath.studies.twin import refine_twin
+from flexpath.training.refine import RefineSettings
+from flexpath.training.settings import TrainSettings
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

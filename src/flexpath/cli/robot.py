@@ -9,9 +9,9 @@ import math
 import sys
 
 from flexpath.cli._common import console
+from flexpath.robot.derive import init_robot
 from flexpath.robot.explain import explain
 from flexpath.robot.params import load_robot
-from flexpath.robot.derive import init_robot
 
 
 def _lock(text: str) -> tuple[str, float]:

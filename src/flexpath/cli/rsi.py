@@ -16,26 +16,20 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+from rich.table import Table
+
+from flexpath.cell.rsi import RsiServer, SafetyLimits, StreamPlan, load_config, parse_hostport, set_realtime_priority
 from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
-from flexpath.conventions import DEG_TO_RAD
-from flexpath.conventions import check_cycle
 from flexpath.controller.feedforward import FeedforwardController
-from flexpath.controller.files import load_controller
-from flexpath.paths import load_path
+from flexpath.controller.files import for_unit, load_controller
+from flexpath.conventions import DEG_TO_RAD, check_cycle
 from flexpath.io import refuse_existing
+from flexpath.paths import load_path
 from flexpath.records import save_h5
+from flexpath.robot.derive import learning_scales
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import load_robot
-from flexpath.cell.rsi import RsiServer
-from flexpath.cell.rsi import SafetyLimits
-from flexpath.cell.rsi import StreamPlan
-from flexpath.cell.rsi import load_config
-from flexpath.cell.rsi import parse_hostport
-from flexpath.cell.rsi import set_realtime_priority
-from flexpath.controller.files import for_unit
-from flexpath.robot.derive import learning_scales
-from rich.table import Table
-import numpy as np
 from flexpath.twin.rsi_robot import RsiRobot
 
 

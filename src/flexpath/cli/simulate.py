@@ -4,23 +4,19 @@ path errors (Table 1 style: rms/max of the 2-DOF error normal to the motion, mm)
 from __future__ import annotations
 
 import argparse
-
-from flexpath.cli._common import add_json_arg, add_robot_path_args, console, progress_bar, write_json
-from rich.table import Table
-from flexpath.evaluate.metrics import path_metrics
-from flexpath.records import save_h5
-from flexpath.twin.plant import simulate_path
-from flexpath.evaluate.iso9283 import iso9283_path
-from flexpath.paths import load_path
-from flexpath.twin.plant import TwinPlant
 from pathlib import Path
+
+from rich.table import Table
+
+from flexpath.cell.logs import read_commands, write_tracker_log, write_twin_bag, write_twin_trace
+from flexpath.cli._common import add_json_arg, add_robot_path_args, console, progress_bar, write_json
+from flexpath.evaluate.iso9283 import iso9283_path
+from flexpath.evaluate.metrics import path_metrics
 from flexpath.io import refuse_existing
-from flexpath.cell.logs import read_commands
-from flexpath.twin.files import simulate_logs
-from flexpath.cell.logs import write_twin_bag
-from flexpath.twin.files import write_twin_logs
-from flexpath.cell.logs import write_twin_trace
-from flexpath.cell.logs import write_tracker_log
+from flexpath.paths import load_path
+from flexpath.records import save_h5
+from flexpath.twin.files import simulate_logs, write_twin_logs
+from flexpath.twin.plant import TwinPlant, simulate_path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -7,17 +7,15 @@ a small versioned JSON file."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from flexpath.cell.logs import load_records, nominal_model, train_records
 from flexpath.cli._common import add_json_arg, add_robot_path_args, console, write_json
 from flexpath.io import refuse_existing
-from flexpath.training.driver import TrainSettings
-from flexpath.studies.twin import train_twin
-from pathlib import Path
-from flexpath.cell.logs import load_records
-from flexpath.cell.logs import nominal_model
-from flexpath.cell.logs import train_records
 from flexpath.method.calibration import Calibration
 from flexpath.paths import load_path
+from flexpath.studies.twin import train_twin
+from flexpath.training.settings import TrainSettings
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -14,49 +14,15 @@ KRC-class position loop, a little over two cycles) needs at the main axes'
 156 °/s, and far more than a sane controller needs at the wrist; a blown-up
 ``r`` shows up as corrections of tens of degrees and is stopped by it.
 
-File format (:meth:`FeedforwardController.save` / :meth:`~FeedforwardController.load`)
----------------------------------------------------------------------------------------
-A small JSON file::
-
-    {"format": "flexpath-controller", "version": 2, "cycle_s": 0.012,
-     "n_d": 15, "joints": 6, "r": [[r(1,1) … r(1,6)], …, [r(n_d,1) … r(n_d,6)]],
-     "schedule": {"feature": "tcp_lever_arm_squared", "psi_ref_m2": [ψ̄_1 … ψ̄_6],
-                  "s": [[s(1,1) … s(1,6)], …], "bounds": [[ψ̃_min …], [ψ̃_max …]] | null},
-     "coupling": [[c(1,1) … c(1,6)], …] | null,
-     "trained_on": {"robot": …, "path": …, "mode": …, "created": …},
-     "model_quality": {…}}
-
-``r`` (and ``s``) are stored row ``i`` = preview step ``i``, column = joint, as
-``(n_d, 6)`` arrays.  ``schedule`` is absent (or ``null``) for a plain Eq. 4
-controller; version 1 files (no schedule) are still read.
-
-Versions: a controller with the lever-arm schedule (or none) and no
-coupling is written as version 2, readable by every flexpath since the
-schedule; one with another schedule feature (``"joint_inertia"``; its
-``psi_ref_m2`` then holds ``ψ̄`` in the feature's unit) or a ``coupling`` is
-written as version 3, which older readers refuse with "written by a newer
-flexpath; upgrade flexpath"; one with a static compensation (``"static":
-{"feature": "gravity_torque+placements", "compliance_rad_per_nm": [κ_1 … κ_6],
-"offset_rad": [o_1 … o_6], "placements_m": {"A2.x": β, …}, "frame": [t, ω],
-"quality": {…}}``, :mod:`flexpath.method.static`)
-as version 4, so that no older reader drops it silently.  A file of a
-lower version with another feature, a coupling or a static block is
-refused as edited.  Written atomically
-(:func:`flexpath.io.atomic_write_text`).
-``elastic`` (version 5: ``"elastic": {"model": "rigid_body_dynamics",
-"gear_compliance_rad_per_nm": [κ_1 … κ_6]}``) carries the gear
-deflection of the desired motion; version 4 readers refuse it.
-``servo`` (version 6: ``"servo": {"model": "cascade_p_pi", "terms": [...],
-"friction_speed_rad_s": ε, "cycle_s": T, "coef": [[c_1 … c_6] per joint],
-"quality": {…}}``, :meth:`flexpath.method.servo.ServoModel.to_dict`) carries
-the identified servo cascade; version 5 readers refuse it.
+The file (:meth:`FeedforwardController.save` / :meth:`~FeedforwardController.load`)
+-------------------------------------------------------------------------------
+A small versioned JSON file, written atomically; its format, its versions 1–6 and
+how an older reader refuses a newer file are in :mod:`flexpath.controller.fileformat`.
 """
 
 from __future__ import annotations
 
 import logging
-
-import json
 import math
 import os
 from dataclasses import dataclass, field, replace
@@ -66,44 +32,30 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from flexpath.controller.fileformat import read_document, read_fields, to_document, write_document
 from flexpath.conventions import CYCLE_S, DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from flexpath.io import atomic_write_text
+from flexpath.method.feedforward import (
+    COUPLED_PARTNER,
+    DEFAULT_N_D,
+    SCHEDULE_FEATURE,
+    SCHEDULE_FEATURES,
+    ControllerError,
+    _relative_schedule,
+    controller_target,
+    coupled_regressors,
+    preview_regressors,
+    schedule_values,
+)
+from flexpath.method.servo import ServoModel
+from flexpath.method.static import StaticCompensation, StaticFitError, fit_static
 from flexpath.robot.limits import JointLimits
 from flexpath.robot.params import same_robot_type
-from flexpath.method.servo import ServoModel, ServoModelError
-from flexpath.method.static import StaticCompensation
-from flexpath.method.feedforward import COUPLED_PARTNER, ControllerError, DEFAULT_N_D, ELASTIC_MODEL, SCHEDULE_FEATURE, SCHEDULE_FEATURES, _relative_schedule, controller_target, coupled_regressors, preview_regressors, schedule_values
 
 if TYPE_CHECKING:
     from flexpath.plant import Kinematics
-from flexpath.method.static import StaticFitError
-from flexpath.method.static import fit_static
 
 logger = logging.getLogger(__name__)
 
-
-#: ``"format"`` field of a controller file.
-FORMAT_NAME: str = "flexpath-controller"
-
-#: ``"version"`` field of the controller files this code writes for a plain or lever-arm
-#: scheduled controller without coupling (see the module docstring: version 3 otherwise).
-FORMAT_VERSION: int = 2
-
-#: Version of the files with another schedule feature or a main-axis coupling.
-FORMAT_VERSION_FEATURES: int = 3
-
-#: Version of the files with a static compensation (:mod:`flexpath.method.static`).
-FORMAT_VERSION_STATIC: int = 4
-
-#: Version of the files with the gear deflection of the desired motion (``elastic``).
-FORMAT_VERSION_ELASTIC: int = 5
-
-#: Version of the files with an identified servo model (``servo``, :mod:`flexpath.method.servo`).
-FORMAT_VERSION_SERVO: int = 6
-
-#: Versions this code reads (1: no lever-arm schedule; 3: other features, coupling; 4: static; 5: elastic;
-#: 6: servo model).
-READ_VERSIONS: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
 
 #: Default bound on ``|q_c − q_d|`` per joint, rad (5°).
 DEFAULT_CORRECTION_LIMIT_RAD: float = 5.0 * DEG_TO_RAD
@@ -112,6 +64,7 @@ _JOINT_NAMES = tuple(f"A{j + 1}" for j in range(N_JOINTS))
 
 
 def _check_joint_signal(a: ArrayLike, name: str) -> np.ndarray:
+    """``a`` as an ``(N, 6)`` finite float array, N >= 1; the error names ``name``, the sample and joint."""
     arr = np.asarray(a, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != N_JOINTS or arr.shape[0] < 1:
         raise ControllerError(f"{name}: shape {arr.shape}, expected (N, {N_JOINTS}) rad, time first")
@@ -122,28 +75,36 @@ def _check_joint_signal(a: ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
-def _field_needs_version(source: str, field: str, what: str, version: int, needed: int) -> None:
-    """Refuse a field that files of ``version`` cannot hold (an edited file), naming the file, field and fix."""
-    if version < needed:
-        raise ControllerError(f"{source}: field {field!r} is set but version {version} files have no {what}; "
-                              f"the file was edited — set version {needed} or restore it")
-
-
-def _finite_or_none(obj: Any) -> Any:
-    """Copy of a JSON-like object with NaN/inf floats replaced by None."""
-    if isinstance(obj, Mapping):
-        return {str(k): _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite_or_none(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _finite_or_none(obj.tolist())
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
+def _refusal(kind: str, value: float, limit: float) -> tuple[str, str]:
+    """What a command of the ``kind`` of violation did and how to fix it: ``(what, fix)``."""
+    if kind == "below":
+        what = (
+            f"command {value:.5f} rad ({value * RAD_TO_DEG:.3f}°) is below the lower "
+            f"joint limit {limit:.5f} rad ({limit * RAD_TO_DEG:.2f}°)"
+        )
+        fix = "move the path away from the joint limit"
+    elif kind == "above":
+        what = (
+            f"command {value:.5f} rad ({value * RAD_TO_DEG:.3f}°) is above the upper "
+            f"joint limit {limit:.5f} rad ({limit * RAD_TO_DEG:.2f}°)"
+        )
+        fix = "move the path away from the joint limit"
+    elif kind == "speed":
+        what = (
+            f"command speed {value:.4f} rad/s ({value * RAD_TO_DEG:.2f}°/s) exceeds "
+            f"the maximum joint speed {limit:.4f} rad/s ({limit * RAD_TO_DEG:.2f}°/s)"
+        )
+        fix = "plan the path with a speed reserve for the corrections (e.g. 95 % of max speed)"
+    else:
+        what = (
+            f"correction |q_c − q_d| = {value:.5f} rad ({value * RAD_TO_DEG:.3f}°) "
+            f"exceeds the correction limit {limit:.5f} rad ({limit * RAD_TO_DEG:.2f}°)"
+        )
+        fix = (
+            "check the controller (r may be ill-conditioned: refit with a smaller prior_std) "
+            "or raise correction_limit_rad for this joint"
+        )
+    return what, fix
 
 
 def check_commands(q_desired: np.ndarray, q_command: np.ndarray, *, limits: JointLimits,
@@ -180,56 +141,105 @@ def check_commands(q_desired: np.ndarray, q_command: np.ndarray, *, limits: Join
     # speed from the rest pose q_d[0] into the first command, then cycle to cycle
     speed = np.abs(np.diff(np.vstack([qd[:1], qc]), axis=0)) / cycle_s
     corr = np.abs(qc - qd)
+    # (kind, violated, value, limit)
     checks = (
-        ("below", qc < lower),
-        ("above", qc > upper),
-        ("speed", speed > vmax),
-        ("correction", corr > climit),
+        ("below", qc < lower, qc, lower),
+        ("above", qc > upper, qc, upper),
+        ("speed", speed > vmax, speed, vmax),
+        ("correction", corr > climit, corr, climit),
     )
     bad_any = np.zeros_like(qc, dtype=bool)
-    for _, b in checks:
+    for _, b, _, _ in checks:
         bad_any |= b
     if not np.any(bad_any):
         return
     k = int(np.flatnonzero(bad_any.any(axis=1))[0])
     n_bad = int(bad_any.any(axis=1).sum())
-    for kind, b in checks:
+    for kind, b, value, limit in checks:
         if np.any(b[k]):
             j = int(np.flatnonzero(b[k])[0])
             break
     where = f"sample {k} (t = {k * cycle_s:.3f} s), joint {_JOINT_NAMES[j]}"
-    if kind == "below":
-        what = (
-            f"command {qc[k, j]:.5f} rad ({qc[k, j] * RAD_TO_DEG:.3f}°) is below the lower "
-            f"joint limit {lower[j]:.5f} rad ({lower[j] * RAD_TO_DEG:.2f}°)"
-        )
-        fix = "move the path away from the joint limit"
-    elif kind == "above":
-        what = (
-            f"command {qc[k, j]:.5f} rad ({qc[k, j] * RAD_TO_DEG:.3f}°) is above the upper "
-            f"joint limit {upper[j]:.5f} rad ({upper[j] * RAD_TO_DEG:.2f}°)"
-        )
-        fix = "move the path away from the joint limit"
-    elif kind == "speed":
-        what = (
-            f"command speed {speed[k, j]:.4f} rad/s ({speed[k, j] * RAD_TO_DEG:.2f}°/s) exceeds "
-            f"the maximum joint speed {vmax[j]:.4f} rad/s ({vmax[j] * RAD_TO_DEG:.2f}°/s)"
-        )
-        fix = "plan the path with a speed reserve for the corrections (e.g. 95 % of max speed)"
-    else:
-        what = (
-            f"correction |q_c − q_d| = {corr[k, j]:.5f} rad ({corr[k, j] * RAD_TO_DEG:.3f}°) "
-            f"exceeds the correction limit {climit[j]:.5f} rad ({climit[j] * RAD_TO_DEG:.2f}°)"
-        )
-        fix = (
-            "check the controller (r may be ill-conditioned: refit with a smaller prior_std) "
-            "or raise correction_limit_rad for this joint"
-        )
+    what, fix = _refusal(kind, value[k, j], limit[j])
     raise ControllerError(
         f"commands refused at {where}: {what}; {n_bad} of {qc.shape[0]} samples violate a "
         f"limit; {fix}"
     )
 
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """``a``, made read-only (the controller's arrays are frozen like the dataclass)."""
+    a.flags.writeable = False
+    return a
+
+
+def _checked_r(r: ArrayLike, n_d: int) -> np.ndarray:
+    """``r`` as a read-only ``(n_d, 6)`` finite float array."""
+    r = np.array(r, dtype=float)
+    if r.shape != (n_d, N_JOINTS):
+        raise ControllerError(
+            f"FeedforwardController: r has shape {r.shape}, expected (n_d, 6) = ({n_d}, {N_JOINTS})"
+        )
+    if not np.all(np.isfinite(r)):
+        raise ControllerError("FeedforwardController: r contains non-finite values")
+    return _read_only(r)
+
+
+def _checked_schedule(s: ArrayLike, psi_ref: ArrayLike, n_d: int) -> tuple[np.ndarray, np.ndarray]:
+    """``s`` ``(n_d, 6)`` and ``ψ̄`` ``(6,)``, finite with ``ψ̄ >= 0``, read-only."""
+    sch = np.array(s, dtype=float)
+    pref = np.array(psi_ref, dtype=float)
+    if sch.shape != (n_d, N_JOINTS) or pref.shape != (N_JOINTS,):
+        raise ControllerError(
+            f"FeedforwardController: s has shape {sch.shape} and psi_ref {pref.shape}, "
+            f"expected ({n_d}, {N_JOINTS}) and ({N_JOINTS},)"
+        )
+    if not (np.all(np.isfinite(sch)) and np.all(np.isfinite(pref)) and np.all(pref >= 0)):
+        raise ControllerError("FeedforwardController: s and psi_ref must be finite, psi_ref >= 0")
+    return _read_only(sch), _read_only(pref)
+
+
+def _checked_psi_bounds(psi_bounds: ArrayLike, scheduled: bool) -> np.ndarray:
+    """The bounds of ``ψ̃``, ``(2, 6)`` ``[lower; upper]`` finite with lower <= upper, read-only."""
+    bnd = np.array(psi_bounds, dtype=float)
+    if (not scheduled or bnd.shape != (2, N_JOINTS) or not np.all(np.isfinite(bnd))
+            or np.any(bnd[0] > bnd[1])):
+        raise ControllerError(
+            f"FeedforwardController: psi_bounds must be finite (2, {N_JOINTS}) [lower; upper] with "
+            f"lower <= upper, and needs a schedule (s, psi_ref); got shape {bnd.shape}"
+        )
+    return _read_only(bnd)
+
+
+def _checked_coupling(coupling: ArrayLike, n_d: int) -> np.ndarray:
+    """``c`` ``(n_d, 6)``, finite and zero outside A2 and A3, read-only."""
+    cpl = np.array(coupling, dtype=float)
+    if cpl.shape != (n_d, N_JOINTS) or not np.all(np.isfinite(cpl)):
+        raise ControllerError(f"FeedforwardController: coupling must be finite ({n_d}, {N_JOINTS}), "
+                              f"got shape {cpl.shape}")
+    if np.any(cpl[:, np.asarray(COUPLED_PARTNER) < 0]):
+        raise ControllerError("FeedforwardController: coupling is only defined for A2 and A3; the other "
+                              "joints' columns must be 0")
+    return _read_only(cpl)
+
+
+def _checked_gear_compliance(gear_compliance: ArrayLike) -> np.ndarray:
+    """``κ_e`` ``(6,)``, finite and >= 0 rad/N·m, read-only."""
+    kap = np.array(gear_compliance, dtype=float)
+    if kap.shape != (N_JOINTS,) or not np.all(np.isfinite(kap)) or np.any(kap < 0):
+        raise ControllerError(f"FeedforwardController: gear_compliance must be {N_JOINTS} finite numbers "
+                              f">= 0 rad/N·m, got {gear_compliance!r}")
+    return _read_only(kap)
+
+
+def _check_servo(servo: Any, cycle_s: float) -> None:
+    """Refuse a servo model that is not a :class:`ServoModel` identified at the controller's cycle."""
+    if not isinstance(servo, ServoModel):
+        raise ControllerError("FeedforwardController: servo must be a ServoModel or None")
+    if abs(servo.cycle_s - float(cycle_s)) > 1e-12:
+        raise ControllerError(f"FeedforwardController: the servo model was identified at "
+                              f"{servo.cycle_s * 1e3:g} ms, the controller runs at "
+                              f"{cycle_s * 1e3:g} ms")
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,9 +259,9 @@ class FeedforwardController:
         measurements), ``created`` (UTC, ISO 8601) …; JSON-serialisable.
     model_quality : dict
         Figures of the models and fit it came from (e.g.
-        :meth:`ModelQuality.to_dict` plus ``fit_rms_rad``).
+        :meth:`ModelQuality.to_dict <flexpath.method.joint_model.ModelQuality.to_dict>` plus ``fit_rms_rad``).
     s : (n_d, 6) ndarray or None
-        Lever-arm schedule of the coefficients (see the module docstring);
+        Lever-arm schedule of the coefficients (:mod:`flexpath.method.feedforward`);
         None = plain Eq. 4.
     psi_ref : (6,) ndarray or None
         ``ψ̄``: the squared lever arms the schedule is relative to, m².
@@ -261,14 +271,15 @@ class FeedforwardController:
     feature : str
         The schedule feature (:data:`SCHEDULE_FEATURES`; used when ``s`` is set).
     coupling : (n_d, 6) ndarray or None
-        ``c(i, j)`` of the main-axis coupling (module docstring); None = none.
+        ``c(i, j)`` of the main-axis coupling (:mod:`flexpath.method.feedforward`);
+        None = none.
     static : StaticCompensation or None
         The static compensation ``δ(q_d)`` added to the commands (gear sag
         under gravity and joint zero offsets, fitted to the calibration
         poses: :mod:`flexpath.method.static`); None = none.
     gear_compliance : (6,) ndarray or None
         ``κ_e = K⁻¹`` of the gear deflection of the desired motion, rad/N·m
-        (module docstring: Eq. 4 acts on ``q̃_d = q_d + κ_e ∘ τ(q_d)``); None =
+        (:mod:`flexpath.method.feedforward`: Eq. 4 acts on ``q̃_d = q_d + κ_e ∘ τ(q_d)``); None =
         on ``q_d``.
     servo : ServoModel or None
         The identified servo cascade (:mod:`flexpath.method.servo`): Eq. 4 acts
@@ -296,70 +307,26 @@ class FeedforwardController:
         n_d = int(self.n_d)
         if n_d < 1 or n_d != self.n_d:
             raise ControllerError(f"FeedforwardController: n_d must be an integer >= 1, got {self.n_d!r}")
-        r = np.array(self.r, dtype=float)
-        if r.shape != (n_d, N_JOINTS):
-            raise ControllerError(
-                f"FeedforwardController: r has shape {r.shape}, expected (n_d, 6) = ({n_d}, {N_JOINTS})"
-            )
-        if not np.all(np.isfinite(r)):
-            raise ControllerError("FeedforwardController: r contains non-finite values")
-        r.flags.writeable = False
-        object.__setattr__(self, "r", r)
+        object.__setattr__(self, "r", _checked_r(self.r, n_d))
         if (self.s is None) != (self.psi_ref is None):
             raise ControllerError("FeedforwardController: give both s and psi_ref (a schedule) or neither")
         if self.s is not None:
-            sch = np.array(self.s, dtype=float)
-            pref = np.array(self.psi_ref, dtype=float)
-            if sch.shape != (n_d, N_JOINTS) or pref.shape != (N_JOINTS,):
-                raise ControllerError(
-                    f"FeedforwardController: s has shape {sch.shape} and psi_ref {pref.shape}, "
-                    f"expected ({n_d}, {N_JOINTS}) and ({N_JOINTS},)"
-                )
-            if not (np.all(np.isfinite(sch)) and np.all(np.isfinite(pref)) and np.all(pref >= 0)):
-                raise ControllerError("FeedforwardController: s and psi_ref must be finite, psi_ref >= 0")
-            sch.flags.writeable = False
-            pref.flags.writeable = False
+            sch, pref = _checked_schedule(self.s, self.psi_ref, n_d)
             object.__setattr__(self, "s", sch)
             object.__setattr__(self, "psi_ref", pref)
         if self.psi_bounds is not None:
-            bnd = np.array(self.psi_bounds, dtype=float)
-            if (self.s is None or bnd.shape != (2, N_JOINTS) or not np.all(np.isfinite(bnd))
-                    or np.any(bnd[0] > bnd[1])):
-                raise ControllerError(
-                    f"FeedforwardController: psi_bounds must be finite (2, {N_JOINTS}) [lower; upper] with "
-                    f"lower <= upper, and needs a schedule (s, psi_ref); got shape {bnd.shape}"
-                )
-            bnd.flags.writeable = False
-            object.__setattr__(self, "psi_bounds", bnd)
+            object.__setattr__(self, "psi_bounds", _checked_psi_bounds(self.psi_bounds, self.s is not None))
         if self.feature not in SCHEDULE_FEATURES:
             raise ControllerError(f"FeedforwardController: schedule feature {self.feature!r} unknown; use one of "
                                   f"{', '.join(SCHEDULE_FEATURES)}")
         if self.coupling is not None:
-            cpl = np.array(self.coupling, dtype=float)
-            if cpl.shape != (n_d, N_JOINTS) or not np.all(np.isfinite(cpl)):
-                raise ControllerError(f"FeedforwardController: coupling must be finite ({n_d}, {N_JOINTS}), "
-                                      f"got shape {cpl.shape}")
-            if np.any(cpl[:, np.asarray(COUPLED_PARTNER) < 0]):
-                raise ControllerError("FeedforwardController: coupling is only defined for A2 and A3; the other "
-                                      "joints' columns must be 0")
-            cpl.flags.writeable = False
-            object.__setattr__(self, "coupling", cpl)
+            object.__setattr__(self, "coupling", _checked_coupling(self.coupling, n_d))
         if self.static is not None and not isinstance(self.static, StaticCompensation):
             raise ControllerError("FeedforwardController: static must be a StaticCompensation or None")
         if self.gear_compliance is not None:
-            kap = np.array(self.gear_compliance, dtype=float)
-            if kap.shape != (N_JOINTS,) or not np.all(np.isfinite(kap)) or np.any(kap < 0):
-                raise ControllerError(f"FeedforwardController: gear_compliance must be {N_JOINTS} finite numbers "
-                                      f">= 0 rad/N·m, got {self.gear_compliance!r}")
-            kap.flags.writeable = False
-            object.__setattr__(self, "gear_compliance", kap)
+            object.__setattr__(self, "gear_compliance", _checked_gear_compliance(self.gear_compliance))
         if self.servo is not None:
-            if not isinstance(self.servo, ServoModel):
-                raise ControllerError("FeedforwardController: servo must be a ServoModel or None")
-            if abs(self.servo.cycle_s - float(self.cycle_s)) > 1e-12:
-                raise ControllerError(f"FeedforwardController: the servo model was identified at "
-                                      f"{self.servo.cycle_s * 1e3:g} ms, the controller runs at "
-                                      f"{self.cycle_s * 1e3:g} ms")
+            _check_servo(self.servo, self.cycle_s)
         object.__setattr__(self, "n_d", n_d)
         object.__setattr__(self, "cycle_s", float(self.cycle_s))
         object.__setattr__(self, "trained_on", dict(self.trained_on))
@@ -662,36 +629,8 @@ class FeedforwardController:
 
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict[str, Any]:
-        """The JSON document of the file format (see the module docstring)."""
-        new = self.coupled or (self.scheduled and self.feature != SCHEDULE_FEATURE)
-        doc = {
-            "format": FORMAT_NAME,
-            "version": (FORMAT_VERSION_SERVO if self.servo is not None
-                        else FORMAT_VERSION_ELASTIC if self.elastic
-                        else FORMAT_VERSION_STATIC if self.static is not None
-                        else FORMAT_VERSION_FEATURES if new else FORMAT_VERSION),
-            "cycle_s": self.cycle_s,
-            "n_d": self.n_d,
-            "joints": N_JOINTS,
-            "r": self.r.tolist(),
-            "schedule": None if self.s is None else {
-                "feature": self.feature,
-                "psi_ref_m2": self.psi_ref.tolist(),
-                "s": self.s.tolist(),
-                "bounds": None if self.psi_bounds is None else self.psi_bounds.tolist(),
-            },
-        }
-        if self.coupled:
-            doc["coupling"] = self.coupling.tolist()
-        if self.static is not None:
-            doc["static"] = _finite_or_none(self.static.to_dict())
-        if self.elastic:
-            doc["elastic"] = {"model": ELASTIC_MODEL, "gear_compliance_rad_per_nm": self.gear_compliance.tolist()}
-        if self.servo is not None:
-            doc["servo"] = _finite_or_none(self.servo.to_dict())
-        doc["trained_on"] = _finite_or_none(self.trained_on)
-        doc["model_quality"] = _finite_or_none(self.model_quality)
-        return doc
+        """The JSON document of the file format (:func:`flexpath.controller.fileformat.to_document`)."""
+        return to_document(self)
 
     @classmethod
     def from_dict(
@@ -706,7 +645,7 @@ class FeedforwardController:
         Parameters
         ----------
         d : mapping
-            The document (see the module docstring).
+            The document (:mod:`flexpath.controller.fileformat`).
         source : str
             Name used in error messages (the file name).
         expect_cycle_s : float, optional
@@ -717,157 +656,7 @@ class FeedforwardController:
         ControllerError
             Naming ``source``, the field and the fix.
         """
-        if not isinstance(d, Mapping):
-            raise ControllerError(f"{source}: top level must be a JSON object, got {type(d).__name__}")
-        fmt = d.get("format")
-        if fmt != FORMAT_NAME:
-            raise ControllerError(
-                f"{source}: field 'format' is {fmt!r}, expected {FORMAT_NAME!r}; "
-                "this is not a flexpath controller file"
-            )
-        version = d.get("version")
-        if isinstance(version, bool) or version not in READ_VERSIONS:
-            hint = (
-                "it was written by a newer flexpath; upgrade flexpath"
-                if isinstance(version, int) and version > max(READ_VERSIONS)
-                else "retrain the controller or convert the file"
-            )
-            raise ControllerError(
-                f"{source}: field 'version' is {version!r}, this flexpath reads versions "
-                f"{', '.join(map(str, READ_VERSIONS))}; {hint}"
-            )
-        for key in ("cycle_s", "n_d", "joints", "r"):
-            if key not in d:
-                raise ControllerError(f"{source}: field {key!r} missing; expected cycle_s, n_d, joints, r")
-        cycle_s = d["cycle_s"]
-        if isinstance(cycle_s, bool) or not isinstance(cycle_s, (int, float)) or not (
-            math.isfinite(cycle_s) and cycle_s > 0
-        ):
-            raise ControllerError(f"{source}: field 'cycle_s' is {cycle_s!r}, expected a cycle > 0 in s")
-        if expect_cycle_s is not None and abs(cycle_s - expect_cycle_s) > 1e-9:
-            raise ControllerError(
-                f"{source}: field 'cycle_s' is {cycle_s * 1e3:g} ms but the robot runs at "
-                f"{expect_cycle_s * 1e3:g} ms; use a controller trained at {expect_cycle_s * 1e3:g} ms "
-                "(a controller's r depend on the cycle)"
-            )
-        n_d = d["n_d"]
-        if isinstance(n_d, bool) or not isinstance(n_d, int) or n_d < 1:
-            raise ControllerError(f"{source}: field 'n_d' is {n_d!r}, expected an integer >= 1")
-        if d["joints"] != N_JOINTS:
-            raise ControllerError(
-                f"{source}: field 'joints' is {d['joints']!r}, expected {N_JOINTS}; flexpath "
-                f"controls {N_JOINTS}-axis robots"
-            )
-        try:
-            r = np.array(d["r"], dtype=float)
-        except (TypeError, ValueError):
-            raise ControllerError(
-                f"{source}: field 'r' is not a numeric array; expected {n_d} rows of {N_JOINTS} numbers"
-            ) from None
-        if r.shape != (n_d, N_JOINTS):
-            raise ControllerError(
-                f"{source}: field 'r' has shape {r.shape}, expected (n_d, joints) = ({n_d}, {N_JOINTS}); "
-                "the file is truncated or edited — retrain or restore it"
-            )
-        if not np.all(np.isfinite(r)):
-            i, j = (int(v) for v in np.argwhere(~np.isfinite(r))[0])
-            raise ControllerError(
-                f"{source}: field 'r' has a non-finite value at row {i} (preview step {i + 1}), "
-                f"joint {_JOINT_NAMES[j]}; retrain the controller"
-            )
-        sched = d.get("schedule")
-        if sched is not None:
-            _field_needs_version(source, "schedule", "schedule", version, 2)
-        s_arr = psi_ref = bounds = None
-        feature = SCHEDULE_FEATURE
-        if sched is not None:
-            known = (SCHEDULE_FEATURE,) if version < 3 else tuple(SCHEDULE_FEATURES)
-            if not isinstance(sched, Mapping) or sched.get("feature") not in known:
-                raise ControllerError(
-                    f"{source}: field 'schedule' must be null or an object with feature "
-                    f"{' or '.join(map(repr, known))} (version {version}), psi_ref_m2 and s; retrain the controller"
-                )
-            feature = sched["feature"]
-            try:
-                s_arr = np.array(sched["s"], dtype=float)
-                psi_ref = np.array(sched["psi_ref_m2"], dtype=float)
-            except (KeyError, TypeError, ValueError):
-                raise ControllerError(
-                    f"{source}: field 'schedule' needs numeric 'psi_ref_m2' ({N_JOINTS} numbers) and "
-                    f"'s' ({n_d} rows of {N_JOINTS}); retrain or restore the file"
-                ) from None
-            if s_arr.shape != (n_d, N_JOINTS) or psi_ref.shape != (N_JOINTS,):
-                raise ControllerError(
-                    f"{source}: field 'schedule': s has shape {s_arr.shape} and psi_ref_m2 "
-                    f"{psi_ref.shape}, expected ({n_d}, {N_JOINTS}) and ({N_JOINTS},); retrain or restore it"
-                )
-            if not (np.all(np.isfinite(s_arr)) and np.all(np.isfinite(psi_ref)) and np.all(psi_ref >= 0)):
-                raise ControllerError(
-                    f"{source}: field 'schedule' has non-finite or negative values; retrain the controller"
-                )
-            if sched.get("bounds") is not None:
-                try:
-                    bounds = np.array(sched["bounds"], dtype=float)
-                except (TypeError, ValueError):
-                    bounds = np.full(1, np.nan)
-                if bounds.shape != (2, N_JOINTS) or not np.all(np.isfinite(bounds)) or np.any(bounds[0] > bounds[1]):
-                    raise ControllerError(
-                        f"{source}: field 'schedule.bounds' must be null or [[{N_JOINTS} lower], "
-                        f"[{N_JOINTS} upper]] finite numbers with lower <= upper; retrain or restore the file"
-                    )
-        coupling = d.get("coupling")
-        if coupling is not None:
-            _field_needs_version(source, "coupling", "coupling", version, FORMAT_VERSION_FEATURES)
-            try:
-                coupling = np.array(coupling, dtype=float)
-            except (TypeError, ValueError):
-                coupling = np.full(1, np.nan)
-            if coupling.shape != (n_d, N_JOINTS) or not np.all(np.isfinite(coupling)) or np.any(
-                    coupling[:, np.asarray(COUPLED_PARTNER) < 0]):
-                raise ControllerError(
-                    f"{source}: field 'coupling' must be null or {n_d} rows of {N_JOINTS} finite numbers, "
-                    "non-zero only for A2 and A3; retrain or restore the file")
-        static = d.get("static")
-        if static is not None:
-            _field_needs_version(source, "static", "static compensation", version, FORMAT_VERSION_STATIC)
-            try:
-                static = StaticCompensation.from_dict(static, source=source)
-            except ValueError as exc:
-                raise ControllerError(f"{exc}; retrain or restore the file") from None
-        elastic = d.get("elastic")
-        kappa = None
-        if elastic is not None:
-            _field_needs_version(source, "elastic", "gear deflection", version, FORMAT_VERSION_ELASTIC)
-            if not isinstance(elastic, Mapping) or elastic.get("model") != ELASTIC_MODEL:
-                raise ControllerError(f"{source}: field 'elastic' must be null or an object with model "
-                                      f"{ELASTIC_MODEL!r} and gear_compliance_rad_per_nm; retrain the controller")
-            try:
-                kappa = np.array(elastic["gear_compliance_rad_per_nm"], dtype=float)
-            except (KeyError, TypeError, ValueError):
-                kappa = np.full(1, np.nan)
-            if kappa.shape != (N_JOINTS,) or not np.all(np.isfinite(kappa)) or np.any(kappa < 0):
-                raise ControllerError(f"{source}: field 'elastic.gear_compliance_rad_per_nm' must be {N_JOINTS} "
-                                      "finite numbers >= 0 (1/gear stiffness, rad/N·m); retrain or restore the file")
-        servo = d.get("servo")
-        if servo is not None:
-            _field_needs_version(source, "servo", "servo model", version, FORMAT_VERSION_SERVO)
-            try:
-                servo = ServoModel.from_dict(servo)
-            except ServoModelError as exc:
-                raise ControllerError(f"{source}: field {exc}; retrain or restore the file") from None
-            if abs(servo.cycle_s - float(cycle_s)) > 1e-9:
-                raise ControllerError(f"{source}: field 'servo.cycle_s' is {servo.cycle_s!r} but the controller's "
-                                      f"cycle_s is {cycle_s!r}; retrain or restore the file")
-        extras = {}
-        for key in ("trained_on", "model_quality"):
-            val = d.get(key, {})
-            if not isinstance(val, Mapping):
-                raise ControllerError(
-                    f"{source}: field {key!r} must be a JSON object, got {type(val).__name__}"
-                )
-            extras[key] = dict(val)
-        return cls(cycle_s=float(cycle_s), n_d=n_d, r=r, s=s_arr, psi_ref=psi_ref, psi_bounds=bounds,
-                   feature=feature, coupling=coupling, static=static, gear_compliance=kappa, servo=servo, **extras)
+        return cls(**read_fields(d, source=source, expect_cycle_s=expect_cycle_s))
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write the controller as JSON, atomically.
@@ -890,8 +679,7 @@ class FeedforwardController:
         FileExistsError
             ``path`` exists and ``overwrite`` is False.
         """
-        text = json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
-        out = atomic_write_text(path, text, overwrite=overwrite)
+        out = write_document(self.to_dict(), path, overwrite=overwrite)
         logger.info("saved controller to %s", out)
         return out
 
@@ -917,17 +705,4 @@ class FeedforwardController:
         FileNotFoundError
             The file does not exist.
         """
-        p = Path(path)
-        text = p.read_text(encoding="utf-8")
-
-        def _no_constants(name: str) -> float:
-            raise ControllerError(f"{p}: non-finite number {name} in the file; retrain the controller")
-
-        try:
-            doc = json.loads(text, parse_constant=_no_constants)
-        except json.JSONDecodeError as exc:
-            raise ControllerError(
-                f"{p}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno}); "
-                "the file is damaged — restore it or retrain"
-            ) from None
-        return cls.from_dict(doc, source=str(p), expect_cycle_s=expect_cycle_s)
+        return cls.from_dict(read_document(path), source=str(Path(path)), expect_cycle_s=expect_cycle_s)

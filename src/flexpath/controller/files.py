@@ -6,7 +6,7 @@
   (``flexpath refine``) from its file;
 * :func:`for_unit` — a controller made for one unit from that unit's own static calibration.
 The result (:class:`PathCommands`) is bound to its path (name and a hash of
-its desired joint angles), to the robot *type* (:attr:`RobotParams.type_id`;
+its desired joint angles), to the robot *type* (:attr:`~flexpath.robot.params.RobotParams.type_id`;
 variants of the type are allowed) and to the cycle, and has the
 ``apply(q_d, limits=…, correction_limit_rad=…, kinematics=…)`` of a
 controller, so everything that runs a controller runs it (and refuses it on
@@ -33,20 +33,17 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
-from flexpath.conventions import DEG_TO_RAD, N_JOINTS, check_cycle
-from flexpath.io import atomic_write_text
-from flexpath.robot.params import same_robot_type
 from flexpath.controller.feedforward import (
+    FeedforwardController,
     _check_joint_signal,
     check_commands,
 )
-from flexpath.method.feedforward import ControllerError
-from flexpath.controller.feedforward import (
-    FORMAT_NAME as CONTROLLER_FORMAT,
-    FeedforwardController,
-)
+from flexpath.controller.fileformat import FORMAT_NAME as CONTROLLER_FORMAT
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS, check_cycle
+from flexpath.io import atomic_write_text
 from flexpath.method.calibration import Calibration
-
+from flexpath.method.feedforward import ControllerError
+from flexpath.robot.params import same_robot_type
 
 #: ``"format"`` field of a path-commands file.
 FORMAT_NAME: str = "flexpath-path-commands"
@@ -84,13 +81,14 @@ class PathCommands:
     path_hash : str
         :func:`desired_hash` of that path's desired joint angles.
     robot_type : str
-        :attr:`RobotParams.type_id` of the robot type it was learned on.
+        :attr:`RobotParams.type_id <flexpath.robot.params.RobotParams.type_id>` of the robot type
+        it was learned on.
     corrections : (N, 6) ndarray
         ``q_c − q_d`` per cycle, rad.
     trained_on : dict
         Robot, path, mode, the controller it started from, runs used, created.
     history : tuple of dict
-        One entry per run (:meth:`RefineRun.to_dict`).
+        One entry per run (:meth:`RefineRun.to_dict <flexpath.training.refine.RefineRun.to_dict>`).
     source : str
         Where it was read from (names it in error messages).
     """

@@ -34,8 +34,7 @@ from flexpath.conventions import M_TO_MM
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from flexpath.records import Record
-from scipy.signal import butter
-from scipy.signal import sosfiltfilt
+from scipy.signal import butter, sosfiltfilt
 
 __all__ = [
     "V_MIN_M_S",

@@ -1,9 +1,11 @@
 """The paper's mathematics (Lange & Hirzinger 1999, §2–3), as pure functions of arrays.
 
-* :mod:`.identify` — Level 1: joint impulse-response models (Eq. 1), recursive Kalman filter (:mod:`.rls`);
+* :mod:`.identify` — Level 1: identification of the joint impulse-response models (Eq. 1) by a recursive
+  Kalman filter (:mod:`.rls`); the models themselves are :mod:`.joint_model`;
 * :mod:`.servo` — Level 1, structured: the robot's servo cascade identified from one excited run, and its inverse;
 * :mod:`.excitation` — the stochastic excitation that makes identification converge;
 * :mod:`.optimize` — Level 2: optimal command modification of the lifted system (Eq. 3) in O(N);
+  :mod:`.lifted` — the lifted system itself and the dense reference solves;
 * :mod:`.feedforward` — Level 3: the regressors, schedules and target of Eq. 4 (the controller itself is
   :mod:`flexpath.controller`);
 * :mod:`.direct` — Level 3 refined directly on the predicted error of Eq. 3;

@@ -43,7 +43,6 @@ import tomli_w
 
 from flexpath.io import atomic_write_text
 
-
 _log = logging.getLogger(__name__)
 
 #: Identifier written as ``format`` in calibration files.

@@ -21,17 +21,16 @@ clock.  ``tests/method/test_measure.py`` measures the bias.
 
 from __future__ import annotations
 
-import logging
-
 import dataclasses
+import logging
 from dataclasses import dataclass
 from typing import Any, Iterator, Literal
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from flexpath.records import TrackerData
 from flexpath.method.calibration import Calibration, CalibrationError
+from flexpath.records import TrackerData
 
 _log = logging.getLogger(__name__)
 
@@ -187,6 +186,29 @@ def estimate_clock(
         )
     if components not in ("along", "all"):
         raise ValueError(f"components must be 'along' or 'all', got {components!r}")
+    t_dev, y = _device_samples(tracker, R, p)
+    t_c = float(np.mean(t_dev))
+    u = t_dev - t_c
+    if offset_guess_s is None:
+        offset_guess_s = float(t_dev[0] - float(t_robot[0]))
+    if fit_drift is None:
+        fit_drift = (u[-1] - u[0]) >= min_drift_span_s
+    tau_start, ambiguous = _coarse_search(t_robot, x_robot, y, u, t_c, offset_guess_s=offset_guess_s,
+                                          search_s=search_s, grid_step_s=grid_step_s, drift=drift)
+    fit = _ClockFit(spline=CubicSpline(t_robot, x_robot, axis=0), y=y, u=u,
+                    t0=float(t_robot[0]), t1=float(t_robot[-1]), components=components,
+                    min_speed_m_s=min_speed_m_s, fit_drift=fit_drift, fit_bias=fit_bias)
+    theta_tau, theta_delta, b, J, r = _gauss_newton(fit, tau_start, float(drift), max_iter)
+    est = _clock_estimate(fit, J, r, theta_tau, theta_delta, b, t_c, ambiguous)
+    _log.info(
+        "clock: offset %.6f s ± %.1f µs, drift %.2e, rms misfit %.3f mm (%d samples)",
+        est.offset_s, est.offset_std_s * 1e6, est.drift, est.rms_m * 1e3, est.n_samples,
+    )
+    return est
+
+
+def _device_samples(tracker: TrackerData, R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Valid device stamps ``t_dev`` and their positions ``y_k = R x_k + p`` in the robot base frame."""
     R = np.asarray(R, float)
     p = np.asarray(p, float)
     ok = np.asarray(tracker.valid, bool) & np.all(np.isfinite(tracker.xyz), axis=1)
@@ -197,16 +219,16 @@ def estimate_clock(
     t_dev = np.asarray(tracker.t, float)[ok]
     # y_k = R x_k + p
     y = np.asarray(tracker.xyz, float)[ok] @ R.T + p
-    t_c = float(np.mean(t_dev))
-    u = t_dev - t_c
-    t0, t1 = float(t_robot[0]), float(t_robot[-1])
-    if offset_guess_s is None:
-        offset_guess_s = float(t_dev[0] - t0)
-    if fit_drift is None:
-        fit_drift = (u[-1] - u[0]) >= min_drift_span_s
+    return t_dev, y
 
+
+def _coarse_search(t_robot: np.ndarray, x_robot: np.ndarray, y: np.ndarray, u: np.ndarray, t_c: float, *,
+                   offset_guess_s: float, search_s: float, grid_step_s: float,
+                   drift: float) -> tuple[float, bool]:
+    """Step 1: the best ``τ_c`` on a grid (drift held), and whether a rival shift fits almost as well."""
+    t0, t1 = float(t_robot[0]), float(t_robot[-1])
     # --- 1. coarse grid on τ_c (linear interpolation, subsampled) ----------
-    sub = np.linspace(0, t_dev.size - 1, min(t_dev.size, 2000)).astype(int)
+    sub = np.linspace(0, u.size - 1, min(u.size, 2000)).astype(int)
     tau_c0 = (t_c - offset_guess_s) / (1.0 + drift)
     grid = tau_c0 + np.arange(-search_s, search_s + 0.5 * grid_step_s, grid_step_s)
     costs = np.full(grid.size, np.inf)
@@ -230,6 +252,11 @@ def estimate_clock(
             "clock offset at the edge of the search window (%.3f ± %.3f s); widen search_s",
             offset_guess_s, search_s,
         )
+    return float(grid[i_best]), _has_rival(grid, costs, i_best, grid_step_s, drift)
+
+
+def _has_rival(grid: np.ndarray, costs: np.ndarray, i_best: int, grid_step_s: float, drift: float) -> bool:
+    """Whether another local minimum of the coarse cost is almost as good (warns if so)."""
     # a competing local minimum almost as good as the best one means the
     # motion (nearly) repeats itself within the search window
     fin = np.where(np.isfinite(costs), costs, np.inf)
@@ -247,88 +274,109 @@ def estimate_clock(
             np.sqrt(fin[i_rival]) * 1e3,
             np.sqrt(fin[i_best]) * 1e3,
         )
+    return ambiguous
 
-    # --- 2. Gauss–Newton refinement ---------------------------------------
-    spline = CubicSpline(t_robot, x_robot, axis=0)
-    dspline = spline.derivative()
-    theta_tau = float(grid[i_best])
-    theta_delta = float(drift)
+
+@dataclass(frozen=True)
+class _ClockFit:
+    """What the Gauss–Newton refinement fits: robot TCP spline, device samples and the model's options."""
+
+    spline: CubicSpline
+    y: np.ndarray
+    u: np.ndarray
+    t0: float
+    t1: float
+    components: str
+    min_speed_m_s: float
+    fit_drift: bool
+    fit_bias: bool
+
+
+def _gauss_newton(fit: _ClockFit, theta_tau: float, theta_delta: float,
+                  max_iter: int) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray]:
+    """Step 2: Gauss–Newton on ``θ = (τ_c, [δ], [b])``; returns them and the last ``J``, ``r``."""
+    dspline = fit.spline.derivative()
     b = np.zeros(3)
-    names = ["tau_c"] + (["delta"] if fit_drift else []) + (["bx", "by", "bz"] if fit_bias else [])
     J = r = None
     for _ in range(max_iter):
-        tau = theta_tau + u / (1.0 + theta_delta)
-        use = (tau >= t0) & (tau <= t1)
-        Xd = dspline(tau[use])
-        if components == "along":
-            speed = np.linalg.norm(Xd, axis=1)
-            fast = speed >= min_speed_m_s
-            sel = np.flatnonzero(use)[fast]
-            Xd = Xd[fast]
-            that = Xd / speed[fast, None]
-        else:
-            sel = np.flatnonzero(use)
-        if sel.size < 20:
-            raise CalibrationError(
-                f"only {sel.size} device samples overlap a moving robot; record a motion "
-                f"faster than {min_speed_m_s} m/s for several seconds"
-            )
-        res = y[sel] - spline(tau[sel]) - b  # (n, 3)
-        cols = [-Xd]  # ∂res/∂τ_c
-        if fit_drift:
-            # ∂res/∂δ = X'(τ) (t_dev − t_c)/(1 + δ)²
-            cols.append(Xd * (u[sel] / (1.0 + theta_delta) ** 2)[:, None])
-        if fit_bias:
-            cols.extend([-np.broadcast_to(e, res.shape) for e in np.eye(3)])
-        if components == "along":
-            # r = t̂ᵀ res, ∂r/∂θ = t̂ᵀ ∂res/∂θ
-            r = np.einsum("ni,ni->n", that, res)
-            J = np.column_stack([np.einsum("ni,ni->n", that, c) for c in cols])
-        else:
-            r = res.ravel()
-            J = np.column_stack([c.ravel() for c in cols])
+        r, J = _residuals(fit, dspline, theta_tau, theta_delta, b)
         step = np.linalg.lstsq(J, -r, rcond=None)[0]
         theta_tau += step[0]
         k = 1
-        if fit_drift:
+        if fit.fit_drift:
             theta_delta += step[1]
             k = 2
-        if fit_bias:
+        if fit.fit_bias:
             b = b + step[k : k + 3]
-        if abs(step[0]) < 1e-10 and (not fit_drift or abs(step[1]) < 1e-12):
+        if abs(step[0]) < 1e-10 and (not fit.fit_drift or abs(step[1]) < 1e-12):
             break
     else:
         _log.warning("estimate_clock: Gauss–Newton did not converge in %d iterations", max_iter)
     assert J is not None and r is not None
-    n_par = len(names)
+    return theta_tau, theta_delta, b, J, r
+
+
+def _residuals(fit: _ClockFit, dspline, theta_tau: float, theta_delta: float,
+               b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals ``r`` and Jacobian ``∂r/∂θ`` at ``θ`` ("along": projected on ``t̂``)."""
+    u = fit.u
+    tau = theta_tau + u / (1.0 + theta_delta)
+    use = (tau >= fit.t0) & (tau <= fit.t1)
+    Xd = dspline(tau[use])
+    if fit.components == "along":
+        speed = np.linalg.norm(Xd, axis=1)
+        fast = speed >= fit.min_speed_m_s
+        sel = np.flatnonzero(use)[fast]
+        Xd = Xd[fast]
+        that = Xd / speed[fast, None]
+    else:
+        sel = np.flatnonzero(use)
+    if sel.size < 20:
+        raise CalibrationError(
+            f"only {sel.size} device samples overlap a moving robot; record a motion "
+            f"faster than {fit.min_speed_m_s} m/s for several seconds"
+        )
+    res = fit.y[sel] - fit.spline(tau[sel]) - b  # (n, 3)
+    cols = [-Xd]  # ∂res/∂τ_c
+    if fit.fit_drift:
+        # ∂res/∂δ = X'(τ) (t_dev − t_c)/(1 + δ)²
+        cols.append(Xd * (u[sel] / (1.0 + theta_delta) ** 2)[:, None])
+    if fit.fit_bias:
+        cols.extend([-np.broadcast_to(e, res.shape) for e in np.eye(3)])
+    if fit.components == "along":
+        # r = t̂ᵀ res, ∂r/∂θ = t̂ᵀ ∂res/∂θ
+        return (np.einsum("ni,ni->n", that, res),
+                np.column_stack([np.einsum("ni,ni->n", that, c) for c in cols]))
+    return res.ravel(), np.column_stack([c.ravel() for c in cols])
+
+
+def _clock_estimate(fit: _ClockFit, J: np.ndarray, r: np.ndarray, theta_tau: float, theta_delta: float,
+                    b: np.ndarray, t_c: float, ambiguous: bool) -> ClockEstimate:
+    """Offset, drift and their standard errors from the converged fit."""
+    n_par = 1 + (1 if fit.fit_drift else 0) + (3 if fit.fit_bias else 0)
     dof = max(1, r.size - n_par)
     sigma2 = float(r @ r) / dof
     cov = sigma2 * np.linalg.pinv(J.T @ J)
     # offset = t_c − (1 + δ) τ_c;  ∂/∂τ_c = −(1 + δ),  ∂/∂δ = −τ_c
     g = np.zeros(n_par)
     g[0] = -(1.0 + theta_delta)
-    if fit_drift:
+    if fit.fit_drift:
         g[1] = -theta_tau
     offset = t_c - (1.0 + theta_delta) * theta_tau
-    n_used = int(r.size if components == "along" else r.size // 3)
+    n_used = int(r.size if fit.components == "along" else r.size // 3)
     rms = float(np.sqrt(np.mean(r**2)))
-    est = ClockEstimate(
+    return ClockEstimate(
         offset_s=float(offset),
         drift=float(theta_delta),
         offset_std_s=float(np.sqrt(g @ cov @ g)),
-        drift_std=float(np.sqrt(cov[1, 1])) if fit_drift else 0.0,
-        drift_fitted=bool(fit_drift),
+        drift_std=float(np.sqrt(cov[1, 1])) if fit.fit_drift else 0.0,
+        drift_fitted=bool(fit.fit_drift),
         rms_m=rms,
         n_samples=n_used,
-        components=components,
+        components=fit.components,
         bias_m=(float(b[0]), float(b[1]), float(b[2])),
         ambiguous=bool(ambiguous),
     )
-    _log.info(
-        "clock: offset %.6f s ± %.1f µs, drift %.2e, rms misfit %.3f mm (%d samples)",
-        est.offset_s, est.offset_std_s * 1e6, est.drift, rms * 1e3, n_used,
-    )
-    return est
 
 
 # ---------------------------------------------------------------------------

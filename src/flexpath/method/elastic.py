@@ -57,10 +57,9 @@ broad-band (2–15 Hz) command change on ``reference`` (0.300 mm rms) it
 leaves 0.373 mm, the quasi-static model 0.245 (the modes move with the
 arm's reach; ``python -m benchmarks vibration`` has the per-path and the
 coupled models).  What it gives Level 2 is that corrections near the modes
-move the arm far more than the commands' own size suggests: path mode's
-commands end lower with it on ``reference``, ``circles``, ``vertical_loop``
-and ``corners`` for each of three seeds (+0.1 … +3.8 points; README).
-Training's controller of Eq. 4 is worse with it (:class:`~flexpath.training.driver.TrainSettings`).
+move the arm far more than the commands' own size suggests, so path mode's
+commands end lower with it.
+Training's controller of Eq. 4 is worse with it (:class:`~flexpath.training.settings.TrainSettings`).
 """
 
 from __future__ import annotations
@@ -69,13 +68,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import lsq_linear
+from scipy.signal import butter, cont2discrete, dimpulse, dlti, filtfilt
 
 from flexpath.conventions import N_JOINTS
-from scipy.signal import cont2discrete
-from scipy.signal import dimpulse
-from scipy.signal import dlti
-from scipy.signal import butter
-from scipy.signal import filtfilt
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ and the schedule is never extrapolated beyond the reach the training path
 covered (on ``circles``, A3's lever arm spans 8× the range of ``reference``);
 applying a scheduled controller needs the robot type's nominal kinematics
 (``kinematics=``).  The basis of the
-fit is ``[φ_i, φ_i ψ̃]`` per joint (:meth:`FeedforwardController.basis`).
+fit is ``[φ_i, φ_i ψ̃]`` per joint (:meth:`FeedforwardController.basis <flexpath.controller.feedforward.FeedforwardController.basis>`).
 
 Other schedule features (``feature``, :data:`SCHEDULE_FEATURES`), in the
 same relative form, from the nominal robot type's dynamics (Pinocchio)::
@@ -52,7 +52,7 @@ the coupled controller adds the partner's preview for A2 and A3::
     q_c(k, j) += Σ_{i=1}^{n_d} c(i, j) · (q_d(k+i, P(j)) − q_d(k, P(j))),   P(A2) = A3, P(A3) = A2
 
 (``c(i, j) = 0`` for the other joints).  The ``c`` start at 0 and the ridges of
-the fit (:func:`fit_feedforward`) and of the direct refinement
+the fit (:func:`~flexpath.controller.fit.fit_feedforward`) and of the direct refinement
 (:mod:`flexpath.method.direct`) keep them there in the directions the
 training path does not excite.  The basis gains the columns
 ``φ_i,P(j)`` (zero for joints without a partner).
@@ -74,14 +74,10 @@ and Eq. 4 (with its schedule and coupling) acts on ``q̃_d`` instead of ``q_d``:
 This is the exact inverse of the arm on its gears (damping aside: ``D/K`` is
 about 1 ms), coupled through ``M(q)`` and changing with the configuration,
 which a coefficient fitted on one path cannot be: the ``r`` are left with
-the servo loops' lag.  Fitted on ``reference`` (seed 0, 12 ms) and with the
-lever-arm schedule off (the deflection was what the schedule followed),
-``corners`` went from −59.6 to −69.7 %, ``vertical_loop`` from −77.6 to
-−80.5 % (2026-12-21, before the floored model prior of
-:mod:`flexpath.method.direct` took them to −70.1 / −81.6 %; README).  ``K`` is the nominal type's — an identified ``c_j/M̄_j``
-put A3 at twice its stiffness and the wrist at nonsense, and cost 5–50
-points.  The basis is built on ``q̃_d``, so the fit and the direct
-refinement are unchanged; applying it needs the nominal robot model
+the servo loops' lag.  It takes over what the lever-arm schedule followed
+(the deflection), and the untrained paths generalise better with it.  ``K`` is the nominal type's — an identified ``c_j/M̄_j``
+put A3 at twice its stiffness and the wrist at nonsense.  The basis is
+built on ``q̃_d``, so the fit and the direct refinement are unchanged; applying it needs the nominal robot model
 (``kinematics=``, for ``M``, ``C``).
 
 Servo model (beyond the paper)
@@ -100,9 +96,8 @@ model's inverse along ``q̃_d``::
 
 so ``r = 0`` is the model alone and the fitted ``r`` (model prior 0 on the
 joints the model holds) are what it leaves (:func:`controller_target`).
-Trained on ``reference`` (seed 0, 12 ms) the untrained ``corners`` went
-from −70.1 to −81.9 %, ``vertical_loop`` from −81.6 to −89.3 %, ``circles``
-from −89.2 to −96.2 % (2026-12-22, README).
+Because the model answers each new path with that path's own configuration,
+a controller trained on one path generalises further to untrained ones.
 
 Model inverse for joints the training path does not move (beyond the paper)
 ---------------------------------------------------------------------------
@@ -143,10 +138,7 @@ from flexpath.method.servo import ServoModel, ServoModelError, load_torque, moti
 
 if TYPE_CHECKING:
     from flexpath.plant import Kinematics
-from scipy.signal import butter
-from scipy.signal import filtfilt
-from scipy.signal import lfilter
-
+from scipy.signal import butter, filtfilt, lfilter
 
 logger = logging.getLogger(__name__)
 

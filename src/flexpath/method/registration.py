@@ -5,15 +5,14 @@ Conventions and symbols: :mod:`flexpath.method.calibration`.
 
 from __future__ import annotations
 
-import logging
-
 import dataclasses
+import logging
 from typing import Any
 
 import numpy as np
 
-from flexpath.records import TrackerData
 from flexpath.method.calibration import Calibration, CalibrationError
+from flexpath.records import TrackerData
 
 _log = logging.getLogger(__name__)
 

@@ -41,19 +41,14 @@ controller feeds it the motor motion that puts the elastic arm on the path
 (the desired motion plus its gear deflection, ``q̃_d``), so on a new path
 both the arm and the servo loops are answered with the configuration that
 path has.  Eq. 4's coefficients are then fitted to what is left
-(:mod:`flexpath.training.feedforward`).
+(:mod:`flexpath.controller.fit`).
 
-Measured (2026-12-22, twin ``kr6``, 12 ms, identified on one excited run of
-``reference``, before Eq. 4 learns anything on top): the identified
-``ω_i`` 9.0…12.6 rad/s against the twin's 12, ``1/K_p`` 0.0176…0.0190 s
-against 0.020; the commands alone lower the desired−arm error by 94 % on
-``reference``, 97 % on ``circles``, 83 % on ``corners`` and 90 % on
-``vertical_loop``, against 89 / 89 / 71 / 82 % for the Eq. 4 controller
-trained on it (README).  The two constants were measured the same way, the
-Eq. 4 controller trained on top: ``ε`` = 0.002 / 0.01 / 0.05 rad/s gave
-``corners`` −81.9 / −81.3 / −79.8 % (the other paths within 0.6 points);
-the identification's low-pass at 3 / 5 / 8 Hz gave ``corners`` −82.0 /
-−81.9 / −81.2 %, ``vertical_loop`` −89.0 / −89.3 / −90.6 %.
+On the twin the identification recovers the servo constants closely, and
+the model's commands alone, before Eq. 4 learns anything on top, lower the
+desired−arm error more than the Eq. 4 controller trained on the same run.  The two
+constants (``ε`` and the identification's low-pass) were chosen the same
+way, with the Eq. 4 controller trained on top; the result depends little on
+either.
 """
 
 from __future__ import annotations
@@ -63,11 +58,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.signal import butter, lfilter, sosfiltfilt
 
 from flexpath.conventions import N_JOINTS
-from scipy.signal import butter
-from scipy.signal import sosfiltfilt
 
 __all__ = ["ServoModel", "ServoModelError", "identify_servo", "load_torque", "motion_torques_along",
            "FRICTION_SPEED_RAD_S", "TERMS", "SERVO_MODEL"]

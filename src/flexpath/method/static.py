@@ -5,7 +5,7 @@ command is ``q_d`` itself.  But at rest the arm is not where its encoders
 say: each gear carries the gravity torque ``g_j(q)`` and deflects by
 ``g_j / K_j``, each joint's zero was set (mastering) under another load, and
 a unit's link lengths differ from the nominal ones within their tolerance.
-The static registration of the measuring device (:mod:`flexpath.method.calibrate`)
+The static registration of the measuring device (:mod:`flexpath.method.registration`)
 absorbs the best rigid motion over the poses; what is left shows in the
 calibration's per-pose residuals::
 
@@ -57,15 +57,12 @@ forward kinematics per sample.
 
 Two models.  ``model="joints"`` fits the joint terms only: the type's sag
 and the mastering offsets, which carry over to other units of the type.
-``"full"`` also fits the link lengths and the rigid motion (KR6 twin:
-0.013 against 0.045 mm on left-out poses), and since the servo model
-(2026-12-22) it is training's default (``TrainSettings.static_model``): on
-the training robot's untrained paths it changes −0.2…+2.3 points, over 100 other
-units the weak tail gains (5th percentile +1.2…1.7, worst +1.8…2.1 points;
-unit by unit −2.2…+2.3, median +0.15), and on the URDF robots most (UR5
-``reference`` −94 against −84 %: there the joint terms alone were dropped by
-the rule above).  Before the servo model it made Eq. 4 generalise worse
-(``vertical_loop`` −60 against −71 %).  The link lengths it fits are the
+``"full"`` also fits the link lengths and the rigid motion, so it predicts
+left-out poses closer, and with the servo model it is training's default
+(``TrainSettings.static_model``): it lifts the weak tail of a fleet of other
+units of the type, and helps most on robots from a URDF, where the joint
+terms alone can fall to the rule above.  Without the servo model it made
+Eq. 4 generalise worse.  The link lengths it fits are the
 training unit's; another unit's own calibration
 (:meth:`~flexpath.controller.feedforward.FeedforwardController.for_unit`,
 ``--unit-calibration``) puts that unit's full model in their place, from its
@@ -144,7 +141,7 @@ class StaticCompensation:
     offset : (6,) ndarray
         ``o_j``, rad: the joint zero offsets the poses show.
     placements : dict
-        ``β_l`` by :meth:`~flexpath.robot.RobotModel.placement_labels` name, m.
+        ``β_l`` by :meth:`~flexpath.robot.model.RobotModel.placement_labels` name, m.
     frame : (6,) ndarray
         ``(t, ω)``: the rigid motion the registration removed, m and rad.
     quality : dict

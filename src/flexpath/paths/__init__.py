@@ -18,8 +18,8 @@ Public API
 
 from flexpath.paths.builtin import BUILTIN_PATHS, NAMED_PATHS, TEST_PATHS, builtin_path
 from flexpath.paths.ik import solve_ik
-from flexpath.paths.joints import joint_path, read_joint_path_csv, read_record_path, write_joint_path_csv
 from flexpath.paths.io import load_path, read_path_csv, read_path_toml, write_path_csv
+from flexpath.paths.joints import joint_path, read_joint_path_csv, read_record_path, write_joint_path_csv
 from flexpath.paths.path import Path, PathError
 from flexpath.paths.planner import TOOL_DOWN, Circ, Circle, Lin, PlannerLimits, Wait, path_kinematics, plan_path
 

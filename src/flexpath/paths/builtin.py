@@ -97,13 +97,22 @@ import logging
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from flexpath.conventions import CYCLE_S, RAD_TO_DEG
-from flexpath.paths.program import builtin_program, plan_program
 from flexpath.paths.path import Path, PathError
-from flexpath.paths.workspace import (BASE_CLEARANCE_M, KR6_JOINT_SPEED_DEG_S, PLACED_JOINT_SPEED_FRACTION, arm_geometry, base_lift,
-                        is_pose_program, place_program, radial_direction, raise_poses)
-from scipy.spatial.transform import Rotation
+from flexpath.paths.program import builtin_program, plan_program
+from flexpath.paths.workspace import (
+    BASE_CLEARANCE_M,
+    KR6_JOINT_SPEED_DEG_S,
+    PLACED_JOINT_SPEED_FRACTION,
+    arm_geometry,
+    base_lift,
+    is_pose_program,
+    place_program,
+    radial_direction,
+    raise_poses,
+)
 
 logger = logging.getLogger(__name__)
 

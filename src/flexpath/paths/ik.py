@@ -173,7 +173,7 @@ class AnalyticIK:
 
     @classmethod
     def from_model(cls, model) -> "AnalyticIK | None":
-        """The analytic solver for ``model`` (a :class:`RobotModel`), or None if its geometry does not fit.
+        """The analytic solver for ``model`` (a :class:`~flexpath.robot.model.RobotModel`), or None if its geometry does not fit.
 
         The closed form is verified against Pinocchio's forward kinematics on a
         few seeded random configurations; a mismatch logs a warning and gives None.

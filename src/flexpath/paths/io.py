@@ -49,13 +49,12 @@ from scipy.spatial.transform import Rotation, RotationSpline
 
 from flexpath.conventions import CYCLE_S, check_cycle
 from flexpath.io import atomic_write_text
+from flexpath.paths import builtin
 from flexpath.paths import ik as _ik
 from flexpath.paths import joints as _joints
-from flexpath.paths.path import Path, PathError, read_path_text, matrix_from_quaternion
+from flexpath.paths.path import Path, PathError, matrix_from_quaternion, read_path_text
 from flexpath.paths.planner import TOOL_DOWN, path_kinematics
-from flexpath.paths import builtin
 from flexpath.paths.program import plan_program
-
 
 logger = logging.getLogger(__name__)
 

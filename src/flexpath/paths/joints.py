@@ -79,9 +79,7 @@ from flexpath.io import atomic_write_text
 from flexpath.paths.ik import limit_message
 from flexpath.paths.path import Path, PathError, read_path_text
 from flexpath.paths.planner import path_kinematics
-from flexpath.records import RecordError
-from flexpath.records import load_h5
-from flexpath.records import read_csv
+from flexpath.records import RecordError, load_h5, read_csv
 
 logger = logging.getLogger(__name__)
 

@@ -62,8 +62,8 @@ also holds the centripetal terms (``v³κ²`` in a circle, ``v³ dκ/ds`` in
 blends, bounded by ``j_n``) and is reported in ``Path.meta``.  Joint
 accelerations and the angular acceleration of the tool are not limited.
 
-Cost: O(M) per iteration on ``M`` grid nodes, a few iterations; the
-10-minute ``long`` path (about 10⁵ nodes) plans in about 1.3 s.
+Cost: O(M) per iteration on ``M`` grid nodes, a few iterations (the
+10-minute ``long`` path has about 10⁵ nodes).
 """
 
 from __future__ import annotations
@@ -1104,28 +1104,8 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
     for outer in range(6):
         law, cap_work, it = _iterate_law(grid, cap_phys, cap_work, limits, t_start)
         iterations += it
-        t_end = law.t_motion_end + limits.standstill_after
-        n = int(math.ceil(t_end / cycle_s - 1e-9)) + 1
-        if total_s is not None:
-            n_total = int(round(total_s / cycle_s))
-            if n_total < n:
-                raise PathError(f"{prefix}the motion needs {n * cycle_s:.3f} s with its standstills, "
-                                f"more than total_s = {total_s:g} s")
-            n = n_total
-        tau = np.arange(n) * cycle_s
-        s_f, v_f, a_f, j_f, s_lo, s_hi = law.filtered(tau)
-        X, _, _, R = geo.evaluate(s_f)
-        try:
-            q = solver.solve(X, R, q_seed=q_seed)
-        except _ik.IKFailure as exc:
-            raise PathError(f"{prefix}{_ik.describe_sample(exc.index, cycle_s)} in move "
-                            f"{geo.move_of(float(s_f[exc.index]))}: {exc.detail}") from None
-        q = _ik.polish(model, q, X, R)
-        viol = _ik.find_limit_violation(q, jl)
-        if viol is not None:
-            k, j, val, bound = viol
-            raise PathError(f"{prefix}{_ik.describe_sample(k, cycle_s)} in move {geo.move_of(float(s_f[k]))}: "
-                            f"{_ik.limit_message(j, val, bound)}")
+        n = _sample_count(law, limits, cycle_s, total_s, prefix)
+        X, R, q, v_f, j_f, s_lo, s_hi = _sample_law(geo, law, solver, model, jl, n, cycle_s, q_seed, prefix)
         qd = np.abs(np.diff(q, axis=0)) / cycle_s
         ratio = (qd / jl.max_speed).max(axis=1)
         bad = np.flatnonzero(ratio > 1.0)
@@ -1137,19 +1117,70 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
                     np.maximum(v_f[k1], v_f[bad]) / ratio[bad] * (1.0 - 2 * SPEED_MARGIN))
         cap_phys = np.minimum(cap_phys, cap_work / (1.0 - SPEED_MARGIN))
     else:
-        k = int(bad[0]) + 1
-        j = int(np.argmax(qd[k - 1] / jl.max_speed))
-        raise PathError(f"{prefix}{_ik.describe_sample(k, cycle_s)}: A{j + 1} moves at "
-                        f"{qd[k - 1, j] * RAD_TO_DEG:.1f}°/s, beyond "
-                        + (f"{limits.joint_speed_fraction:.0%} of its speed limit "
-                           f"{model.limits.max_speed[j] * RAD_TO_DEG:.0f}°/s (the reserve for corrections)"
-                           if limits.joint_speed_fraction < 1.0 else
-                           f"its speed limit {jl.max_speed[j] * RAD_TO_DEG:.0f}°/s")
-                        + ", and slowing down did not help")
+        raise _joint_speed_error(int(bad[0]) + 1, qd, jl, model, limits, cycle_s, prefix)
 
-    # ---- meta -----------------------------------------------------------
-    kin = path_kinematics(X, cycle_s)
-    moving = np.flatnonzero(np.any(np.diff(X, axis=0) != 0, axis=1))
+    info = _plan_meta(geo, grid, law, X, q, j_f, n, model, limits, cycle_s)
+    info.update(iterations=iterations, ik=type(solver).__name__, plan_time_s=time.perf_counter() - t_plan)
+    if source:
+        info["source"] = source
+    if meta:
+        info.update(meta)
+    logger.debug("planned %s: %d samples, %.3f s, %d iterations, %.2f s planning", name, n, n * cycle_s,
+                 iterations, info["plan_time_s"])
+    return Path(name=name, cycle_s=cycle_s, x=X, R=R, q=q, meta=info)
+
+
+def _sample_count(law: _TimeLaw, limits: PlannerLimits, cycle_s: float, total_s: float | None, prefix: str) -> int:
+    """Samples of the path: the motion and its standstills, or ``round(total_s / cycle_s)``."""
+    t_end = law.t_motion_end + limits.standstill_after
+    n = int(math.ceil(t_end / cycle_s - 1e-9)) + 1
+    if total_s is None:
+        return n
+    n_total = int(round(total_s / cycle_s))
+    if n_total < n:
+        raise PathError(f"{prefix}the motion needs {n * cycle_s:.3f} s with its standstills, "
+                        f"more than total_s = {total_s:g} s")
+    return n_total
+
+
+def _sample_law(geo: _Geometry, law: _TimeLaw, solver, model, jl, n: int, cycle_s: float, q_seed, prefix: str):
+    """The filtered law at ``t = k·cycle_s`` with its poses and joint angles (IK polished, ranges checked).
+
+    Returns ``X, R, q, v_f, j_f, s_lo, s_hi``.
+    """
+    tau = np.arange(n) * cycle_s
+    s_f, v_f, _, j_f, s_lo, s_hi = law.filtered(tau)
+    X, _, _, R = geo.evaluate(s_f)
+    try:
+        q = solver.solve(X, R, q_seed=q_seed)
+    except _ik.IKFailure as exc:
+        raise PathError(f"{prefix}{_ik.describe_sample(exc.index, cycle_s)} in move "
+                        f"{geo.move_of(float(s_f[exc.index]))}: {exc.detail}") from None
+    q = _ik.polish(model, q, X, R)
+    viol = _ik.find_limit_violation(q, jl)
+    if viol is not None:
+        k, j, val, bound = viol
+        raise PathError(f"{prefix}{_ik.describe_sample(k, cycle_s)} in move {geo.move_of(float(s_f[k]))}: "
+                        f"{_ik.limit_message(j, val, bound)}")
+    return X, R, q, v_f, j_f, s_lo, s_hi
+
+
+def _joint_speed_error(k: int, qd: np.ndarray, jl, model, limits: PlannerLimits, cycle_s: float,
+                       prefix: str) -> PathError:
+    """The error for a joint still too fast at step ``k`` after the caps were lowered six times."""
+    j = int(np.argmax(qd[k - 1] / jl.max_speed))
+    return PathError(f"{prefix}{_ik.describe_sample(k, cycle_s)}: A{j + 1} moves at "
+                     f"{qd[k - 1, j] * RAD_TO_DEG:.1f}°/s, beyond "
+                     + (f"{limits.joint_speed_fraction:.0%} of its speed limit "
+                        f"{model.limits.max_speed[j] * RAD_TO_DEG:.0f}°/s (the reserve for corrections)"
+                        if limits.joint_speed_fraction < 1.0 else
+                        f"its speed limit {jl.max_speed[j] * RAD_TO_DEG:.0f}°/s")
+                     + ", and slowing down did not help")
+
+
+def _hold_windows(geo: _Geometry, grid: _Grid, law: _TimeLaw, limits: PlannerLimits,
+                  cycle_s: float) -> list[list[float]]:
+    """``[start_s, end_s]`` of the start hold and of every ``Wait``, on the command cycle."""
     holds = []
     T = limits.filter_s
     for st in geo.stops:
@@ -1159,15 +1190,29 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
             holds.append([_ceil_to(a, cycle_s), _floor_to(b, cycle_s)])
     if geo.start_hold:
         holds.insert(0, [0.0, _floor_to(law.t_dep[0], cycle_s)])
+    return holds
+
+
+def _move_end_times(geo: _Geometry, law: _TimeLaw) -> dict[str, float]:
+    """Time at which the filtered motion reaches the end of each move, s."""
     move_end = {}
     for i, p in enumerate(geo.pieces):
         move_end[p.move] = float(geo.S0[i + 1])
     tf = np.arange(0.0, law.t_motion_end + CHECK_STEP_S, CHECK_STEP_S)
     sf_fine = law.filtered(tf)[0]
-    move_times = {str(mv): float(tf[min(int(np.searchsorted(sf_fine, s_end - 1e-9)), tf.size - 1)])
-                  for mv, s_end in sorted(move_end.items())}
+    return {str(mv): float(tf[min(int(np.searchsorted(sf_fine, s_end - 1e-9)), tf.size - 1)])
+            for mv, s_end in sorted(move_end.items())}
+
+
+def _plan_meta(geo: _Geometry, grid: _Grid, law: _TimeLaw, X: np.ndarray, q: np.ndarray, j_f: np.ndarray,
+               n: int, model, limits: PlannerLimits, cycle_s: float) -> dict[str, Any]:
+    """``Path.meta`` of a plan: limits, duration, motion window, measured maxima, holds, move ends, notes."""
+    kin = path_kinematics(X, cycle_s)
+    moving = np.flatnonzero(np.any(np.diff(X, axis=0) != 0, axis=1))
+    holds = _hold_windows(geo, grid, law, limits, cycle_s)
+    move_times = _move_end_times(geo, law)
     qd_max = (np.abs(np.diff(q, axis=0)).max(axis=0) / cycle_s) if n > 1 else np.zeros(6)
-    info: dict[str, Any] = {
+    return {
         "kind": "planned",
         "planner": "flexpath.paths.planner",
         "limits": limits.to_dict(),
@@ -1186,17 +1231,7 @@ def plan_path(start: Sequence[float], moves: Sequence[Move], model, *, name: str
         "holds": holds,
         "move_end_s": move_times,
         "notes": geo.notes,
-        "iterations": iterations,
-        "ik": type(solver).__name__,
-        "plan_time_s": time.perf_counter() - t_plan,
     }
-    if source:
-        info["source"] = source
-    if meta:
-        info.update(meta)
-    logger.debug("planned %s: %d samples, %.3f s, %d iterations, %.2f s planning", name, n, n * cycle_s,
-                 iterations, info["plan_time_s"])
-    return Path(name=name, cycle_s=cycle_s, x=X, R=R, q=q, meta=info)
 
 
 def _ceil_to(t: float, cycle_s: float) -> float:

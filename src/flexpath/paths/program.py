@@ -58,7 +58,6 @@ from flexpath.conventions import CYCLE_S, DEG_TO_RAD
 from flexpath.paths.path import Path, PathError
 from flexpath.paths.planner import Circ, Circle, Lin, PlannerLimits, Wait, plan_path
 
-
 _MOVE_KEYS = {
     "LIN": ({"to"}, {"blend", "v_max", "orientation"}),
     "CIRC": ({"via", "to"}, {"blend", "v_max", "orientation"}),

@@ -37,8 +37,7 @@ only its poses below the clearance are raised to it, ``z' = max(z,
 BASE_CLEARANCE_M)`` (:func:`raise_poses`) — the poses need only span the
 space, and the rest of the box stays where the rule put it, about the
 robot's working paths (the UR5's box keeps its full size; lifted as a whole
-it fitted only at 90 % and registered the arm frame worse: −73 % instead of
-−83 % on its ``reference``).  The KR6's programs never come near the plane and
+it fitted only at 90 % and registered the arm frame worse).  The KR6's programs never come near the plane and
 are not moved.
 
 Fallbacks, when the robot cannot follow the placed program (out of reach, a

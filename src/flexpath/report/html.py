@@ -18,9 +18,8 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
-from flexpath.report.table1 import CASES, HEADLINES, QUANTITIES, QUANTITY_LABELS
-
 from flexpath.report.figures import FIGURES
+from flexpath.report.table1 import CASES, HEADLINES, QUANTITIES, QUANTITY_LABELS
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from flexpath.report.table1 import DemoResult

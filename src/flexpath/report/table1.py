@@ -18,10 +18,10 @@ row is 5.473 mm).  :data:`HEADLINES` are the three reductions of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from dataclasses import field
+from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
+
 from flexpath.evaluate.metrics import ErrorStats
 
 __all__ = ["QUANTITIES", "QUANTITY_LABELS", "Case", "CASES", "PAPER_TABLE1", "HEADLINES", "paper_reduction"]
@@ -182,7 +182,7 @@ class DemoRow:
 
 @dataclass(frozen=True)
 class DemoResult:
-    """Everything :func:`run_demo` computed and wrote.
+    """Everything :func:`~flexpath.studies.demo.run_demo` computed and wrote.
 
     Attributes
     ----------
@@ -198,7 +198,7 @@ class DemoResult:
         The numbers the report's text is made of (circle geometry, shape and
         lag on the circle, share of the error in the circle).
     files : tuple of pathlib.Path
-        The files written (see :data:`DEMO_FILES`).
+        The files written (see :data:`~flexpath.studies.demo.DEMO_FILES`).
     """
 
     out_dir: FsPath

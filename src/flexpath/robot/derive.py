@@ -51,29 +51,27 @@ follow these rules and which were given.
 
 from __future__ import annotations
 
+import copy
+import json
 import logging
 import os
+import tomllib
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from flexpath.robot.limits import KR6_LIMITS
-from flexpath.robot.model import CONTINUOUS_RANGE_RAD, RobotModel, check_urdf_inertias, read_urdf
-from flexpath.robot.params import RobotParams, RobotSpecError, _builtin_data, _validate, load_robot
-from flexpath.paths.workspace import arm_geometry
-from flexpath.paths.ik import NumericIK
-from flexpath.paths.ik import PathError
-import copy
-import pinocchio as pin
-from flexpath.robot.model import DEFAULT_TOOL_FRAMES
-import xml.etree.ElementTree as ET
-import json
 from flexpath.io import atomic_path
-import tomllib
+from flexpath.paths.ik import NumericIK, PathError
+from flexpath.paths.workspace import arm_geometry
+from flexpath.robot.limits import KR6_LIMITS
+from flexpath.robot.model import CONTINUOUS_RANGE_RAD, DEFAULT_TOOL_FRAMES, RobotModel, check_urdf_inertias, read_urdf
+from flexpath.robot.params import RobotParams, RobotSpecError, _builtin_data, _validate, load_robot
 
 logger = logging.getLogger(__name__)
 

@@ -17,16 +17,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from flexpath.robot.model import RobotModel
-from flexpath.robot.params import RobotParams, load_robot
-from flexpath.robot.stability import check_dynamics
-from flexpath.robot.derive import correction_limits_deg
 from flexpath.paths import load_path
 from flexpath.paths.path import PathError
 from flexpath.paths.workspace import on_the_floor
-from flexpath.robot.derive import RULES
-from flexpath.robot.derive import derive_from_urdf
-from flexpath.robot.params import _builtin_data
+from flexpath.robot.derive import RULES, correction_limits_deg, derive_from_urdf
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import RobotParams, _builtin_data, load_robot
+from flexpath.robot.stability import check_dynamics
 
 
 @dataclass(frozen=True)

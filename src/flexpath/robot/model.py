@@ -22,6 +22,7 @@ cube at ``payload_com`` in the flange frame.  See ``robot/data/kr6.toml``.
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,6 @@ import pinocchio as pin
 
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS
 from flexpath.robot.params import RobotParams, RobotSpecError
-import xml.etree.ElementTree as ET
 
 TCP_FRAME = "tcp"
 FLANGE_FRAME = "flange"

@@ -14,6 +14,8 @@ A robot *spec* is what the CLI's ``--robot`` takes:
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -21,12 +23,10 @@ from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS
 from flexpath.robot.limits import JointLimits
-import hashlib
-import json
-import tomli_w
 
 BUILTIN_ROBOTS = ("kr6",)
 
@@ -112,7 +112,7 @@ class RobotParams:
     urdf_path : str or None
         URDF file of the kinematics and inertias, if any.
     nominal_params : RobotParams or None
-        For another robot of the type (:func:`variant`): the nominal robot it
+        For another robot of the type (:func:`draw_variant`): the nominal robot it
         was drawn from; None for a nominal robot.
     """
 

@@ -53,11 +53,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotParams, RobotSpecError
-from scipy.linalg import expm
 
 #: Accuracy bound of the integration step on the highest underdamped mode, ω·h.
 OMEGA_H_MAX = 0.5

@@ -1,6 +1,6 @@
 """Studies: the only place that composes the learner with the twin.
 
-* :mod:`.demo` — :func:`run_demo`: the paper's experiment (Table 1, Figures 7–9) on the twin;
+* :mod:`.demo` — :func:`~flexpath.studies.demo.run_demo`: the paper's experiment (Table 1, Figures 7–9) on the twin;
 * :mod:`.twin` — :func:`train_twin`, :func:`refine_twin`: training and path mode with the twin as the plant;
 * :mod:`.compare` — a learned controller against the standard one on any robot and path of the twin;
 * :mod:`.geometry` — the error a unit's own geometry leaves under any controller of its type;

@@ -7,13 +7,13 @@ from typing import Any
 
 import numpy as np
 
+from flexpath.controller.files import for_unit
 from flexpath.conventions import CYCLE_S, DEG_TO_RAD
 from flexpath.evaluate.metrics import PathMetrics, path_metrics, reduction
 from flexpath.paths import load_path
 from flexpath.paths.path import Path
-from flexpath.twin.plant import TwinPlant
 from flexpath.robot.derive import correction_limits_deg
-from flexpath.controller.files import for_unit
+from flexpath.twin.plant import TwinPlant
 
 
 @dataclass(frozen=True)

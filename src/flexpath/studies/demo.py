@@ -65,23 +65,19 @@ from flexpath import __version__
 from flexpath.conventions import CYCLE_S, M_TO_MM
 from flexpath.evaluate.metrics import ErrorStats, PathMetrics, motion_frame, motion_mask, path_error
 from flexpath.io import atomic_write_bytes
-from flexpath.robot.limits import limit_value
-from flexpath.report import table1
-from flexpath.report.table1 import CASES, PAPER_TABLE1, QUANTITIES
-from flexpath.report.figures import FIGURES
-from flexpath.report.table1 import DemoResult, DemoRow
-from flexpath.report.figures import circle_lag_s
-from flexpath.report.figures import radial_deviation
-from flexpath.report.figures import synchronous_deviation
-from flexpath.training.driver import TrainSettings
-from flexpath.studies.twin import train_twin
-from flexpath.studies.compare import compare
-from flexpath.robot.derive import learning_scales
-from flexpath.twin.plant import TwinPlant
 from flexpath.paths import load_path
-from flexpath.robot.params import load_robot
 from flexpath.report import figures as F
+from flexpath.report import table1
+from flexpath.report.figures import FIGURES, circle_lag_s, radial_deviation, synchronous_deviation
 from flexpath.report.html import render_report
+from flexpath.report.table1 import CASES, PAPER_TABLE1, QUANTITIES, DemoResult, DemoRow
+from flexpath.robot.derive import learning_scales
+from flexpath.robot.limits import limit_value
+from flexpath.robot.params import load_robot
+from flexpath.studies.compare import compare
+from flexpath.studies.twin import train_twin
+from flexpath.training.settings import TrainSettings
+from flexpath.twin.plant import TwinPlant
 
 log = logging.getLogger(__name__)
 
@@ -451,6 +447,242 @@ def _spread(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _n_repeats(quick: bool, repeats: int | None) -> int:
+    """Repetitions with other seeds: ``repeats``, else :data:`DEFAULT_REPEATS` (none with ``quick``)."""
+    n_rep = (0 if quick else DEFAULT_REPEATS) if repeats is None else int(repeats)
+    if n_rep < 0:
+        raise ValueError(f"repeats must be >= 0, got {repeats!r}")
+    return n_rep
+
+
+def _step_names(robot: str, n_rep: int) -> list[str]:
+    """The descriptions of :data:`STEPS` for this run (the repetition step only with repeats)."""
+    robot_name = load_robot(robot).name
+    steps = [s.format(v=VARIANT_SEED, r=n_rep, robot=robot_name) for s in STEPS]
+    if n_rep == 0:
+        steps.pop(6)
+    return steps
+
+
+def _reporter(progress: Callable[[DemoProgress], None] | None,
+              steps: list[str]) -> Callable[[int, float, float], None]:
+    """``report(step, done, total)``: passes a :class:`DemoProgress` to ``progress``, if given."""
+
+    def report(step: int, done: float, total: float) -> None:
+        if progress is not None:
+            progress(DemoProgress(step=step, n_steps=len(steps), description=steps[step - 1],
+                                  done=float(done), total=float(total)))
+
+    return report
+
+
+def _demo_paths(robot: str, e_seed: int) -> dict[str, Any]:
+    """The reference and circles paths, planned for the nominal model of the evaluation twin."""
+    cycle_s = CYCLE_S
+    nominal = TwinPlant(robot, cycle_s=cycle_s, seed=e_seed).nominal_model
+    return {name: load_path(name, nominal, cycle_s=cycle_s) for name in ("reference", "circles")}
+
+
+def _train_step(paths: Mapping[str, Any], seeds: Mapping[str, int], max_it: int,
+                report: Callable[[int, float, float], None], *, robot: str,
+                seconds: dict[str, float]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Steps 1–3: the three trainings of seed ``S`` and their summaries for ``results.json``."""
+    t0 = time.perf_counter()
+    trained = _train_all(paths, seeds, max_it, lambda i, done, total: report(i + 1, done, total), robot=robot)
+    seconds["training"] = time.perf_counter() - t0
+    summaries = {name: _training_summary(res, path=TRAININGS[name][0], robot=robot, mode=TRAININGS[name][1],
+                                         seed=seeds[name]) for name, res in trained.items()}
+    return trained, summaries
+
+
+def _evaluate_step(controllers: Mapping[str, Any], paths: Mapping[str, Any], e_seed: int, variant: str,
+                   report: Callable[[int, float, float], None], *, robot: str,
+                   seconds: dict[str, float]) -> dict[str, Any]:
+    """Steps 4–6: the five comparisons on fresh twins, with the records the figures need."""
+    t0 = time.perf_counter()
+    step_of = {"ref_u": 4, "ref_e": 4, "cir_e": 5, "cir_c": 5, "var_e": 6}
+    within = {"ref_u": (1, 2), "ref_e": (2, 2), "cir_e": (1, 2), "cir_c": (2, 2), "var_e": (1, 1)}
+    report(4, 0, 2)
+    comparisons = _evaluate_all(controllers, paths, e_seed, variant,
+                                lambda key, i, n: report(step_of[key], *within[key]), keep_records=True, robot=robot)
+    seconds["evaluation"] = time.perf_counter() - t0
+    return comparisons
+
+
+def _repeat_step(seed: int, n_rep: int, paths: Mapping[str, Any], max_it: int, variant: str,
+                 report: Callable[[int, float, float], None], *, robot: str,
+                 seconds: dict[str, float]) -> list[dict[str, Any]]:
+    """Step 7 (with repeats): training and evaluation with the base seeds ``S + 1 … S + n_rep``."""
+    if not n_rep:
+        return []
+    t0 = time.perf_counter()
+    step = 7
+    per = 4.0  # three trainings + evaluation per repeat
+    runs = []
+    for i in range(n_rep):
+        s_i = int(seed) + i + 1
+        seeds_i = demo_seeds(s_i)
+        base = i * per
+        tr_i = _train_all(paths, seeds_i, max_it,
+                          lambda j, done, total, _b=base: report(step, _b + j + done / total, n_rep * per),
+                          robot=robot)
+        cmp_i = _evaluate_all({k: v.controller for k, v in tr_i.items()}, paths, seeds_i["evaluation"], variant,
+                              lambda key, j, n, _b=base: report(step, _b + 3 + j / n, n_rep * per),
+                              keep_records=False, robot=robot)
+        runs.append({"seed": s_i, "seeds": seeds_i, "rows": {r.case: r.to_dict() for r in _rows(cmp_i)},
+                     "training": {k: {"iterations": len(v.history), "tracker_runs": v.tracker_runs,
+                                      "encoder_runs": v.encoder_runs} for k, v in tr_i.items()}})
+    seconds["repeats"] = time.perf_counter() - t0
+    return runs
+
+
+def _observations(comparisons: Mapping[str, Any], ref, geometry, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The numbers the report's text is made of: the circle, its runs, error shares, the seeds' spread."""
+    cycle_s = CYCLE_S
+    ref_u, ref_e, var_e = comparisons["ref_u"], comparisons["ref_e"], comparisons["var_e"]
+    records = {"standard": ref_u.standard_record, "universal": ref_u.controller_record,
+               "explicit": ref_e.controller_record, "other-robot standard": var_e.standard_record,
+               "other-robot explicit": var_e.controller_record}
+    return {
+        "circle": {"center_mm": (geometry.center * M_TO_MM).tolist(), "diameter_mm": 2 * geometry.radius * M_TO_MM,
+                   "t_start_s": geometry.start * cycle_s, "t_stop_s": geometry.stop * cycle_s,
+                   "speed_m_s": float(np.median(ref.tcp_speed()[geometry.start:geometry.stop]))},
+        "circle_runs": _circle_observations(records, ref, geometry),
+        "error_share": {name: _error_share(records[name], geometry) for name in ("standard", "universal", "explicit")},
+        "seeds_run": [r["seed"] for r in runs],
+        "spread": _spread(runs) if len(runs) > 1 else None,
+        "repeats": runs[1:],
+    }
+
+
+def _settings(*, seed: int, quick: bool, n_rep: int, seeds: Mapping[str, int], robot: str, variant: str,
+              paths: Mapping[str, Any], max_it: int, trained: Mapping[str, Any], summaries: dict[str, Any],
+              seconds: dict[str, float]) -> dict[str, Any]:
+    """The settings block of ``results.json`` (``seconds`` is filled in until the files are written)."""
+    explicit = trained["explicit"].settings
+    return {
+        "seed": int(seed),
+        "quick": bool(quick),
+        "repeats": n_rep,
+        "seeds": seeds,
+        "cycle_s": CYCLE_S,
+        "flexpath_version": __version__,
+        "robot": robot,
+        "other_robot": variant,
+        "variant_seed": VARIANT_SEED,
+        "paths": {name: {"duration_s": p.n * p.cycle_s, "length_m": p.meta.get("length_m"),
+                         "max_speed_m_s": float(p.tcp_speed().max()), "description": p.meta.get("description")}
+                  for name, p in paths.items()},
+        "max_iterations": max_it,
+        "correction_limit_deg": limit_value(explicit.correction_limit_deg),
+        "train_settings": {k: (list(v) if isinstance(v, tuple) else v)
+                           for k, v in explicit.to_dict().items() if k != "mode"},
+        "training": summaries,
+        "metric": "rms / max of |T_p (a − b)|, the 2-DOF difference normal to the desired motion, over the "
+                  "motion (plus 0.25 s on both sides), mm",
+        "arm": "Record.x_arm: the twin's true arm-side TCP in the registered robot frame",
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "seconds": seconds,
+    }
+
+
+def _figure_colors() -> dict[str, str]:
+    """Colour of each controller in the figures."""
+    return {"standard": F.COLORS["standard"], "universal": F.COLORS["universal"],
+            "explicit": F.COLORS["explicit"], "explicit for circles": F.COLORS["explicit-circles"]}
+
+
+def _circle_figures(paths: Mapping[str, Any], comparisons: Mapping[str, Any], geometry,
+                    variant: str) -> dict[str, Callable[[], Any]]:
+    """Figures 3, 7, 8 and 9: the desired paths, and the small circle with different controllers."""
+    cycle_s = CYCLE_S
+    ref = paths["reference"]
+    ref_u, ref_e, var_e = comparisons["ref_u"], comparisons["ref_e"], comparisons["var_e"]
+    colors = _figure_colors()
+    desired = F.Trace("desired path", ref.x, F.COLORS["desired"])
+    std = ref_u.standard_record
+    figs: dict[str, Callable[[], Any]] = {}
+    figs["figure3.png"] = lambda: F.paths_figure(
+        [ref, paths["circles"]], circle=geometry,
+        title="Figure 3 analog — the desired paths (colour: TCP speed)")
+    figs["figure7.png"] = lambda: F.circle_figure(
+        [desired, F.Trace("internal: TCP from the encoders", std.x_motor, F.COLORS["motor"], ":"),
+         F.Trace("external: arm TCP (what a tracker measures)", std.x_arm, F.COLORS["arm"], "--")],
+        geometry, cycle_s=cycle_s,
+        title="Figure 7 analog — standard controller on the small circle: internal vs external measurement")
+    figs["figure8.png"] = lambda: F.circle_figure(
+        [desired, F.Trace("o  standard controller", std.x_arm, colors["standard"], "-", "o"),
+         F.Trace("+  universal controller", ref_u.controller_record.x_arm, colors["universal"], "-", "+"),
+         F.Trace("*  explicitly learned controller", ref_e.controller_record.x_arm, colors["explicit"], "-", "*")],
+        geometry, cycle_s=cycle_s,
+        title="Figure 8 analog — small circle, arm side, with different controllers (kr6)")
+    figs["figure9.png"] = lambda: F.circle_figure(
+        [desired, F.Trace("o  standard controller", var_e.standard_record.x_arm, colors["standard"], "-", "o"),
+         F.Trace("*  explicitly learned controller of the first robot", var_e.controller_record.x_arm,
+                 colors["explicit"], "-", "*")],
+        geometry, cycle_s=cycle_s,
+        title=f"Figure 9 analog — another robot ({variant}), arm side, small circle")
+    return figs
+
+
+def _error_and_learning_figures(ref, comparisons: Mapping[str, Any], trained: Mapping[str, Any],
+                                result: DemoResult, geometry) -> dict[str, Callable[[], Any]]:
+    """The path error along the reference path, and the error against learning iteration."""
+    cycle_s = CYCLE_S
+    ref_u, ref_e = comparisons["ref_u"], comparisons["ref_e"]
+    colors = _figure_colors()
+    std = ref_u.standard_record
+    T_p = motion_frame(ref.x, cycle_s)
+
+    def err(rec, sig: str) -> np.ndarray:
+        # |T_p (x_d − x)|, mm
+        return np.linalg.norm(path_error(rec.x_desired, getattr(rec, sig), T_p), axis=1) * M_TO_MM
+
+    ref_recs = {"standard": std, "universal": ref_u.controller_record, "explicit": ref_e.controller_record}
+    figs: dict[str, Callable[[], Any]] = {}
+    figs["error_along_path.png"] = lambda: F.error_along_path_figure(
+        std.t, {"desired − motor": {k: err(r, "x_motor") for k, r in ref_recs.items()},
+                "desired − arm": {k: err(r, "x_arm") for k, r in ref_recs.items()}},
+        colors, circle_s=(geometry.start * cycle_s, geometry.stop * cycle_s),
+        title="Path error normal to the motion along the reference path (kr6, evaluation run)")
+    figs["learning.png"] = lambda: F.learning_figure(
+        {"universal": trained["universal"].history, "explicit": trained["explicit"].history,
+         "explicit for circles": trained["explicit-circles"].history},
+        colors,
+        evaluated={"universal": result.row("reference-universal").desired_arm.rms_mm,
+                   "explicit": result.row("reference-explicit").desired_arm.rms_mm,
+                   "explicit for circles": result.row("circles-learned-for-circles").desired_arm.rms_mm},
+        title="Learning: error seen by training per iteration, and the real error afterwards")
+    return figs
+
+
+def _draw(figs: Mapping[str, Callable[[], Any]], report: Callable[[int, float, float], None],
+          step: int) -> dict[str, bytes]:
+    """PNG of every figure, in order; the step's progress counts the figures and the writing."""
+    n_fig = len(FIGURES) + 1
+    report(step, 0, n_fig)
+    images: dict[str, bytes] = {}
+    for i, (name, make) in enumerate(figs.items()):
+        images[name] = F.to_png(make())
+        report(step, i + 1, n_fig)
+    return images
+
+
+def _demo_files(result: DemoResult, images: Mapping[str, bytes],
+                controllers: Mapping[str, Any]) -> dict[str, bytes]:
+    """The content of every file of :data:`DEMO_FILES`, in that order."""
+    files: dict[str, bytes] = {}
+    files["report.html"] = render_report(result, images).encode("utf-8")
+    files["results.json"] = (json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n").encode("utf-8")
+    for name, c in controllers.items():
+        files[f"controller-{name}.json"] = (json.dumps(c.to_dict(), indent=2, allow_nan=False) + "\n").encode()
+    files.update(images)
+    if set(files) != set(DEMO_FILES):  # pragma: no cover - an inconsistency of this module
+        raise RuntimeError(f"demo files {sorted(set(files) ^ set(DEMO_FILES))} do not match DEMO_FILES")
+    return {name: files[name] for name in DEMO_FILES}
+
+
 def run_demo(out_dir: str | os.PathLike[str] = "flexpath-demo", *, seed: int = 0, quick: bool = False,
              force: bool = False, repeats: int | None = None, robot: str = "kr6",
              progress: Callable[[DemoProgress], None] | None = None) -> DemoResult:
@@ -509,175 +741,37 @@ def run_demo(out_dir: str | os.PathLike[str] = "flexpath-demo", *, seed: int = 0
     t_start = time.perf_counter()
     out = check_out_dir(out_dir, force=force)
     seeds = demo_seeds(seed)
-    n_rep = (0 if quick else DEFAULT_REPEATS) if repeats is None else int(repeats)
-    if n_rep < 0:
-        raise ValueError(f"repeats must be >= 0, got {repeats!r}")
+    n_rep = _n_repeats(quick, repeats)
     variant = f"{robot}:variant={VARIANT_SEED}"
-
-    robot_name = load_robot(robot).name
-    steps = [s.format(v=VARIANT_SEED, r=n_rep, robot=robot_name) for s in STEPS]
-    if n_rep == 0:
-        steps.pop(6)
-    cycle_s = CYCLE_S
+    steps = _step_names(robot, n_rep)
+    report = _reporter(progress, steps)
     max_it = QUICK_ITERATIONS if quick else TrainSettings().max_iterations
-
-    def report(step: int, done: float, total: float) -> None:
-        if progress is not None:
-            progress(DemoProgress(step=step, n_steps=len(steps), description=steps[step - 1],
-                                  done=float(done), total=float(total)))
-
-    nominal = TwinPlant(robot, cycle_s=cycle_s, seed=seeds["evaluation"]).nominal_model
-    paths = {name: load_path(name, nominal, cycle_s=cycle_s) for name in ("reference", "circles")}
+    paths = _demo_paths(robot, seeds["evaluation"])
     seconds: dict[str, float] = {}
 
-    # ---- steps 1–3: training ----
-    t0 = time.perf_counter()
-    trained = _train_all(paths, seeds, max_it, lambda i, done, total: report(i + 1, done, total), robot=robot)
-    seconds["training"] = time.perf_counter() - t0
-    summaries = {name: _training_summary(res, path=TRAININGS[name][0], robot=robot, mode=TRAININGS[name][1],
-                                         seed=seeds[name]) for name, res in trained.items()}
-
-    # ---- steps 4–6: evaluation on fresh twins ----
-    t0 = time.perf_counter()
-    step_of = {"ref_u": 4, "ref_e": 4, "cir_e": 5, "cir_c": 5, "var_e": 6}
-    within = {"ref_u": (1, 2), "ref_e": (2, 2), "cir_e": (1, 2), "cir_c": (2, 2), "var_e": (1, 1)}
-    report(4, 0, 2)
+    trained, summaries = _train_step(paths, seeds, max_it, report, robot=robot, seconds=seconds)
     ctrl = {name: res.controller for name, res in trained.items()}
-    cmp_ = _evaluate_all(ctrl, paths, seeds["evaluation"], variant,
-                         lambda key, i, n: report(step_of[key], *within[key]), keep_records=True, robot=robot)
-    seconds["evaluation"] = time.perf_counter() - t0
+    cmp_ = _evaluate_step(ctrl, paths, seeds["evaluation"], variant, report, robot=robot, seconds=seconds)
     rows = _rows(cmp_)
-
-    # ---- step 7 (with repeats): the same with other seeds ----
     runs = [{"seed": int(seed), "seeds": seeds, "rows": {r.case: r.to_dict() for r in rows}}]
-    if n_rep:
-        t0 = time.perf_counter()
-        step = 7
-        per = 4.0  # three trainings + evaluation per repeat
-        for i in range(n_rep):
-            s_i = int(seed) + i + 1
-            seeds_i = demo_seeds(s_i)
-            base = i * per
-            tr_i = _train_all(paths, seeds_i, max_it,
-                              lambda j, done, total, _b=base: report(step, _b + j + done / total, n_rep * per),
-                              robot=robot)
-            cmp_i = _evaluate_all({k: v.controller for k, v in tr_i.items()}, paths, seeds_i["evaluation"], variant,
-                                  lambda key, j, n, _b=base: report(step, _b + 3 + j / n, n_rep * per),
-                                  keep_records=False, robot=robot)
-            runs.append({"seed": s_i, "seeds": seeds_i, "rows": {r.case: r.to_dict() for r in _rows(cmp_i)},
-                         "training": {k: {"iterations": len(v.history), "tracker_runs": v.tracker_runs,
-                                          "encoder_runs": v.encoder_runs} for k, v in tr_i.items()}})
-        seconds["repeats"] = time.perf_counter() - t0
-    fig_step = len(steps)
+    runs += _repeat_step(seed, n_rep, paths, max_it, variant, report, robot=robot, seconds=seconds)
 
     # ---- last step: figures and report ----
     t0 = time.perf_counter()
     ref = paths["reference"]
-    ref_u, ref_e, var_e = cmp_["ref_u"], cmp_["ref_e"], cmp_["var_e"]
     geometry = F.circle_geometry(ref.x, ref.cycle_s)
-    records = {"standard": ref_u.standard_record, "universal": ref_u.controller_record,
-               "explicit": ref_e.controller_record, "other-robot standard": var_e.standard_record,
-               "other-robot explicit": var_e.controller_record}
-    observations = {
-        "circle": {"center_mm": (geometry.center * M_TO_MM).tolist(), "diameter_mm": 2 * geometry.radius * M_TO_MM,
-                   "t_start_s": geometry.start * cycle_s, "t_stop_s": geometry.stop * cycle_s,
-                   "speed_m_s": float(np.median(ref.tcp_speed()[geometry.start:geometry.stop]))},
-        "circle_runs": _circle_observations(records, ref, geometry),
-        "error_share": {name: _error_share(records[name], geometry) for name in ("standard", "universal", "explicit")},
-        "seeds_run": [r["seed"] for r in runs],
-        "spread": _spread(runs) if len(runs) > 1 else None,
-        "repeats": runs[1:],
-    }
-    settings = {
-        "seed": int(seed),
-        "quick": bool(quick),
-        "repeats": n_rep,
-        "seeds": seeds,
-        "cycle_s": cycle_s,
-        "flexpath_version": __version__,
-        "robot": robot,
-        "other_robot": variant,
-        "variant_seed": VARIANT_SEED,
-        "paths": {name: {"duration_s": p.n * p.cycle_s, "length_m": p.meta.get("length_m"),
-                         "max_speed_m_s": float(p.tcp_speed().max()), "description": p.meta.get("description")}
-                  for name, p in paths.items()},
-        "max_iterations": max_it,
-        "correction_limit_deg": limit_value(trained["explicit"].settings.correction_limit_deg),
-        "train_settings": {k: (list(v) if isinstance(v, tuple) else v)
-                           for k, v in trained["explicit"].settings.to_dict().items() if k != "mode"},
-        "training": summaries,
-        "metric": "rms / max of |T_p (a − b)|, the 2-DOF difference normal to the desired motion, over the "
-                  "motion (plus 0.25 s on both sides), mm",
-        "arm": "Record.x_arm: the twin's true arm-side TCP in the registered robot frame",
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "seconds": seconds,
-    }
+    observations = _observations(cmp_, ref, geometry, runs)
+    settings = _settings(seed=seed, quick=quick, n_rep=n_rep, seeds=seeds, robot=robot, variant=variant, paths=paths,
+                         max_it=max_it, trained=trained, summaries=summaries, seconds=seconds)
     result = DemoResult(out_dir=out, rows=rows, paper=_paper_rows(), settings=settings, observations=observations)
-
-    n_fig = len(FIGURES) + 1
-    report(fig_step, 0, n_fig)
-    colors = {"standard": F.COLORS["standard"], "universal": F.COLORS["universal"],
-              "explicit": F.COLORS["explicit"], "explicit for circles": F.COLORS["explicit-circles"]}
-    desired = F.Trace("desired path", ref.x, F.COLORS["desired"])
-    std = ref_u.standard_record
-    figs: dict[str, Callable[[], Any]] = {}
-    figs["figure3.png"] = lambda: F.paths_figure(
-        [ref, paths["circles"]], circle=geometry,
-        title="Figure 3 analog — the desired paths (colour: TCP speed)")
-    figs["figure7.png"] = lambda: F.circle_figure(
-        [desired, F.Trace("internal: TCP from the encoders", std.x_motor, F.COLORS["motor"], ":"),
-         F.Trace("external: arm TCP (what a tracker measures)", std.x_arm, F.COLORS["arm"], "--")],
-        geometry, cycle_s=cycle_s,
-        title="Figure 7 analog — standard controller on the small circle: internal vs external measurement")
-    figs["figure8.png"] = lambda: F.circle_figure(
-        [desired, F.Trace("o  standard controller", std.x_arm, colors["standard"], "-", "o"),
-         F.Trace("+  universal controller", ref_u.controller_record.x_arm, colors["universal"], "-", "+"),
-         F.Trace("*  explicitly learned controller", ref_e.controller_record.x_arm, colors["explicit"], "-", "*")],
-        geometry, cycle_s=cycle_s,
-        title="Figure 8 analog — small circle, arm side, with different controllers (kr6)")
-    figs["figure9.png"] = lambda: F.circle_figure(
-        [desired, F.Trace("o  standard controller", var_e.standard_record.x_arm, colors["standard"], "-", "o"),
-         F.Trace("*  explicitly learned controller of the first robot", var_e.controller_record.x_arm,
-                 colors["explicit"], "-", "*")],
-        geometry, cycle_s=cycle_s,
-        title=f"Figure 9 analog — another robot ({variant}), arm side, small circle")
-    T_p = motion_frame(ref.x, cycle_s)
-
-    def err(rec, sig: str) -> np.ndarray:
-        return np.linalg.norm(path_error(rec.x_desired, getattr(rec, sig), T_p), axis=1) * M_TO_MM
-
-    ref_recs = {"standard": std, "universal": ref_u.controller_record, "explicit": ref_e.controller_record}
-    figs["error_along_path.png"] = lambda: F.error_along_path_figure(
-        std.t, {"desired − motor": {k: err(r, "x_motor") for k, r in ref_recs.items()},
-                "desired − arm": {k: err(r, "x_arm") for k, r in ref_recs.items()}},
-        colors, circle_s=(geometry.start * cycle_s, geometry.stop * cycle_s),
-        title="Path error normal to the motion along the reference path (kr6, evaluation run)")
-    figs["learning.png"] = lambda: F.learning_figure(
-        {"universal": trained["universal"].history, "explicit": trained["explicit"].history,
-         "explicit for circles": trained["explicit-circles"].history},
-        colors,
-        evaluated={"universal": result.row("reference-universal").desired_arm.rms_mm,
-                   "explicit": result.row("reference-explicit").desired_arm.rms_mm,
-                   "explicit for circles": result.row("circles-learned-for-circles").desired_arm.rms_mm},
-        title="Learning: error seen by training per iteration, and the real error afterwards")
-    images: dict[str, bytes] = {}
-    for i, (name, make) in enumerate(figs.items()):
-        images[name] = F.to_png(make())
-        report(fig_step, i + 1, n_fig)
+    figs = {**_circle_figures(paths, cmp_, geometry, variant),
+            **_error_and_learning_figures(ref, cmp_, trained, result, geometry)}
+    images = _draw(figs, report, len(steps))
     seconds["figures"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_start
 
-    files: dict[str, bytes] = {}
-    files["report.html"] = render_report(result, images).encode("utf-8")
-    files["results.json"] = (json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n").encode("utf-8")
-    for name, c in ctrl.items():
-        files[f"controller-{name}.json"] = (json.dumps(c.to_dict(), indent=2, allow_nan=False) + "\n").encode()
-    files.update(images)
-    if set(files) != set(DEMO_FILES):  # pragma: no cover - an inconsistency of this module
-        raise RuntimeError(f"demo files {sorted(set(files) ^ set(DEMO_FILES))} do not match DEMO_FILES")
-    written = write_outputs(out, {name: files[name] for name in DEMO_FILES}, force=force)
-    report(fig_step, n_fig, n_fig)
+    written = write_outputs(out, _demo_files(result, images, ctrl), force=force)
+    report(len(steps), len(FIGURES) + 1, len(FIGURES) + 1)
     log.info("demo written to %s in %.1f s", out, time.perf_counter() - t_start)
     return DemoResult(out_dir=out, rows=rows, paper=result.paper, settings=settings, observations=observations,
                       files=written)

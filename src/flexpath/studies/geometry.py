@@ -23,7 +23,6 @@ lifts it.
 
 from __future__ import annotations
 
-
 from flexpath.conventions import CYCLE_S
 from flexpath.evaluate.metrics import ErrorStats, error_stats, motion_frame, motion_mask, path_error
 from flexpath.paths import load_path

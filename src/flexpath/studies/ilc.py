@@ -65,9 +65,8 @@ from flexpath.evaluate.metrics import motion_frame, motion_mask, path_metrics
 from flexpath.paths.path import Path
 from flexpath.plant import Plant
 from flexpath.records import Record
+from flexpath.robot.derive import KR6_CORRECTION_LIMIT_DEG, correction_limits_deg
 from flexpath.robot.limits import limit_value, per_joint_limit
-from flexpath.robot.derive import KR6_CORRECTION_LIMIT_DEG
-from flexpath.robot.derive import correction_limits_deg
 
 log = logging.getLogger(__name__)
 

@@ -10,23 +10,19 @@ from typing import Callable
 
 import numpy as np
 
-from flexpath.paths.path import Path
+from flexpath.conventions import CYCLE_S
 from flexpath.method.feedforward import ControllerError
-
-
-
-
+from flexpath.paths import load_path
+from flexpath.paths.path import Path
 from flexpath.training.driver import (
+    IterationInfo,
     TrainResult,
-    TrainSettings,
+    train,
     twin_calibration,
 )
-from flexpath.training.driver import IterationInfo, train
 from flexpath.training.refine import RefineResult, RefineSettings, refine
-from flexpath.conventions import CYCLE_S
-from flexpath.paths import load_path
+from flexpath.training.settings import TrainSettings
 from flexpath.twin.plant import TwinPlant
-from flexpath.training.driver import train
 
 
 def train_twin(robot: str = "kr6", path: str | Path = "reference", *, mode: str = "external",

@@ -3,7 +3,7 @@
 * :mod:`.dynamics` — :class:`ElasticTwin`: elastic joints under a KRC-like cascaded controller, :func:`simulate`;
 * :mod:`.plant` — :class:`TwinPlant`, the twin as a :class:`flexpath.plant.Plant`; :func:`simulate_path`;
 * :mod:`.tracker` — the simulated laser-tracker-like device;
-* :mod:`.rsi_robot` — :class:`RsiRobot`, the twin as the robot side of RSI;
+* :mod:`.rsi_robot` — :class:`~flexpath.twin.rsi_robot.RsiRobot`, the twin as the robot side of RSI;
 * :mod:`.files` — the twin playing a real cell through files (joint logs, tracker exports).
 """
 

@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from flexpath.twin.tracker import TrackerParams, simulate_tracker
-from flexpath.records import TrackerData
 from flexpath.cell.logs.joint_log import write_joint_log
 from flexpath.cell.logs.tracker_log import write_tracker_log
 from flexpath.io import refuse_existing
+from flexpath.records import TrackerData
+from flexpath.twin.tracker import TrackerParams, simulate_tracker
 
 logger = logging.getLogger(__name__)
 

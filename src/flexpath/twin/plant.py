@@ -14,27 +14,22 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from dataclasses import replace as dc_replace
 
 import numpy as np
 
 from flexpath import __version__
 from flexpath.conventions import CYCLE_S, check_cycle
+from flexpath.method.clock import estimate_clock, to_robot
+from flexpath.method.registration import calibrate_static, register_frames
+from flexpath.paths import load_path
 from flexpath.paths.path import Path
 from flexpath.records import Record
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotParams, load_robot
-from flexpath.twin.dynamics import SimResult, simulate
 from flexpath.robot.stability import check_dynamics
-from flexpath.twin.dynamics import mastering_offset
-from flexpath.twin.tracker import TrackerParams
-from dataclasses import replace as dc_replace
-from flexpath.twin.tracker import simulate_tracker
-from flexpath.method.clock import estimate_clock
-from flexpath.method.clock import to_robot
-from flexpath.method.registration import calibrate_static
-from flexpath.paths import load_path
-from flexpath.method.registration import register_frames
-from flexpath.twin.dynamics import static_equilibrium
+from flexpath.twin.dynamics import SimResult, mastering_offset, simulate, static_equilibrium
+from flexpath.twin.tracker import TrackerParams, simulate_tracker
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +153,7 @@ class TwinPlant:
 
         Its own link lengths and encoder zeros (mastering included), in the
         registered frame of :meth:`arm_frame` — the unit's geometry alone,
-        without dynamics or gravity sag (:func:`flexpath.evaluate.geometry_floor`).
+        without dynamics or gravity sag (:func:`flexpath.studies.geometry.geometry_floor`).
         """
         offset = self.params.encoder_offset + mastering_offset(self.model, self.params)
         return self.arm_frame(self.model.fk_many(np.asarray(q_encoder, float) - offset))

@@ -78,6 +78,9 @@ from typing import Any
 import numpy as np
 
 from flexpath import __version__
+from flexpath.cell.rsi.config import AXES, RsiConfig, RsiConfigError
+from flexpath.cell.rsi.protocol import RECV_BUFFER_BYTES, TelegramParser, build_telegram, rob_layout, sen_layout
+from flexpath.cell.rsi.server import CORRECTIONS
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
 from flexpath.paths.path import Path
 from flexpath.records import Record
@@ -85,9 +88,6 @@ from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotParams, load_robot
 from flexpath.twin.dynamics import ElasticTwin
 from flexpath.twin.plant import static_arm_registration
-from flexpath.cell.rsi.config import AXES, RsiConfig, RsiConfigError
-from flexpath.cell.rsi.protocol import RECV_BUFFER_BYTES, TelegramParser, build_telegram, rob_layout, sen_layout
-from flexpath.cell.rsi.server import CORRECTIONS
 
 logger = logging.getLogger(__name__)
 
@@ -413,153 +413,169 @@ class RsiRobot:
         M = int(max_cycles if max_cycles is not None else self.default_cycles())
         if M < 1:
             raise ValueError("nothing to run: give max_cycles or a path")
-        T = self.cycle_s
-        sock = self.sock
-        buf = bytearray(RECV_BUFFER_BYTES)
-        mv = memoryview(buf)
-        parse = self.reply_parser.parse
-        sentype = self.config.sentype.encode()
-        c0, c1 = self._corr_span
-        perm = self._corr_perm
-        counters = dict.fromkeys(("late", "missing", "invalid", "stale", "slow", "foreign", "clamped",
-                                  "overrun"), 0)
-        ipocs = np.zeros(M, np.int64)
-        reply_ns = np.full(M, -1, np.int64)
-        sp_log = np.zeros((M, N_JOINTS))
-        corr_log = np.zeros((M, N_JOINTS))
-        cmd_log = np.zeros((M, N_JOINTS))
-        qm_log = np.zeros((M, N_JOINTS))
-        qa_log = np.zeros((M, N_JOINTS))
-        total = np.zeros(N_JOINTS)  # degrees
-        last_in = np.zeros(N_JOINTS)
-        holdon = self.holdon
-        lo, hi, cmax = self.corr_lower, self.corr_upper, self.corr_max
-        jl, ju = np.asarray(self.limits.lower, float), np.asarray(self.limits.upper, float)
-        vmax = np.asarray(self.limits.max_speed, float) * T * (1 + 1e-3) + 1e-9
         server = (socket.gethostbyname(server[0]) if ":" not in server[0] else server[0], int(server[1]))
+        st = _LoopState(self, server)
+        logs = _RunLogs(M)
         self.twin.reset(self.start)
-        prev_cmd = self.start.copy()
+        st.prev_cmd = self.start.copy()
         status, message = "finished", f"ran {M} cycles"
-        clock = time.perf_counter
-        t_origin = clock()
+        st.t_origin = st.clock()
         k = 0
         try:
             for k in range(M):
-                ipoc = self.ipoc_start + k * self.cycle_ms
-                ipoc_b = str(ipoc).encode()
-                sp = self._setpoint(k)
-                q_meas = self.twin.read()
-                sp_out = sp + total * DEG_TO_RAD if self.aspos_applied else sp
-                pkt = self._telegram(k, q_meas, sp_out, counters["late"], ipoc)
-                t_send = clock()
-                if self.realtime:
-                    t_cycle = t_origin + k * T
-                    if t_send > t_cycle + 0.25 * T:
-                        # the twin itself missed its cycle (OS scheduling): count it, re-anchor the clock
-                        counters["overrun"] += 1
-                        if t_send > t_cycle + T:
-                            t_origin = t_send - k * T
-                    else:
-                        _sleep_until(t_cycle)
-                        t_send = clock()
-                    deadline = t_send + 0.75 * T
-                else:
-                    deadline = t_send + self.reply_timeout_s
-                sock.sendto(pkt, server)
-                got = None
-                bad = False
-                while True:
-                    remaining = deadline - clock()
-                    if remaining <= 0:
-                        break
-                    sock.settimeout(remaining)
-                    try:
-                        n, addr = sock.recvfrom_into(buf)
-                    except socket.timeout:
-                        break
-                    except OSError:  # ICMP "port unreachable" while the server is not up
-                        continue
-                    t_reply = clock()
-                    if addr[:2] != server:
-                        counters["foreign"] += 1
-                        continue
-                    tg = parse(bytes(mv[:n]))
-                    if tg.error is None and tg.ipoc != ipoc_b and tg.ipoc is not None:
-                        counters["stale"] += 1
-                        continue
-                    if tg.error is not None or tg.type != sentype or tg.missing or tg.invalid:
-                        bad = True
-                        break
-                    vals = tg.values[c0:c1]
-                    got = np.array([vals[i] for i in perm])
-                    reply_ns[k] = int((t_reply - t_send) * 1e9)
+                stop = self._cycle(k, st, logs)
+                if stop is not None:
+                    status, message = stop
                     break
-                if got is None:
-                    counters["late"] += 1
-                    counters["invalid" if bad else "missing"] += 1
-                    if counters["late"] > self.budget:
-                        status = "timeout"
-                        message = (f"RSI broke off at cycle {k} (IPOC {ipoc}): {counters['late']} late or missing "
-                                   f"replies exceed the Timeout budget of {self.budget}")
-                        break
-                    got = np.where(holdon, last_in, 0.0)
-                else:
-                    last_in = got
-                    if reply_ns[k] > T * 1e9:
-                        counters["slow"] += 1
-                total = total + got if self.relative else got.copy()
-                clamped = np.clip(total, lo, hi)
-                if np.any(clamped != total):
-                    counters["clamped"] += 1
-                    total = clamped
-                if np.any(np.abs(total) > cmax):
-                    j = int(np.argmax(np.abs(total) > cmax))
-                    status = "correction_limit"
-                    message = (f"cycle {k}: total correction {AXES[j]} = {total[j]:.3f}° beyond the limit "
-                               f"{cmax[j]:g}° (AXISCORRMON): robot stopped")
-                    break
-                q_cmd = sp + total * DEG_TO_RAD
-                if np.any((q_cmd < jl) | (q_cmd > ju)):
-                    j = int(np.argmax((q_cmd < jl) | (q_cmd > ju)))
-                    status, message = "joint_limit", f"cycle {k}: command {AXES[j]} = {q_cmd[j] * RAD_TO_DEG:.3f}° " \
-                                                     "outside the joint range: robot stopped"
-                    break
-                if np.any(np.abs(q_cmd - prev_cmd) > vmax):
-                    j = int(np.argmax(np.abs(q_cmd - prev_cmd) > vmax))
-                    status = "speed_limit"
-                    message = (f"cycle {k}: command step {AXES[j]} = {(q_cmd[j] - prev_cmd[j]) * RAD_TO_DEG:.4f}° "
-                               f"exceeds the maximum joint speed: robot stopped")
-                    break
-                ipocs[k] = ipoc
-                sp_log[k] = sp
-                corr_log[k] = total * DEG_TO_RAD
-                cmd_log[k] = q_cmd
-                qm_log[k] = q_meas
-                qa_log[k] = self.twin.q
-                self.twin.step(q_cmd)
-                prev_cmd = q_cmd
             else:
                 k = M
         except KeyboardInterrupt:  # keep what was recorded
             status, message = "interrupted", f"interrupted (Ctrl-C) at cycle {k}"
         if status != "finished":
             logger.warning("twin robot: %s", message)
-        m = k
-        x_motor = self.nominal_model.fk_many(qm_log[:m]) if m else np.zeros((0, 3))
+        return self._result(status, message, k, st.counters, logs)
+
+    def _cycle(self, k: int, st: _LoopState, logs: _RunLogs) -> tuple[str, str] | None:
+        """One cycle: telegram out, reply in, correction limited, twin stepped; ``(status, message)`` on a stop."""
+        ipoc = self.ipoc_start + k * self.cycle_ms
+        sp = self._setpoint(k)
+        q_meas = self.twin.read()
+        sp_out = sp + st.total * DEG_TO_RAD if self.aspos_applied else sp
+        pkt = self._telegram(k, q_meas, sp_out, st.counters["late"], ipoc)
+        t_send, deadline = self._send_time(k, st)
+        st.sock.sendto(pkt, st.server)
+        got = self._await_reply(k, st, logs, str(ipoc).encode(), t_send, deadline)
+        if got is None:
+            return "timeout", (f"RSI broke off at cycle {k} (IPOC {ipoc}): {st.counters['late']} late or missing "
+                               f"replies exceed the Timeout budget of {self.budget}")
+        stop = self._apply_correction(k, got, st)
+        if stop is not None:
+            return stop
+        q_cmd = sp + st.total * DEG_TO_RAD
+        stop = self._check_command(k, q_cmd, st)
+        if stop is not None:
+            return stop
+        logs.ipocs[k] = ipoc
+        logs.sp[k] = sp
+        logs.corr[k] = st.total * DEG_TO_RAD
+        logs.cmd[k] = q_cmd
+        logs.qm[k] = q_meas
+        logs.qa[k] = self.twin.q
+        self.twin.step(q_cmd)
+        st.prev_cmd = q_cmd
+        return None
+
+    def _send_time(self, k: int, st: _LoopState) -> tuple[float, float]:
+        """Send instant of cycle ``k`` (real time: slept to, or an overrun counted) and the reply deadline."""
+        T = self.cycle_s
+        t_send = st.clock()
+        if not self.realtime:
+            return t_send, t_send + self.reply_timeout_s
+        t_cycle = st.t_origin + k * T
+        if t_send > t_cycle + 0.25 * T:
+            # the twin itself missed its cycle (OS scheduling): count it, re-anchor the clock
+            st.counters["overrun"] += 1
+            if t_send > t_cycle + T:
+                st.t_origin = t_send - k * T
+        else:
+            _sleep_until(t_cycle)
+            t_send = st.clock()
+        return t_send, t_send + 0.75 * T
+
+    def _await_reply(self, k: int, st: _LoopState, logs: _RunLogs, ipoc_b: bytes, t_send: float,
+                     deadline: float) -> np.ndarray | None:
+        """The sensor's correction for this cycle, or the ``HOLDON`` value if none came in time.
+
+        Counts late, missing, invalid, stale, foreign and slow replies; None when
+        the late replies exceed the Timeout budget (RSI breaks off).
+        """
+        counters = st.counters
+        got = None
+        bad = False
+        while True:
+            remaining = deadline - st.clock()
+            if remaining <= 0:
+                break
+            st.sock.settimeout(remaining)
+            try:
+                n, addr = st.sock.recvfrom_into(st.buf)
+            except socket.timeout:
+                break
+            except OSError:  # ICMP "port unreachable" while the server is not up
+                continue
+            t_reply = st.clock()
+            if addr[:2] != st.server:
+                counters["foreign"] += 1
+                continue
+            tg = st.parse(bytes(st.mv[:n]))
+            if tg.error is None and tg.ipoc != ipoc_b and tg.ipoc is not None:
+                counters["stale"] += 1
+                continue
+            if tg.error is not None or tg.type != st.sentype or tg.missing or tg.invalid:
+                bad = True
+                break
+            vals = tg.values[st.c0:st.c1]
+            got = np.array([vals[i] for i in st.perm])
+            logs.reply_ns[k] = int((t_reply - t_send) * 1e9)
+            break
+        if got is None:
+            counters["late"] += 1
+            counters["invalid" if bad else "missing"] += 1
+            if counters["late"] > self.budget:
+                return None
+            return np.where(self.holdon, st.last_in, 0.0)
+        st.last_in = got
+        if logs.reply_ns[k] > self.cycle_s * 1e9:
+            counters["slow"] += 1
+        return got
+
+    def _apply_correction(self, k: int, got: np.ndarray, st: _LoopState) -> tuple[str, str] | None:
+        """Add (relative) or set (absolute) the correction, clamp it to AXISCORR, stop beyond AXISCORRMON."""
+        total = st.total + got if self.relative else got.copy()
+        clamped = np.clip(total, self.corr_lower, self.corr_upper)
+        if np.any(clamped != total):
+            st.counters["clamped"] += 1
+            total = clamped
+        st.total = total
+        cmax = self.corr_max
+        if np.any(np.abs(total) > cmax):
+            j = int(np.argmax(np.abs(total) > cmax))
+            return "correction_limit", (f"cycle {k}: total correction {AXES[j]} = {total[j]:.3f}° beyond the limit "
+                                        f"{cmax[j]:g}° (AXISCORRMON): robot stopped")
+        return None
+
+    def _check_command(self, k: int, q_cmd: np.ndarray, st: _LoopState) -> tuple[str, str] | None:
+        """Stop on a command outside the joint range or a step faster than the joint's speed limit."""
+        jl, ju = st.jl, st.ju
+        if np.any((q_cmd < jl) | (q_cmd > ju)):
+            j = int(np.argmax((q_cmd < jl) | (q_cmd > ju)))
+            return "joint_limit", (f"cycle {k}: command {AXES[j]} = {q_cmd[j] * RAD_TO_DEG:.3f}° "
+                                   "outside the joint range: robot stopped")
+        prev_cmd, vmax = st.prev_cmd, st.vmax
+        if np.any(np.abs(q_cmd - prev_cmd) > vmax):
+            j = int(np.argmax(np.abs(q_cmd - prev_cmd) > vmax))
+            return "speed_limit", (f"cycle {k}: command step {AXES[j]} = {(q_cmd[j] - prev_cmd[j]) * RAD_TO_DEG:.4f}° "
+                                   f"exceeds the maximum joint speed: robot stopped")
+        return None
+
+    def _result(self, status: str, message: str, m: int, counters: dict[str, int],
+                logs: _RunLogs) -> RobotRunResult:
+        """The first ``m`` cycles as a :class:`RobotRunResult`, with the TCPs of the encoders and of the arm."""
+        x_motor = self.nominal_model.fk_many(logs.qm[:m]) if m else np.zeros((0, 3))
         x_arm = np.zeros((0, 3))
         if m:  # the true TCP in the registered frame, as TwinPlant records it
             R, p = static_arm_registration(self.params, self.model, self.nominal_model, self.cycle_s)
-            x_arm = self.model.fk_many(qa_log[:m]) @ R.T + p
+            x_arm = self.model.fk_many(logs.qa[:m]) @ R.T + p
         meta = {"source": "twin-rsi", "robot": self.params.name, "correction": self.correction,
                 "aspos": "applied" if self.aspos_applied else "setpoint",
                 "x_arm_frame": "true TCP registered to the encoder frame over static poses",
                 "program": self.program, "realtime": self.realtime, "timeout_budget": self.budget,
                 "counters": dict(counters), "flexpath_version": __version__}
         return RobotRunResult(status=status, message=message, cycles=m, counters=counters,
-                              ipoc=ipocs[:m], reply_ns=reply_ns[:m], setpoint=sp_log[:m],
-                              correction=corr_log[:m], q_command=cmd_log[:m], q_motor=qm_log[:m],
-                              q_arm=qa_log[:m], x_motor=x_motor, x_arm=x_arm,
-                              path_start=self.lead_in, cycle_s=T, meta=meta)
+                              ipoc=logs.ipocs[:m], reply_ns=logs.reply_ns[:m], setpoint=logs.sp[:m],
+                              correction=logs.corr[:m], q_command=logs.cmd[:m], q_motor=logs.qm[:m],
+                              q_arm=logs.qa[:m], x_motor=x_motor, x_arm=x_arm,
+                              path_start=self.lead_in, cycle_s=self.cycle_s, meta=meta)
 
     def close(self) -> None:
         self.sock.close()
@@ -569,6 +585,46 @@ class RsiRobot:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+#: The counters of a run (see :class:`RobotRunResult`).
+_COUNTERS: tuple[str, ...] = ("late", "missing", "invalid", "stale", "slow", "foreign", "clamped", "overrun")
+
+
+class _LoopState:
+    """What one run of :meth:`RsiRobot.run` carries from cycle to cycle, and what it precomputes."""
+
+    def __init__(self, robot: RsiRobot, server: tuple[str, int]) -> None:
+        self.server = server
+        self.sock = robot.sock
+        self.buf = bytearray(RECV_BUFFER_BYTES)
+        self.mv = memoryview(self.buf)
+        self.parse = robot.reply_parser.parse
+        self.sentype = robot.config.sentype.encode()
+        self.c0, self.c1 = robot._corr_span
+        self.perm = robot._corr_perm
+        self.jl = np.asarray(robot.limits.lower, float)
+        self.ju = np.asarray(robot.limits.upper, float)
+        self.vmax = np.asarray(robot.limits.max_speed, float) * robot.cycle_s * (1 + 1e-3) + 1e-9
+        self.clock = time.perf_counter
+        self.counters: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
+        self.total = np.zeros(N_JOINTS)  # degrees
+        self.last_in = np.zeros(N_JOINTS)
+        self.prev_cmd = np.zeros(N_JOINTS)
+        self.t_origin = 0.0
+
+
+class _RunLogs:
+    """Per-cycle logs of a run: IPOC, reply time (ns, -1 = none), setpoint, correction, command, q_motor, q_arm."""
+
+    def __init__(self, M: int) -> None:
+        self.ipocs = np.zeros(M, np.int64)
+        self.reply_ns = np.full(M, -1, np.int64)
+        self.sp = np.zeros((M, N_JOINTS))
+        self.corr = np.zeros((M, N_JOINTS))
+        self.cmd = np.zeros((M, N_JOINTS))
+        self.qm = np.zeros((M, N_JOINTS))
+        self.qa = np.zeros((M, N_JOINTS))
 
 
 def _sleep_until(t: float) -> None:

@@ -7,7 +7,8 @@ its time stamps differ from the robot's (1 ms of skew at 1 m/s is 1 mm).
 
 This module simulates such a device (:func:`simulate_tracker`) and solves
 the trilateration (:func:`trilaterate`).  Calibration to the robot frame and
-clock lives in :mod:`flexpath.method.calibrate`.
+clock lives in :mod:`flexpath.method.calibration`,
+:mod:`flexpath.method.registration` and :mod:`flexpath.method.clock`.
 
 Frames and clocks
 -----------------

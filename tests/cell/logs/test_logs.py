@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from flexpath.cli.main import main
 from flexpath.conventions import DEG_TO_RAD
 from flexpath.evaluate.metrics import path_metrics
-from flexpath.training.driver import TrainSettings
+from flexpath.training.settings import TrainSettings
 from flexpath.cell.logs import (
     LogError,
     MissingRunError,

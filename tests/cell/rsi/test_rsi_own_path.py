@@ -17,7 +17,7 @@ import pytest
 
 from flexpath.conventions import CYCLE_S, RAD_TO_DEG
 from flexpath.evaluate.metrics import path_metrics
-from flexpath.training.driver import TrainSettings
+from flexpath.training.settings import TrainSettings
 from flexpath.studies.twin import train_twin
 from flexpath.controller.feedforward import FeedforwardController
 from flexpath.paths import joint_path, load_path

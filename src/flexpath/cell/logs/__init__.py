@@ -15,12 +15,12 @@ The file loop (each step one CLI command, one library function)::
     flexpath export --controller ctrl.json --path P --excitation --out c1.csv   … and so on.
 
 The twin can play the cell: ``flexpath simulate --commands c0.csv
---out-joints j0.csv --out-tracker t0.csv`` (:func:`simulate_logs`,
-:func:`write_twin_logs`), ``--out-trace DIR`` (a KUKA.Trace export,
+--out-joints j0.csv --out-tracker t0.csv`` (:func:`~flexpath.twin.files.simulate_logs`,
+:func:`~flexpath.twin.files.write_twin_logs`), ``--out-trace DIR`` (a KUKA.Trace export,
 :func:`write_twin_trace`), ``--out-bag DIR`` (a ROS 2 bag, :func:`write_twin_bag`).
 
-Modules
--------
+Its modules
+-----------
 * :mod:`.table` — delimited files, row-numbered issues (:class:`LogIssue`,
   :class:`LogReport`, :class:`LogError`);
 * :mod:`.mapping` — ``columns.toml`` (:class:`ColumnMap`, :class:`LogFormat`);
@@ -34,10 +34,24 @@ Modules
 The twin as the cell is :mod:`flexpath.twin.files`.
 """
 
-from flexpath.cell.logs.commands import CommandSet, controller_from_meta, make_commands, read_commands, sidecar_path, write_commands
+from flexpath.cell.logs.commands import (
+    CommandSet,
+    controller_from_meta,
+    make_commands,
+    read_commands,
+    sidecar_path,
+    write_commands,
+)
 from flexpath.cell.logs.diadem import TraceLog, read_diadem_header, read_trace_joints, write_diadem, write_twin_trace
 from flexpath.cell.logs.importer import ImportResult, LogCalibration, calibrate_logs, import_run, nominal_model
-from flexpath.cell.logs.joint_log import JointLog, check_joint_samples, follow_check, read_joint_log, resample_joints, write_joint_log
+from flexpath.cell.logs.joint_log import (
+    JointLog,
+    check_joint_samples,
+    follow_check,
+    read_joint_log,
+    resample_joints,
+    write_joint_log,
+)
 from flexpath.cell.logs.mapping import ColumnMap, LogFormat
 from flexpath.cell.logs.offline import (
     MissingRunError,
@@ -48,7 +62,14 @@ from flexpath.cell.logs.offline import (
     path_from_record,
     train_records,
 )
-from flexpath.cell.logs.rosbag import BagJoints, map_joint_names, read_bag_joints, read_bag_tracker, write_bag, write_twin_bag
+from flexpath.cell.logs.rosbag import (
+    BagJoints,
+    map_joint_names,
+    read_bag_joints,
+    read_bag_tracker,
+    write_bag,
+    write_twin_bag,
+)
 from flexpath.cell.logs.table import LogError, LogIssue, LogReport, format_rows, read_table
 from flexpath.cell.logs.tracker_log import TrackerLog, check_tracker_samples, read_tracker_log, write_tracker_log
 

@@ -51,24 +51,20 @@ from typing import Any
 import numpy as np
 
 from flexpath import __version__
-from flexpath.conventions import CYCLE_S, DEG_TO_RAD, RAD_TO_DEG, check_cycle
-from flexpath.io import atomic_write_text, refuse_existing
-from flexpath.robot.limits import limit_value, per_joint_limit
 from flexpath.cell.logs.table import LogError, read_table
 from flexpath.controller.feedforward import FeedforwardController
-from flexpath.controller.files import controller_from_dict
-from flexpath.robot.derive import correction_limits_deg
-from flexpath.robot.params import load_robot
+from flexpath.controller.fileformat import FORMAT_VERSION
+from flexpath.controller.files import PathCommands, controller_from_dict, for_unit, load_controller
+from flexpath.conventions import CYCLE_S, DEG_TO_RAD, RAD_TO_DEG, check_cycle
+from flexpath.io import atomic_write_text, refuse_existing
 from flexpath.method.excitation import excitation
-from flexpath.controller.feedforward import FORMAT_VERSION
-from flexpath.controller.files import PathCommands
-from flexpath.controller.files import load_controller
-from flexpath.training.driver import TrainSettings
-from flexpath.paths import load_path
-from flexpath.robot.model import RobotModel
-from flexpath.robot.derive import learning_scales
-from flexpath.controller.files import for_unit
 from flexpath.method.feedforward import ControllerError
+from flexpath.paths import load_path
+from flexpath.robot.derive import correction_limits_deg, learning_scales
+from flexpath.robot.limits import limit_value, per_joint_limit
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import load_robot
+from flexpath.training.settings import TrainSettings
 
 logger = logging.getLogger(__name__)
 
@@ -170,6 +166,82 @@ def meta_correction_limit_rad(meta: dict[str, Any], where: str) -> np.ndarray:
         raise LogError(f"{exc}; re-export the commands") from None
 
 
+def _given_controller(controller: Any, cycle_s: float) -> tuple[Any, Path | None, str | None]:
+    """(controller or path commands, its file, the file's sha256); the standard controller for None."""
+    if controller is None:
+        return FeedforwardController.standard(cycle_s=cycle_s), None, None
+    if isinstance(controller, (FeedforwardController, PathCommands)):
+        return controller, None, None
+    ctrl_file = Path(controller)
+    ctrl_sha = _sha256(ctrl_file.read_bytes())
+    return load_controller(ctrl_file, expect_cycle_s=cycle_s), ctrl_file, ctrl_sha  # a controller or path commands
+
+
+def _for_unit(ctrl: Any, unit_calibration: Any, model: RobotModel) -> tuple[Any, dict[str, Any] | None]:
+    """The controller refitted to the unit's calibration, and which calibration that was (None without one)."""
+    if unit_calibration is None:
+        return ctrl, None
+    ctrl = for_unit(ctrl, unit_calibration, model)
+    # the block below embeds the controller *refitted to this unit*; its file and sha256 stay
+    # those of the controller file, and this says which calibration made the difference
+    unit_file = Path(unit_calibration) if isinstance(unit_calibration, (str, os.PathLike)) else None
+    return ctrl, {"file": unit_file.name if unit_file else None,
+                  "sha256": _sha256(unit_file.read_bytes()) if unit_file else None}
+
+
+def _excited(q_ff: np.ndarray, ctrl: Any, planned, s: TrainSettings, limits, cycle_s: float, *,
+             seed: int | None, rng: np.random.Generator | None
+             ) -> tuple[np.ndarray, np.ndarray, dict[str, Any], int | None]:
+    """``q_c = clip(FF(q_d) + ε, lower, upper)``; returns (q_c, the stored ``q_c − FF(q_d)``, its meta, the seed)."""
+    if rng is None:
+        if seed is None:
+            seed = _auto_seed(ctrl.theta, planned.name, planned.n)
+        rng = np.random.default_rng(seed)
+    else:
+        seed = None
+    # the driver's first run: measured and excited, the excitation above the Δx low-pass
+    lo = s.measured_excitation_low_hz if s.single_first_run else s.excitation_band_hz[0]
+    band = (lo, min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle_s))
+    raw = excitation(planned.n, cycle_s, rng=rng,
+                     rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
+                     correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
+                     max_speed_rad_s=0.1 * limits.max_speed)
+    q_c = np.clip(q_ff + raw, limits.lower, limits.upper)
+    eps = q_c - q_ff
+    exc_meta = {"seed": None if seed is None else int(seed), "rms_deg": float(s.excitation_rms_deg),
+                "band_hz": [float(b) for b in band], "limit_deg": float(s.excitation_limit_deg),
+                "max_speed_fraction": 0.1, "rms_rad": np.sqrt(np.mean(eps**2, axis=0)).tolist()}
+    return q_c, eps, exc_meta, seed
+
+
+def _sidecar_meta(*, path: str | os.PathLike[str], robot: str, planned, cycle_s: float, ctrl: Any,
+                  ctrl_file: Path | None, ctrl_sha: str | None, unit_meta: dict[str, Any] | None,
+                  correction_limit_deg: np.ndarray, exc_meta: dict[str, Any] | None) -> dict[str, Any]:
+    """The sidecar of the commands (see the module docstring), without ``units`` and the file's hash."""
+    ctrl_doc = ctrl.to_dict()
+    return {
+        "format": COMMANDS_FORMAT,
+        "version": COMMANDS_VERSION,
+        "cycle_s": cycle_s,
+        "n": planned.n,
+        "robot": str(robot),
+        "path": os.fspath(path),
+        "path_name": planned.name,
+        "controller": {
+            "file": ctrl_file.name if ctrl_file else None,
+            "sha256": ctrl_sha,
+            "format_version": int(ctrl_doc.get("version", FORMAT_VERSION)),
+            "standard": bool(ctrl.is_standard),
+            **({"unit_calibration": unit_meta} if unit_meta is not None else {}),
+            **json.loads(json.dumps(ctrl_doc, default=str)),
+        },
+        "correction_limit_deg": limit_value(correction_limit_deg),
+        "excitation": exc_meta,
+        "flexpath_version": __version__,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
+    }
+
+
 def make_commands(
     path: str | os.PathLike[str],
     *,
@@ -246,24 +318,8 @@ def make_commands(
     if correction_limit_deg is None:
         correction_limit_deg = scales.correction_limit_deg
     planned = load_path(path, model, cycle_s=cycle_s)
-    ctrl_file = None
-    ctrl_sha = None
-    if controller is None:
-        ctrl = FeedforwardController.standard(cycle_s=cycle_s)
-    elif isinstance(controller, (FeedforwardController, PathCommands)):
-        ctrl = controller
-    else:
-        ctrl_file = Path(controller)
-        ctrl_sha = _sha256(ctrl_file.read_bytes())
-        ctrl = load_controller(ctrl_file, expect_cycle_s=cycle_s)  # a controller or path commands
-    unit_meta = None
-    if unit_calibration is not None:
-        ctrl = for_unit(ctrl, unit_calibration, model)
-        # the block below embeds the controller *refitted to this unit*; its file and sha256 stay
-        # those of the controller file, and this says which calibration made the difference
-        unit_file = Path(unit_calibration) if isinstance(unit_calibration, (str, os.PathLike)) else None
-        unit_meta = {"file": unit_file.name if unit_file else None,
-                     "sha256": _sha256(unit_file.read_bytes()) if unit_file else None}
+    ctrl, ctrl_file, ctrl_sha = _given_controller(controller, cycle_s)
+    ctrl, unit_meta = _for_unit(ctrl, unit_calibration, model)
     if abs(ctrl.cycle_s - cycle_s) > 1e-12:
         raise ControllerError(f"the controller was trained at {ctrl.cycle_s * 1e3:g} ms but the commands are "
                               f"for {cycle_s * 1e3:g} ms; use a controller trained at this cycle")
@@ -275,46 +331,10 @@ def make_commands(
     exc_meta = None
     q_c = q_ff
     if excite:
-        if rng is None:
-            if seed is None:
-                seed = _auto_seed(ctrl.theta, planned.name, planned.n)
-            rng = np.random.default_rng(seed)
-        else:
-            seed = None
-        # the driver's first run: measured and excited, the excitation above the Δx low-pass
-        lo = s.measured_excitation_low_hz if s.single_first_run else s.excitation_band_hz[0]
-        band = (lo, min(s.excitation_band_hz[1], 0.6 * 0.5 / cycle_s))
-        raw = excitation(planned.n, cycle_s, rng=rng,
-                         rms_rad=s.excitation_rms_deg * DEG_TO_RAD, band_hz=band,
-                         correction_limit_rad=s.excitation_limit_deg * DEG_TO_RAD,
-                         max_speed_rad_s=0.1 * limits.max_speed)
-        q_c = np.clip(q_ff + raw, limits.lower, limits.upper)
-        eps = q_c - q_ff
-        exc_meta = {"seed": None if seed is None else int(seed), "rms_deg": float(s.excitation_rms_deg), "band_hz": [float(b) for b in band],
-                    "limit_deg": float(s.excitation_limit_deg), "max_speed_fraction": 0.1,
-                    "rms_rad": np.sqrt(np.mean(eps**2, axis=0)).tolist()}
-    ctrl_doc = ctrl.to_dict()
-    meta = {
-        "format": COMMANDS_FORMAT,
-        "version": COMMANDS_VERSION,
-        "cycle_s": cycle_s,
-        "n": planned.n,
-        "robot": str(robot),
-        "path": os.fspath(path),
-        "path_name": planned.name,
-        "controller": {
-            "file": ctrl_file.name if ctrl_file else None,
-            "sha256": ctrl_sha,
-            "format_version": int(ctrl_doc.get("version", FORMAT_VERSION)),
-            "standard": bool(ctrl.is_standard),
-            **({"unit_calibration": unit_meta} if unit_meta is not None else {}),
-            **json.loads(json.dumps(ctrl_doc, default=str)),
-        },
-        "correction_limit_deg": limit_value(correction_limit_deg),
-        "excitation": exc_meta,
-        "flexpath_version": __version__,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
-    }
+        q_c, eps, exc_meta, seed = _excited(q_ff, ctrl, planned, s, limits, cycle_s, seed=seed, rng=rng)
+    meta = _sidecar_meta(path=path, robot=robot, planned=planned, cycle_s=cycle_s, ctrl=ctrl, ctrl_file=ctrl_file,
+                         ctrl_sha=ctrl_sha, unit_meta=unit_meta, correction_limit_deg=correction_limit_deg,
+                         exc_meta=exc_meta)
     logger.info("commands for %s (%d cycles), controller %s%s", planned.name, planned.n,
                 "standard" if ctrl.is_standard else (ctrl_file or "given"),
                 f", excitation (seed {seed})" if excite else "")
@@ -364,6 +384,67 @@ def write_commands(commands: CommandSet, file: str | os.PathLike[str], *, deg: b
     return csv_path, meta_path
 
 
+def _sidecar_of(csv_path: Path, meta_path: Path, raw: bytes, *, path: str | None,
+                robot: str | None) -> tuple[dict[str, Any], Any]:
+    """(sidecar, its ``excitation_rad``), checked to belong to the file; a stand-in without one (needs ``path``)."""
+    if meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise LogError(f"{meta_path}: not valid JSON ({exc}); re-export the commands") from None
+        if not isinstance(meta, dict) or meta.get("format") != COMMANDS_FORMAT:
+            raise LogError(f"{meta_path}: not a flexpath commands sidecar (format {meta.get('format')!r} "
+                           f"≠ {COMMANDS_FORMAT!r})" if isinstance(meta, dict) else f"{meta_path}: not a JSON object")
+        if meta.get("version") not in COMMANDS_READ_VERSIONS:
+            raise LogError(f"{meta_path}: version {meta.get('version')!r}; this flexpath reads versions "
+                           f"{', '.join(map(str, COMMANDS_READ_VERSIONS))} — upgrade flexpath or re-export")
+        if meta.get("commands_sha256") != _sha256(raw):
+            raise LogError(f"{csv_path}: changed after export (its sha256 differs from the one in {meta_path.name}); "
+                           "the importer must know exactly what the robot was sent — re-export with flexpath export")
+        excitation = meta.pop("excitation_rad", None)
+    else:
+        if path is None:
+            raise LogError(f"{csv_path}: its sidecar {meta_path.name} is missing; flexpath export writes it next to "
+                           "the commands — keep them together, or pass --path (and --robot) to import commands "
+                           "made elsewhere")
+        meta = {"format": COMMANDS_FORMAT, "version": COMMANDS_VERSION, "units": {"t": "s", "q": None},
+                "controller": None, "excitation": None, "robot": robot or "kr6", "path": path}
+        excitation = None
+    if path is not None:
+        meta["path"] = path
+    if robot is not None:
+        meta["robot"] = robot
+    return meta, excitation
+
+
+def _command_rows(csv_path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, q as written, the file's row numbers) of a commands CSV with the expected header and no gaps."""
+    table = read_table(csv_path, separator=",")
+    header = tuple(h.lower() for h in table.header)
+    if header != _COLUMNS:
+        raise LogError(f"{csv_path}: header is {','.join(table.header)}; expected {','.join(_COLUMNS)} "
+                       "(t in s, joint commands)")
+    if table.issues or not np.all(np.isfinite(table.values)):
+        bad = table.rows[~np.all(np.isfinite(table.values), axis=1)].tolist() + [i.rows[0] for i in table.issues]
+        raise LogError(f"{csv_path}: rows {bad[:10]} are incomplete; re-export the commands")
+    return table.values[:, 0], table.values[:, 1:], table.rows
+
+
+def _checked_cycle(csv_path: Path, t: np.ndarray, rows: np.ndarray, cycle_s: float | None) -> float:
+    """The command cycle (given, else the median step of ``t``); every ``t`` must be ``k·T``."""
+    cyc = cycle_s or (float(np.median(np.diff(t))) if t.size > 1 else CYCLE_S)
+    try:
+        cyc = check_cycle(float(round(cyc, 6)))
+    except ValueError as exc:
+        raise LogError(f"{csv_path}: {exc}") from None
+    expected = np.arange(t.size) * cyc
+    if np.max(np.abs(t - expected)) > 1e-6:
+        k = int(np.argmax(np.abs(t - expected) > 1e-6))
+        raise LogError(f"{csv_path}: row {rows[k]}: t = {t[k]!r} s but command {k} belongs at "
+                       f"{expected[k]!r} s (t = k·{cyc * 1e3:g} ms); commands must be one row per cycle")
+    return cyc
+
+
 def read_commands(file: str | os.PathLike[str], *, path: str | None = None, robot: str | None = None,
                   cycle_s: float | None = None) -> CommandSet:
     """Read a command file and its sidecar.
@@ -396,55 +477,11 @@ def read_commands(file: str | os.PathLike[str], *, path: str | None = None, robo
     if not csv_path.is_file():
         raise FileNotFoundError(f"{csv_path}: no such commands file")
     raw = csv_path.read_bytes()
-    if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise LogError(f"{meta_path}: not valid JSON ({exc}); re-export the commands") from None
-        if not isinstance(meta, dict) or meta.get("format") != COMMANDS_FORMAT:
-            raise LogError(f"{meta_path}: not a flexpath commands sidecar (format {meta.get('format')!r} "
-                           f"≠ {COMMANDS_FORMAT!r})" if isinstance(meta, dict) else f"{meta_path}: not a JSON object")
-        if meta.get("version") not in COMMANDS_READ_VERSIONS:
-            raise LogError(f"{meta_path}: version {meta.get('version')!r}; this flexpath reads versions "
-                           f"{', '.join(map(str, COMMANDS_READ_VERSIONS))} — upgrade flexpath or re-export")
-        if meta.get("commands_sha256") != _sha256(raw):
-            raise LogError(f"{csv_path}: changed after export (its sha256 differs from the one in {meta_path.name}); "
-                           "the importer must know exactly what the robot was sent — re-export with flexpath export")
-        excitation = meta.pop("excitation_rad", None)
-    else:
-        if path is None:
-            raise LogError(f"{csv_path}: its sidecar {meta_path.name} is missing; flexpath export writes it next to "
-                           "the commands — keep them together, or pass --path (and --robot) to import commands "
-                           "made elsewhere")
-        meta = {"format": COMMANDS_FORMAT, "version": COMMANDS_VERSION, "units": {"t": "s", "q": None},
-                "controller": None, "excitation": None, "robot": robot or "kr6", "path": path}
-        excitation = None
-    if path is not None:
-        meta["path"] = path
-    if robot is not None:
-        meta["robot"] = robot
-    table = read_table(csv_path, separator=",")
-    header = tuple(h.lower() for h in table.header)
-    if header != _COLUMNS:
-        raise LogError(f"{csv_path}: header is {','.join(table.header)}; expected {','.join(_COLUMNS)} "
-                       "(t in s, joint commands)")
-    if table.issues or not np.all(np.isfinite(table.values)):
-        bad = table.rows[~np.all(np.isfinite(table.values), axis=1)].tolist() + [i.rows[0] for i in table.issues]
-        raise LogError(f"{csv_path}: rows {bad[:10]} are incomplete; re-export the commands")
-    t = table.values[:, 0]
-    q = table.values[:, 1:]
+    meta, excitation = _sidecar_of(csv_path, meta_path, raw, path=path, robot=robot)
+    t, q, rows = _command_rows(csv_path)
     if meta.get("units", {}).get("q") == "deg":
         q = q / RAD_TO_DEG
-    cyc = meta.get("cycle_s") or cycle_s or (float(np.median(np.diff(t))) if t.size > 1 else CYCLE_S)
-    try:
-        cyc = check_cycle(float(round(cyc, 6)))
-    except ValueError as exc:
-        raise LogError(f"{csv_path}: {exc}") from None
-    expected = np.arange(t.size) * cyc
-    if np.max(np.abs(t - expected)) > 1e-6:
-        k = int(np.argmax(np.abs(t - expected) > 1e-6))
-        raise LogError(f"{csv_path}: row {table.rows[k]}: t = {t[k]!r} s but command {k} belongs at "
-                       f"{expected[k]!r} s (t = k·{cyc * 1e3:g} ms); commands must be one row per cycle")
+    cyc = _checked_cycle(csv_path, t, rows, meta.get("cycle_s") or cycle_s)
     if "n" in meta and meta["n"] != t.size:
         raise LogError(f"{csv_path}: {t.size} commands but {meta_path.name} says {meta['n']}; re-export")
     meta["cycle_s"] = cyc

@@ -80,11 +80,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from flexpath.conventions import N_JOINTS, RAD_TO_DEG
-from flexpath.io import atomic_write_bytes, atomic_write_text, refuse_existing
 from flexpath.cell.logs.joint_log import JointLog, check_joint_samples
 from flexpath.cell.logs.mapping import LogFormat
 from flexpath.cell.logs.table import LogError, _Issues, read_log_text
+from flexpath.conventions import N_JOINTS, RAD_TO_DEG
+from flexpath.io import atomic_write_bytes, atomic_write_text, refuse_existing
 
 logger = logging.getLogger(__name__)
 

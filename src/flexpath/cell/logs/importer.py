@@ -36,7 +36,7 @@ import json
 import logging
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -44,22 +44,27 @@ from typing import Any
 import numpy as np
 
 from flexpath import __version__
-from flexpath.conventions import DEG_TO_RAD, RAD_TO_DEG
-from flexpath.method.calibration import Calibration, CalibrationError
-from flexpath.method.clock import ClockEstimate, estimate_clock, to_robot
-from flexpath.method.registration import calibrate_static
-from flexpath.records import Record, TrackerData
 from flexpath.cell.logs.commands import CommandSet, controller_from_meta, meta_correction_limit_rad, read_commands
 from flexpath.cell.logs.diadem import is_diadem_header, read_trace_joints
-from flexpath.cell.logs.joint_log import DEFAULT_MAX_MISSING_CYCLES, JointLog, follow_check, read_joint_log, resample_joints
+from flexpath.cell.logs.joint_log import (
+    DEFAULT_MAX_MISSING_CYCLES,
+    JointLog,
+    follow_check,
+    read_joint_log,
+    resample_joints,
+)
 from flexpath.cell.logs.mapping import ColumnMap, LogFormat
 from flexpath.cell.logs.rosbag import read_bag_joints, read_bag_tracker
 from flexpath.cell.logs.table import LogError, LogIssue, LogReport
 from flexpath.cell.logs.tracker_log import read_tracker_log
+from flexpath.conventions import DEG_TO_RAD, RAD_TO_DEG
+from flexpath.method.calibration import Calibration, CalibrationError
+from flexpath.method.clock import ClockEstimate, estimate_clock, to_robot
+from flexpath.method.registration import calibrate_static
+from flexpath.paths import load_path
+from flexpath.records import Record, TrackerData
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import load_robot
-from dataclasses import replace
-from flexpath.paths import load_path
 
 logger = logging.getLogger(__name__)
 
@@ -309,6 +314,151 @@ def _sync_clock(t: np.ndarray, x_motor: np.ndarray, tracker: TrackerData, cal: C
     return best
 
 
+def _planned_commands(cs: CommandSet, cmd_file: str, *, path: str | None,
+                      robot: str | None) -> tuple[CommandSet, str, str, RobotModel, Any]:
+    """Re-plan the path of the commands and check the commands against it.
+
+    Returns (commands with their joint unit known, robot spec, path spec,
+    nominal model, planned path).
+    """
+    robot_spec = robot or cs.meta.get("robot") or "kr6"
+    path_spec = path or cs.meta.get("path")
+    if not path_spec:
+        raise LogError(f"{cmd_file}: no path spec in the sidecar; pass --path")
+    model = nominal_model(robot_spec)
+    planned = load_path(path_spec, model, cycle_s=cs.cycle_s)
+    if planned.n != cs.n:
+        raise LogError(f"{cmd_file}: {cs.n} commands but the path {path_spec!r} has {planned.n} cycles at "
+                       f"{cs.cycle_s * 1e3:g} ms; are path and cycle right?")
+    cs = _command_unit_without_sidecar(cs, planned.q)
+    _check_commands(cs, planned, model, cmd_file)
+    return cs, robot_spec, path_spec, model, planned
+
+
+def _motor_positions(src: _Joints, cs: CommandSet, cmap: ColumnMap, *,
+                     max_missing_cycles: int) -> tuple[np.ndarray, LogReport]:
+    """q_motor on the command cycle, checked to follow the commands; the joint log's report with the checks."""
+    n, cycle = cs.n, cs.cycle_s
+    jl, joints_label = src.log, src.label
+    t0_s = None
+    if cmap.joints.t0 is not None:
+        t0_s = cmap.joints.t0 * (1e-3 if jl.report.info["time_unit"] == "ms" else 1.0)
+    t0_s, trace_check, note = _align_with_commanded(src, cs, t0_s=t0_s, mode=cmap.joints.resample,
+                                                    max_missing_cycles=max_missing_cycles)
+    q_motor, jrep = resample_joints(jl, n=n, cycle_s=cycle, t0_s=t0_s, mode=cmap.joints.resample,
+                                    max_missing_cycles=max_missing_cycles)
+    follow = follow_check(q_motor, cs.q_command, cycle_s=cycle, file=joints_label)
+    if not 1 <= follow["lag_cycles"] <= 6:
+        logger.warning("%s: the joints follow the commands with a lag of %d cycles (expected 1–6); is t0 right?",
+                       joints_label, follow["lag_cycles"])
+    extra = {"follow": follow, **({"trace_commands": trace_check} if trace_check else {})}
+    issues = jrep.issues + ((LogIssue("alignment", (), note),) if note else ())
+    jrep = LogReport(file=jrep.file, n_rows=jrep.n_rows, n_used=jrep.n_used, issues=issues,
+                     info={**jrep.info, **extra})
+    return q_motor, jrep
+
+
+@dataclass(frozen=True)
+class _External:
+    """The tracker side of an imported run."""
+
+    data: TrackerData                 # the raw export
+    x_external: np.ndarray            # (N, 3) in the robot frame on the command cycle, m; NaN over dropouts
+    clock: ClockEstimate | None       # the run's clock fit (None with clock="calibration")
+    calibration: Calibration          # with this run's clock, as applied
+    report: LogReport
+    meta: dict[str, Any]              # the record meta's "calibration" and "clock"
+    files: list[dict[str, Any]]
+
+
+def _run_clock(t: np.ndarray, x_motor: np.ndarray, data: TrackerData, cal: Calibration, *, clock: str,
+               t0_s: float, search_s: float, file: str) -> tuple[ClockEstimate | None, Calibration]:
+    """The calibration with this run's clock: estimated from its motion, or the calibration's own."""
+    if clock == "estimate":
+        est, guess = _sync_clock(t, x_motor, data, cal, t0_s=t0_s, search_s=search_s, file=file)
+        synced = cal.with_clock(est.offset_s, est.drift, source=f"estimate_clock on this run (guess: {guess})")
+        if est.ambiguous:
+            logger.warning("%s: the clock offset is ambiguous (the motion repeats itself)", file)
+        return est, synced
+    # t_dev = offset + (1 + δ) t_log at t_log = t0: the device reading at record time 0
+    return None, cal.with_clock(cal.clock_offset_s + (1.0 + cal.clock_drift) * t0_s, cal.clock_drift,
+                                source="calibration")
+
+
+def _external_misfit(x_external: np.ndarray, x_motor: np.ndarray, file: str) -> tuple[np.ndarray, float]:
+    """(cycles with a tracker sample, rms |x_external − x_motor| over them in m); refused if either is off."""
+    ok = np.all(np.isfinite(x_external), axis=1)
+    if ok.sum() < 20:
+        raise LogError(f"{file}: after the clock sync only {int(ok.sum())} cycles have a tracker sample; "
+                       "the tracker did not record this run, or its clock is far off")
+    misfit = float(np.sqrt(np.mean(np.sum((x_external[ok] - x_motor[ok]) ** 2, axis=1))))
+    if misfit > MAX_EXTERNAL_MISFIT_M:
+        raise LogError(f"{file}: after calibration the tracker is {misfit * 1e3:.3g} mm rms from the "
+                       f"robot's TCP (more than {MAX_EXTERNAL_MISFIT_M * 1e3:g} mm): the calibration does not "
+                       "belong to this set-up (tracker moved?), or the position unit is wrong")
+    return ok, misfit
+
+
+def _tracker_meta(cal: Calibration, cal_file: dict | None, synced: Calibration, est: ClockEstimate | None,
+                  clock: str) -> dict[str, Any]:
+    """The calibration and the clock as applied, for the record's meta."""
+    return {
+        "calibration": {"file": cal_file, "R": cal.R.tolist(), "p_m": cal.p.tolist(),
+                        "rms_residual_m": cal.rms_residual_m if cal.residuals_m.size else None},
+        "clock": {"offset_s": synced.clock_offset_s, "drift": synced.clock_drift,
+                  "source": synced.meta.get("clock_source", clock),
+                  **({} if est is None else {"offset_std_s": est.offset_std_s, "rms_m": est.rms_m,
+                                             "ambiguous": est.ambiguous, "drift_fitted": est.drift_fitted})},
+    }
+
+
+def _external_positions(tracker, *, bag, tracker_topic: str | None, src: _Joints, calibration, cmap: ColumnMap,
+                        map_source: str, clock: str, clock_search_s: float, t: np.ndarray, x_motor: np.ndarray,
+                        t0_s: float, duration_s: float) -> _External:
+    """The tracker export on the robot's frame and cycle (calibration, this run's clock), checked against x_motor."""
+    tracker_label = str(tracker) if tracker is not None else f"{bag} {tracker_topic}"
+    if calibration is None:
+        raise LogError(f"{tracker_label}: a tracker export needs the tracker calibration (frame and clock); "
+                       "make it with flexpath calibrate and pass --calibration tracker.toml")
+    cal, cal_file = _load_calibration(calibration)
+    tl, tracker_label, tracker_files = _read_tracker(tracker, bag=bag, topic=tracker_topic, t_ref_ns=src.t_ref_ns,
+                                                     fmt=cmap.tracker, fmt_source=map_source, duration_s=duration_s)
+    est, synced = _run_clock(t, x_motor, tl.data, cal, clock=clock, t0_s=t0_s, search_s=clock_search_s,
+                             file=str(tracker_label))
+    x_external = to_robot(tl.data, synced, t)
+    ok, misfit = _external_misfit(x_external, x_motor, str(tracker_label))
+    trep = tl.report
+    info = {**trep.info, "x_external_missing_fraction": float(1.0 - ok.mean()), "misfit_rms_mm": misfit * 1e3}
+    trep = LogReport(file=trep.file, n_rows=trep.n_rows, n_used=trep.n_used, issues=trep.issues, info=info)
+    return _External(data=tl.data, x_external=x_external, clock=est, calibration=synced, report=trep,
+                     meta=_tracker_meta(cal, cal_file, synced, est, clock), files=tracker_files)
+
+
+def _import_meta(commands, cs: CommandSet, planned, *, robot_spec: str, path_spec: str, src: _Joints,
+                 jrep: LogReport, ext: _External | None) -> dict[str, Any]:
+    """The record's meta: where the run came from, its files, the controller and the logs' reports."""
+    meta = {
+        "cycle_s": cs.cycle_s,
+        "robot": robot_spec,
+        "path": planned.name,
+        "path_spec": str(path_spec),
+        "source": "import",
+        "flexpath_version": __version__,
+        "imported": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
+        "files": {"commands": _file_info(None if isinstance(commands, CommandSet) else commands),
+                  "joints": _one_or_many(src.files), "tracker": _one_or_many(ext.files if ext is not None else [])},
+        "controller": cs.meta.get("controller"),
+        "correction_limit_deg": cs.meta.get("correction_limit_deg", 5.0),
+        "excitation": cs.meta.get("excitation"),
+        "joints_log": jrep.to_dict(),
+        "external": ext is not None,
+    }
+    if ext is not None:
+        meta["tracker_log"] = ext.report.to_dict()
+        meta.update(ext.meta)
+    return json.loads(json.dumps(_jsonable(meta), allow_nan=False))
+
+
 def import_run(
     commands: CommandSet | str | os.PathLike[str],
     joints: str | os.PathLike[str] | None = None,
@@ -371,118 +521,34 @@ def import_run(
 
     cs = commands if isinstance(commands, CommandSet) else read_commands(commands, path=path, robot=robot)
     cmd_file = "commands" if isinstance(commands, CommandSet) else str(commands)
-    robot_spec = robot or cs.meta.get("robot") or "kr6"
-    path_spec = path or cs.meta.get("path")
-    if not path_spec:
-        raise LogError(f"{cmd_file}: no path spec in the sidecar; pass --path")
-    model = nominal_model(robot_spec)
-    planned = load_path(path_spec, model, cycle_s=cs.cycle_s)
-    if planned.n != cs.n:
-        raise LogError(f"{cmd_file}: {cs.n} commands but the path {path_spec!r} has {planned.n} cycles at "
-                       f"{cs.cycle_s * 1e3:g} ms; are path and cycle right?")
-    cs = _command_unit_without_sidecar(cs, planned.q)
-    _check_commands(cs, planned, model, cmd_file)
+    cs, robot_spec, path_spec, model, planned = _planned_commands(cs, cmd_file, path=path, robot=robot)
     cmap, map_source = _load_map(columns)
     n, cycle = cs.n, cs.cycle_s
     # -- joints ------------------------------------------------------------
     urdf_names = list(model.model.names)[1:] if model.params.urdf_path else None
     src = _read_joints(joints, bag=bag, topic=joints_topic, fmt=cmap.joints, fmt_source=map_source,
                        urdf_names=urdf_names, q_reference=cs.q_command, duration_s=(n - 1) * cycle)
-    jl, joints_label = src.log, src.label
-    t0_s = None
-    if cmap.joints.t0 is not None:
-        t0_s = cmap.joints.t0 * (1e-3 if jl.report.info["time_unit"] == "ms" else 1.0)
-    t0_s, trace_check, note = _align_with_commanded(src, cs, t0_s=t0_s, mode=cmap.joints.resample,
-                                                    max_missing_cycles=max_missing_cycles)
-    q_motor, jrep = resample_joints(jl, n=n, cycle_s=cycle, t0_s=t0_s, mode=cmap.joints.resample,
-                                    max_missing_cycles=max_missing_cycles)
-    follow = follow_check(q_motor, cs.q_command, cycle_s=cycle, file=joints_label)
-    if not 1 <= follow["lag_cycles"] <= 6:
-        logger.warning("%s: the joints follow the commands with a lag of %d cycles (expected 1–6); is t0 right?",
-                       joints_label, follow["lag_cycles"])
-    extra = {"follow": follow, **({"trace_commands": trace_check} if trace_check else {})}
-    issues = jrep.issues + ((LogIssue("alignment", (), note),) if note else ())
-    jrep = LogReport(file=jrep.file, n_rows=jrep.n_rows, n_used=jrep.n_used, issues=issues,
-                     info={**jrep.info, **extra})
+    q_motor, jrep = _motor_positions(src, cs, cmap, max_missing_cycles=max_missing_cycles)
     t0_s = float(jrep.info["t0_s"])
     x_motor = model.fk_many(q_motor)
     t = np.arange(n) * cycle
-    reports = [jrep]
     # -- tracker -------------------------------------------------------------
-    tracker_data = x_external = None
-    est = None
-    synced = None
-    tracker_meta: dict[str, Any] | None = None
-    tracker_files: list[dict[str, Any]] = []
-    has_tracker = tracker is not None or tracker_topic is not None
-    if has_tracker:
-        tracker_label = str(tracker) if tracker is not None else f"{bag} {tracker_topic}"
-        if calibration is None:
-            raise LogError(f"{tracker_label}: a tracker export needs the tracker calibration (frame and clock); "
-                           "make it with flexpath calibrate and pass --calibration tracker.toml")
-        cal, cal_file = _load_calibration(calibration)
-        tl, tracker_label, tracker_files = _read_tracker(tracker, bag=bag, topic=tracker_topic, t_ref_ns=src.t_ref_ns,
-                                                         fmt=cmap.tracker, fmt_source=map_source,
-                                                         duration_s=n * cycle)
-        tracker = tracker_label
-        tracker_data = tl.data
-        if clock == "estimate":
-            est, guess = _sync_clock(t, x_motor, tracker_data, cal, t0_s=t0_s, search_s=clock_search_s,
-                                     file=str(tracker))
-            synced = cal.with_clock(est.offset_s, est.drift, source=f"estimate_clock on this run (guess: {guess})")
-            if est.ambiguous:
-                logger.warning("%s: the clock offset is ambiguous (the motion repeats itself)", tracker)
-        else:
-            synced = cal.with_clock(cal.clock_offset_s + (1.0 + cal.clock_drift) * t0_s, cal.clock_drift,
-                                    source="calibration")
-        x_external = to_robot(tracker_data, synced, t)
-        ok = np.all(np.isfinite(x_external), axis=1)
-        if ok.sum() < 20:
-            raise LogError(f"{tracker}: after the clock sync only {int(ok.sum())} cycles have a tracker sample; "
-                           "the tracker did not record this run, or its clock is far off")
-        misfit = float(np.sqrt(np.mean(np.sum((x_external[ok] - x_motor[ok]) ** 2, axis=1))))
-        if misfit > MAX_EXTERNAL_MISFIT_M:
-            raise LogError(f"{tracker}: after calibration the tracker is {misfit * 1e3:.3g} mm rms from the "
-                           f"robot's TCP (more than {MAX_EXTERNAL_MISFIT_M * 1e3:g} mm): the calibration does not "
-                           "belong to this set-up (tracker moved?), or the position unit is wrong")
-        trep = tl.report
-        info = {**trep.info, "x_external_missing_fraction": float(1.0 - ok.mean()), "misfit_rms_mm": misfit * 1e3}
-        trep = LogReport(file=trep.file, n_rows=trep.n_rows, n_used=trep.n_used, issues=trep.issues, info=info)
-        reports.append(trep)
-        tracker_meta = {
-            "calibration": {"file": cal_file, "R": cal.R.tolist(), "p_m": cal.p.tolist(),
-                            "rms_residual_m": cal.rms_residual_m if cal.residuals_m.size else None},
-            "clock": {"offset_s": synced.clock_offset_s, "drift": synced.clock_drift,
-                      "source": synced.meta.get("clock_source", clock),
-                      **({} if est is None else {"offset_std_s": est.offset_std_s, "rms_m": est.rms_m,
-                                                 "ambiguous": est.ambiguous, "drift_fitted": est.drift_fitted})},
-        }
-    meta = {
-        "cycle_s": cycle,
-        "robot": robot_spec,
-        "path": planned.name,
-        "path_spec": str(path_spec),
-        "source": "import",
-        "flexpath_version": __version__,
-        "imported": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
-        "files": {"commands": _file_info(None if isinstance(commands, CommandSet) else commands),
-                  "joints": _one_or_many(src.files), "tracker": _one_or_many(tracker_files)},
-        "controller": cs.meta.get("controller"),
-        "correction_limit_deg": cs.meta.get("correction_limit_deg", 5.0),
-        "excitation": cs.meta.get("excitation"),
-        "joints_log": jrep.to_dict(),
-        "external": has_tracker,
-    }
-    if tracker_meta is not None:
-        meta["tracker_log"] = reports[1].to_dict()
-        meta.update(tracker_meta)
-    meta = json.loads(json.dumps(_jsonable(meta), allow_nan=False))
+    ext = None
+    if tracker is not None or tracker_topic is not None:
+        ext = _external_positions(tracker, bag=bag, tracker_topic=tracker_topic, src=src, calibration=calibration,
+                                  cmap=cmap, map_source=map_source, clock=clock, clock_search_s=clock_search_s,
+                                  t=t, x_motor=x_motor, t0_s=t0_s, duration_s=n * cycle)
+    meta = _import_meta(commands, cs, planned, robot_spec=robot_spec, path_spec=path_spec, src=src, jrep=jrep,
+                        ext=ext)
     record = Record(t=t, q_desired=np.ascontiguousarray(planned.q, float), q_command=cs.q_command.astype(float),
                     q_motor=np.ascontiguousarray(q_motor, float), x_desired=np.ascontiguousarray(planned.x, float),
-                    x_motor=x_motor, x_external=x_external, tracker=tracker_data, meta=meta)
-    record.validate(source=joints_label)
-    logger.info("imported %s: %d cycles, %s", planned.name, n, "with tracker" if has_tracker else "joints only")
-    return ImportResult(record=record, reports=tuple(reports), clock=est, calibration=synced)
+                    x_motor=x_motor, x_external=None if ext is None else ext.x_external,
+                    tracker=None if ext is None else ext.data, meta=meta)
+    record.validate(source=src.label)
+    logger.info("imported %s: %d cycles, %s", planned.name, n, "with tracker" if ext is not None else "joints only")
+    if ext is None:
+        return ImportResult(record=record, reports=(jrep,), clock=None, calibration=None)
+    return ImportResult(record=record, reports=(jrep, ext.report), clock=ext.clock, calibration=ext.calibration)
 
 
 # ---------------------------------------------------------------------------

@@ -45,10 +45,10 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
-from flexpath.io import atomic_write_text
 from flexpath.cell.logs.mapping import LogFormat, resolve_columns
 from flexpath.cell.logs.table import LogError, LogReport, _Issues, format_rows, read_table
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
+from flexpath.io import atomic_write_text
 
 logger = logging.getLogger(__name__)
 

@@ -31,20 +31,17 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from flexpath.paths.path import Path
-from flexpath.records import Record, load_h5
 from flexpath.cell.logs.commands import controller_from_meta, meta_correction_limit_rad
 from flexpath.cell.logs.importer import nominal_model
 from flexpath.cell.logs.table import LogError
-from flexpath.evaluate.metrics import motion_frame
-from flexpath.evaluate.metrics import motion_mask
+from flexpath.evaluate.metrics import motion_frame, motion_mask
 from flexpath.method.identify import identify
-from flexpath.training.driver import TrainSettings
-from flexpath.training.driver import learn_step
-from flexpath.training.driver import measured_offset
-from flexpath.training.driver import normal_rms_mm
+from flexpath.paths.path import Path
+from flexpath.records import Record, load_h5
 from flexpath.robot.derive import learning_scales
-from flexpath.training.driver import static_from_calibration
+from flexpath.training.driver import learn_step, static_from_calibration
+from flexpath.training.errors import measured_offset, normal_rms_mm
+from flexpath.training.settings import TrainSettings
 
 logger = logging.getLogger(__name__)
 
@@ -151,6 +148,112 @@ def _name(record: Record, i: int, names: Sequence[str] | None) -> str:
     return names[i] if names else f"record {i + 1}"
 
 
+def _check_one_path(records: Sequence[Record], names: Sequence[str] | None) -> None:
+    """Every record must be a run of the last record's path and cycle."""
+    last = records[-1]
+    for i, rec in enumerate(records[:-1]):
+        if rec.n != last.n or abs(rec.cycle_s - last.cycle_s) > 1e-12 or not np.allclose(
+                rec.q_desired, last.q_desired, atol=1e-9, rtol=0.0):
+            raise LogError(f"{_name(rec, i, names)} is a run of another path or cycle than "
+                           f"{_name(last, len(records) - 1, names)} ({rec.meta.get('path')!r}, {rec.n} cycles of "
+                           f"{rec.cycle_s * 1e3:g} ms vs {last.meta.get('path')!r}, {last.n}); train on runs of one "
+                           "path")
+
+
+def _training_path(path: Path | None, last: Record, kin) -> Path:
+    """The given path, checked to be the records' one; else rebuilt from the last record."""
+    if path is None:
+        return path_from_record(last, kin)
+    if path.q.shape != last.q_desired.shape or not np.allclose(path.q, last.q_desired, atol=1e-9, rtol=0.0):
+        raise LogError(f"the records were not made on the path {path.name!r} ({last.n} cycles of "
+                       f"{last.meta.get('path')!r} vs {path.n}); drop --path or give the records' path")
+    return path
+
+
+def _identification_runs(eps: list[np.ndarray | None], messages: list[str]) -> list[int]:
+    """Indices of the records with excitation; all of them (with a message) if none has any."""
+    id_idx = [i for i, e in enumerate(eps) if e is not None]
+    if not id_idx:
+        id_idx = list(range(len(eps)))
+        messages.append("no record carries excitation: identified on the plain runs (the joint model may be "
+                        "poorly determined; export one run with --excitation)")
+        logger.warning(messages[-1])
+    return id_idx
+
+
+def _delta_x(records: Sequence[Record], kin, path: Path, s, names: Sequence[str] | None,
+             messages: list[str]) -> tuple[np.ndarray | None, Any, int | None, float | None]:
+    """External mode: (Δx, compliance) from the most recent measured record, its index, its change in mm.
+
+    The change is the rms normal to the motion between the last two measured
+    records; below ``s.delta_x_tol_mm`` training with measurements is done.
+    Internal mode: all None.
+    """
+    if s.mode != "external":
+        return None, None, None, None
+    measured = [i for i, r in enumerate(records) if r.x_external is not None
+                and np.isfinite(r.x_external).all(axis=1).mean() > 0.2]
+    if not measured:
+        raise LogError("external mode needs a record with tracker data (x_external): import a run with "
+                       "--tracker and --calibration, or train with --mode internal")
+    dx_idx = measured[-1]
+    delta_x, compliance = measured_offset(records[dx_idx], kin, path, s)
+    dx_change = None
+    if len(measured) >= 2:
+        cycle = path.cycle_s
+        prev, _ = measured_offset(records[measured[-2]], kin, path, s)
+        dx_change = normal_rms_mm(motion_frame(path.x, cycle), motion_mask(path.x, cycle), delta_x - prev)
+        verdict = ("still represents the tracker: training with measurements is done"
+                   if dx_change <= s.delta_x_tol_mm else "changed: training goes on with the new Δx")
+        messages.append(f"Δx changed by {dx_change:.3f} mm rms between {_name(records[measured[-2]], measured[-2], names)} "
+                        f"and {_name(records[dx_idx], dx_idx, names)} (tolerance {s.delta_x_tol_mm:g} mm): {verdict}")
+    return delta_x, compliance, dx_idx, dx_change
+
+
+def _identify_all_but_last(records: Sequence[Record], id_idx: list[int], cycle: float, s):
+    """Level 1 on all identification runs but the last, sequentially; (model or None, its held-out quality)."""
+    model = None
+    for i in id_idx[:-1]:
+        model = identify(records[i].q_command, records[i].q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
+    q_last = records[id_idx[-1]]
+    held_out = model.quality(q_last.q_command, q_last.q_motor) if model is not None else None
+    return model, held_out
+
+
+def _trained_on(records: Sequence[Record], robot: str, kin, path: Path, s,
+                names: Sequence[str] | None) -> dict[str, Any]:
+    """The ``trained_on`` block of the next controller."""
+    trained_on = {"robot": str(robot), "path": path.name, "mode": s.mode, "source": "records",
+                  "records": [_name(r, i, names) for i, r in enumerate(records)]}
+    if hasattr(getattr(kin, "params", None), "type_id"):
+        trained_on["robot_type"] = kin.params.type_id
+    return trained_on
+
+
+def _ran_controller(records: Sequence[Record], names: Sequence[str] | None, messages: list[str]):
+    """The controller that ran the last record (None, with a message: the standard one)."""
+    last = records[-1]
+    ran = controller_from_meta(last.meta.get("controller"))
+    if ran is None:
+        messages.append(f"{_name(last, len(records) - 1, names)} does not say which controller ran it: assumed "
+                        "the standard one (import runs from flexpath export to keep that information)")
+        logger.warning(messages[-1])
+    return ran
+
+
+def _static_compensation(s, kin, calibration, messages: list[str]):
+    """The static compensation: fitted to the calibration, else that of the controller that ran the record.
+
+    ``"run"`` keeps the latter; None with static off or in internal mode (the
+    encoders alone cannot see it).
+    """
+    external = s.mode == "external"
+    static = "run" if external and s.static else None
+    if external and s.static and calibration is not None:
+        static = static_from_calibration(calibration, kin, messages, model=s.static_model)
+    return static
+
+
 def train_records(
     records: Sequence[Record],
     *,
@@ -204,71 +307,22 @@ def train_records(
         raise LogError("train_records needs at least one record")
     last = records[-1]
     s = (settings or TrainSettings()).for_cycle(last.cycle_s)  # n_s, n_d from seconds
-    for i, rec in enumerate(records[:-1]):
-        if rec.n != last.n or abs(rec.cycle_s - last.cycle_s) > 1e-12 or not np.allclose(
-                rec.q_desired, last.q_desired, atol=1e-9, rtol=0.0):
-            raise LogError(f"{_name(rec, i, names)} is a run of another path or cycle than "
-                           f"{_name(last, len(records) - 1, names)} ({rec.meta.get('path')!r}, {rec.n} cycles of "
-                           f"{rec.cycle_s * 1e3:g} ms vs {last.meta.get('path')!r}, {last.n}); train on runs of one "
-                           "path")
+    _check_one_path(records, names)
     robot = robot or last.meta.get("robot") or "kr6"
     kin = nominal_model(robot)
     if s.robot_units:
         s = s.for_robot(learning_scales(kin.params))
-    if path is None:
-        path = path_from_record(last, kin)
-    elif path.q.shape != last.q_desired.shape or not np.allclose(path.q, last.q_desired, atol=1e-9, rtol=0.0):
-        raise LogError(f"the records were not made on the path {path.name!r} ({last.n} cycles of "
-                       f"{last.meta.get('path')!r} vs {path.n}); drop --path or give the records' path")
-    cycle = path.cycle_s
+    path = _training_path(path, last, kin)
     messages: list[str] = []
     eps = [excitation_of(r, limits=kin.limits, kinematics=kin) for r in records]
-    id_idx = [i for i, e in enumerate(eps) if e is not None]
-    if not id_idx:
-        id_idx = list(range(len(records)))
-        messages.append("no record carries excitation: identified on the plain runs (the joint model may be "
-                        "poorly determined; export one run with --excitation)")
-        logger.warning(messages[-1])
-    # Δx from the most recent measured record
-    external = s.mode == "external"
-    measured = [i for i, r in enumerate(records) if r.x_external is not None
-                and np.isfinite(r.x_external).all(axis=1).mean() > 0.2]
-    delta_x = compliance = None
-    dx_idx = None
-    dx_change = None
-    if external:
-        if not measured:
-            raise LogError("external mode needs a record with tracker data (x_external): import a run with "
-                           "--tracker and --calibration, or train with --mode internal")
-        dx_idx = measured[-1]
-        delta_x, compliance = measured_offset(records[dx_idx], kin, path, s)
-        if len(measured) >= 2:
-            prev, _ = measured_offset(records[measured[-2]], kin, path, s)
-            dx_change = normal_rms_mm(motion_frame(path.x, cycle), motion_mask(path.x, cycle), delta_x - prev)
-            verdict = ("still represents the tracker: training with measurements is done"
-                       if dx_change <= s.delta_x_tol_mm else "changed: training goes on with the new Δx")
-            messages.append(f"Δx changed by {dx_change:.3f} mm rms between {_name(records[measured[-2]], measured[-2], names)} "
-                            f"and {_name(records[dx_idx], dx_idx, names)} (tolerance {s.delta_x_tol_mm:g} mm): {verdict}")
+    id_idx = _identification_runs(eps, messages)
+    delta_x, compliance, dx_idx, dx_change = _delta_x(records, kin, path, s, names, messages)
     # Level 1 on all but the last identification run first: its prediction is held out
-    model = None
-    for i in id_idx[:-1]:
-        model = identify(records[i].q_command, records[i].q_motor, cycle_s=cycle, n_s=s.n_s, prior=model)
+    model, held_out = _identify_all_but_last(records, id_idx, path.cycle_s, s)
     q_last = records[id_idx[-1]]
-    held_out = model.quality(q_last.q_command, q_last.q_motor) if model is not None else None
-    trained_on = {"robot": str(robot), "path": path.name, "mode": s.mode, "source": "records",
-                  "records": [_name(r, i, names) for i, r in enumerate(records)]}
-    if hasattr(getattr(kin, "params", None), "type_id"):
-        trained_on["robot_type"] = kin.params.type_id
-    ran = controller_from_meta(last.meta.get("controller"))  # the controller that ran the last record
-    if ran is None:
-        messages.append(f"{_name(last, len(records) - 1, names)} does not say which controller ran it: assumed "
-                        "the standard one (import runs from flexpath export to keep that information)")
-        logger.warning(messages[-1])
-    # the static compensation: fitted to the calibration, else that of the controller that ran the
-    # record ("run"); none with static off or in internal mode (the encoders alone cannot see it)
-    static = "run" if external and s.static else None
-    if external and s.static and calibration is not None:
-        static = static_from_calibration(calibration, kin, messages, model=s.static_model)
+    trained_on = _trained_on(records, robot, kin, path, s, names)
+    ran = _ran_controller(records, names, messages)
+    static = _static_compensation(s, kin, calibration, messages)
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model, static=static,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
                       trained_on=trained_on, current=ran,

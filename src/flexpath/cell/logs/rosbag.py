@@ -45,17 +45,14 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 
-from flexpath.conventions import N_JOINTS
 from flexpath.cell.logs.joint_log import JointLog, check_joint_samples
 from flexpath.cell.logs.mapping import LogFormat
 from flexpath.cell.logs.table import LogError, _Issues
 from flexpath.cell.logs.tracker_log import TrackerLog, check_tracker_samples
-from rosbags.typesys import Stores
-from rosbags.typesys import get_typestore
-from rosbags.rosbag2 import Reader
-from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2 import Writer
+from flexpath.conventions import N_JOINTS
 
 logger = logging.getLogger(__name__)
 
@@ -484,7 +481,7 @@ def write_twin_bag(
     ----------
     directory : str or PathLike
     logs : TwinLogs
-        From :func:`flexpath.cell.logs.simulate_logs`.
+        From :func:`flexpath.twin.files.simulate_logs`.
     tracker_topic : str, optional
         Write the tracker samples to this topic (``logs`` must hold them).
     storage : {"mcap", "sqlite3"}

@@ -34,11 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from flexpath.io import atomic_write_text
-from flexpath.records import TrackerData
 from flexpath.cell.logs.joint_log import _fix_order, _infer_time_unit
 from flexpath.cell.logs.mapping import LogFormat, resolve_columns
 from flexpath.cell.logs.table import LogReport, _Issues, format_rows, read_table
+from flexpath.io import atomic_write_text
+from flexpath.records import TrackerData
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """KUKA RSI (Robot Sensor Interface): run the learned controller on a real robot.
 
-Modules
--------
+Its modules
+-----------
 * :mod:`.config` — the controller's Ethernet config XML (tags, ``SENTYPE``,
   port) and RSI context (Timeout budget, correction limits), read safely;
 * :mod:`.protocol` — telegram layouts, the strict fast parser, the
@@ -16,8 +16,8 @@ Modules
 * :mod:`.server` — :class:`StreamPlan` (the whole stream, planned and
   checked before anything moves) and :class:`RsiServer` (the sensor side:
   socket, timing and the run record around the step);
-* :mod:`.robot` — :class:`RsiRobot`, the digital twin as the robot side of
-  RSI, so the whole loop runs on one machine and in CI.
+* :mod:`flexpath.twin.rsi_robot` — :class:`~flexpath.twin.rsi_robot.RsiRobot`, the digital twin as the
+  robot side of RSI, so the whole loop runs on one machine and in CI.
 
 Safety in one paragraph
 -----------------------
@@ -66,7 +66,14 @@ from flexpath.cell.rsi.protocol import (
     rob_layout,
     sen_layout,
 )
-from flexpath.cell.rsi.safety import CorrectionLimiter, SafetyError, SafetyLimits, check_stream, limit_total, ramp_profile
+from flexpath.cell.rsi.safety import (
+    CorrectionLimiter,
+    SafetyError,
+    SafetyLimits,
+    check_stream,
+    limit_total,
+    ramp_profile,
+)
 from flexpath.cell.rsi.server import (
     RsiServer,
     RsiServerError,

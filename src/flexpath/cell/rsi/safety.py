@@ -97,7 +97,7 @@ robot extrapolates: on a smooth stream the closest to the plan, but on a
 dead link it keeps moving at the last rate until the Timeout — up to
 ``Timeout × max_rate_deg_s × T`` degrees).  In every case the next reply
 restores the plan.  Which costs less accuracy per lost reply is measured
-in the README (``benchmarks/rsi_latency.py --rsi-lost-study``).
+by ``benchmarks/rsi_latency.py --rsi-lost-study``.
 """
 
 from __future__ import annotations
@@ -109,8 +109,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike
 
-from flexpath.conventions import N_JOINTS, RAD_TO_DEG
 from flexpath.cell.rsi.config import RsiContext
+from flexpath.conventions import N_JOINTS, RAD_TO_DEG
 
 logger = logging.getLogger(__name__)
 

@@ -85,6 +85,7 @@ from __future__ import annotations
 import gc
 import logging
 import math
+import os
 import socket
 import threading
 import time
@@ -92,13 +93,10 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from flexpath import __version__
-from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG, check_cycle
-from flexpath.controller.feedforward import DEFAULT_CORRECTION_LIMIT_RAD, FeedforwardController
-from flexpath.paths.path import Path
-from flexpath.records import Record
-from flexpath.robot.limits import JointLimits
+from flexpath.cell.rsi.align import DEFAULT_MAX_DRIFT_S, DEFAULT_MAX_SHIFT_S
 from flexpath.cell.rsi.config import AXES, RsiConfig, RsiConfigError, RsiContext
 from flexpath.cell.rsi.protocol import (
     MAX_TELEGRAM_BYTES,
@@ -110,10 +108,12 @@ from flexpath.cell.rsi.protocol import (
     sen_layout,
 )
 from flexpath.cell.rsi.safety import SafetyError, SafetyLimits, check_stream, ramp_profile
-from flexpath.cell.rsi.align import DEFAULT_MAX_DRIFT_S, DEFAULT_MAX_SHIFT_S
 from flexpath.cell.rsi.step import READINGS, STREAM, WAIT, StepRules, StepState, settled, step, stop_stream
-import os
-from scipy.interpolate import CubicSpline
+from flexpath.controller.feedforward import DEFAULT_CORRECTION_LIMIT_RAD, FeedforwardController
+from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG, check_cycle
+from flexpath.paths.path import Path
+from flexpath.records import Record
+from flexpath.robot.limits import JointLimits
 
 logger = logging.getLogger(__name__)
 

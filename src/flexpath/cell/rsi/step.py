@@ -62,11 +62,11 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-from flexpath.conventions import N_JOINTS, RAD_TO_DEG
 from flexpath.cell.rsi.align import AlignRules, AlignState, align, setpoint_at
 from flexpath.cell.rsi.config import AXES, RsiConfig
 from flexpath.cell.rsi.protocol import Layout
 from flexpath.cell.rsi.safety import limit_total
+from flexpath.conventions import N_JOINTS, RAD_TO_DEG
 
 logger = logging.getLogger(__name__)
 

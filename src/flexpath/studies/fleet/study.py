@@ -25,28 +25,27 @@ import tempfile
 import time
 import traceback as _tb
 import uuid
+from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from flexpath import __version__
-from flexpath.paths.builtin import NAMED_PATHS as _NAMED_PATHS
+from flexpath.controller.feedforward import FeedforwardController
 from flexpath.io import atomic_path, atomic_write_bytes, atomic_write_text
+from flexpath.paths.builtin import NAMED_PATHS as _NAMED_PATHS
+from flexpath.report.figures import to_png
+from flexpath.robot.derive import learning_scales
+from flexpath.robot.limits import limit_value, per_joint_limit
+from flexpath.robot.params import load_robot
 from flexpath.studies.fleet import task as _task
 from flexpath.studies.fleet.deviation import robot_deviations
+from flexpath.studies.fleet.plots import reduction_histogram, reduction_vs_deviation
 from flexpath.studies.fleet.store import StudySettingsError, StudyStore
-from flexpath.studies.fleet.task import FleetTask, metric_columns
-from flexpath.controller.feedforward import FeedforwardController
-from flexpath.robot.params import load_robot
-from flexpath.report.figures import to_png
-from flexpath.studies.fleet.plots import reduction_histogram
-from flexpath.studies.fleet.plots import reduction_vs_deviation
 from flexpath.studies.fleet.summary import summarize
-from flexpath.robot.limits import limit_value
-from flexpath.robot.limits import per_joint_limit
-from flexpath.robot.derive import learning_scales
-from flexpath.training.driver import TrainSettings
+from flexpath.studies.fleet.task import FleetTask, metric_columns
+from flexpath.training.settings import TrainSettings
 
 log = logging.getLogger(__name__)
 
@@ -245,24 +244,30 @@ def _check_workers(client, *, timeout_s: float) -> dict[str, Any]:
     return info
 
 
+def _connect(stack: contextlib.ExitStack, distributed, *, scheduler, n_workers: int | None, scratch: FsPath,
+             dashboard: bool):
+    """The Dask client: the user's, one to the user's scheduler, or one to a local cluster (closed with ``stack``)."""
+    if isinstance(scheduler, distributed.Client):
+        return scheduler
+    if scheduler is None:
+        n = int(n_workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                              else os.cpu_count() or 1))
+        scratch.mkdir(parents=True, exist_ok=True)
+        cluster = stack.enter_context(distributed.LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, local_directory=str(scratch),
+            silence_logs=logging.CRITICAL, **_dashboard_options(dashboard)))
+        return stack.enter_context(distributed.Client(cluster))
+    return stack.enter_context(distributed.Client(scheduler, timeout="30s"))
+
+
 def _run_dask(todo: list[FleetTask], ctrl_doc, options, sources, outcomes: _Outcomes, *, scheduler,
               n_workers: int | None, scratch: FsPath, dashboard: bool, on_event) -> None:
     distributed = _require("distributed")
     _require("dask")
     with contextlib.ExitStack() as stack:
         stack.enter_context(_quiet_distributed())
-        if isinstance(scheduler, distributed.Client):
-            client = scheduler
-        elif scheduler is None:
-            n = int(n_workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                                  else os.cpu_count() or 1))
-            scratch.mkdir(parents=True, exist_ok=True)
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, local_directory=str(scratch),
-                silence_logs=logging.CRITICAL, **_dashboard_options(dashboard)))
-            client = stack.enter_context(distributed.Client(cluster))
-        else:
-            client = stack.enter_context(distributed.Client(scheduler, timeout="30s"))
+        client = _connect(stack, distributed, scheduler=scheduler, n_workers=n_workers, scratch=scratch,
+                          dashboard=dashboard)
         _check_workers(client, timeout_s=WORKER_TIMEOUT_S)
         if on_event is not None:
             on_event("cluster", {"scheduler": client.scheduler.address, "workers": len(client.nthreads()),
@@ -379,6 +384,169 @@ def write_outputs(df, summary: dict[str, Any], out, *, failures: list[dict[str, 
 # ============================================================================
 # the study
 # ============================================================================
+@dataclass(frozen=True)
+class _Study:
+    """The arguments of :func:`run`, checked and resolved, as its steps need them."""
+
+    ctrl_doc: dict[str, Any]      # the controller's JSON document
+    ctrl_source: str              # its file name, or "controller"
+    robots: int
+    paths: list[str]
+    variant_seed_start: int
+    robot: str                    # the base robot spec
+    base: Any                     # its parameters (load_robot)
+    seed: int
+    mode: str                     # training mode with train_per_robot
+    options: dict[str, Any]       # what every task gets (see flexpath.studies.fleet.task)
+    train_per_robot: bool
+    train_max_iterations: int
+    unit_calibration: bool
+    out: Any
+    force: bool
+    scheduler: Any
+    serial: bool
+    n_workers: int | None
+    dashboard: bool
+    figures: bool
+
+
+def _path_list(paths: Sequence[str] | str) -> list[str]:
+    """The path specs as a list (a string is split at commas); each once, at least one."""
+    if isinstance(paths, str):
+        paths = [p.strip() for p in paths.split(",") if p.strip()]
+    paths = list(paths)
+    if not paths:
+        raise ValueError("paths is empty; give at least one path spec (reference, circles, a CSV/TOML file)")
+    if len(set(paths)) != len(paths):
+        raise ValueError(f"paths {paths}: each path may appear once")
+    return paths
+
+
+def _is_serial(scheduler, *, n_workers: int | None, dashboard: bool) -> bool:
+    """Whether the study runs in this process; without that, ``distributed`` must be installed."""
+    serial = isinstance(scheduler, str) and scheduler == "serial"
+    if scheduler is not None and (n_workers is not None or dashboard):
+        log.warning("n_workers and dashboard apply to the local cluster only; ignored with scheduler=%r", scheduler)
+    if not serial:
+        _require("distributed")
+    return serial
+
+
+def _task_options(base, ctrl_doc: dict[str, Any], *, train_mode: str | None, train_per_robot: bool,
+                  train_max_iterations: int, correction_limit_deg, unit_calibration: bool) -> dict[str, Any]:
+    """What every task gets: the correction limit (default the robot type's) and the training settings."""
+    mode = train_mode or ctrl_doc.get("trained_on", {}).get("mode") or "external"
+    if mode not in ("external", "internal"):
+        raise ValueError(f"train_mode {mode!r} is unknown; use 'external' or 'internal'")
+    if correction_limit_deg is None:
+        correction_limit_deg = learning_scales(base).correction_limit_deg
+    return {"correction_limit_deg": limit_value(per_joint_limit(correction_limit_deg, "correction_limit_deg")),
+            "train_per_robot": bool(train_per_robot), "train_mode": mode,
+            "train_max_iterations": int(train_max_iterations), "unit_calibration": bool(unit_calibration)}
+
+
+def _study(controller, *, robots: int, paths: Sequence[str] | str, variant_seed_start: int, train_per_robot: bool,
+           scheduler, out, n_workers: int | None, robot: str, seed: int, train_mode: str | None,
+           train_max_iterations: int, correction_limit_deg, force: bool, dashboard: bool, figures: bool,
+           unit_calibration: bool) -> _Study:
+    """Check :func:`run`'s arguments; a bad robot or controller fails here, before a cluster starts."""
+    paths = _path_list(paths)
+    if ":" in robot and not FsPath(robot).exists():
+        raise ValueError(f"robot = {robot!r}: give the base robot (e.g. kr6); the fleet's robots are its "
+                         "variants, chosen with robots and variant_seed_start")
+    serial = _is_serial(scheduler, n_workers=n_workers, dashboard=dashboard)
+    base = load_robot(robot)  # fail on a bad robot before a cluster starts
+    ctrl_doc, ctrl_source = _controller_doc(controller)
+    options = _task_options(base, ctrl_doc, train_mode=train_mode, train_per_robot=train_per_robot,
+                            train_max_iterations=train_max_iterations, correction_limit_deg=correction_limit_deg,
+                            unit_calibration=unit_calibration)
+    return _Study(ctrl_doc=ctrl_doc, ctrl_source=ctrl_source, robots=robots, paths=paths,
+                  variant_seed_start=variant_seed_start, robot=robot, base=base, seed=seed,
+                  mode=options["train_mode"], options=options, train_per_robot=train_per_robot,
+                  train_max_iterations=train_max_iterations, unit_calibration=unit_calibration, out=out,
+                  force=force, scheduler=scheduler, serial=serial, n_workers=n_workers, dashboard=dashboard,
+                  figures=figures)
+
+
+def _stored_settings(st: _Study) -> dict[str, Any]:
+    """What defines every task's numbers: a restart in ``out`` must have the same."""
+    settings = {
+        "controller_sha256": hashlib.sha256(json.dumps(st.ctrl_doc, sort_keys=True).encode()).hexdigest(),
+        "robot": st.robot, "robot_source": st.base.source, "seed": int(st.seed),
+        "correction_limit_deg": st.options["correction_limit_deg"], "train_per_robot": bool(st.train_per_robot),
+    }
+    if st.unit_calibration:
+        settings["unit_calibration"] = True
+    if st.train_per_robot:
+        # every training setting, defaults included: a restart by a flexpath whose defaults
+        # changed (e.g. the static compensation, the model prior) must not mix its units in
+        train = TrainSettings(mode=st.mode, max_iterations=int(st.train_max_iterations)).to_dict()
+        settings.update(train_mode=st.mode, train_max_iterations=int(st.train_max_iterations),
+                        train_settings=json.loads(json.dumps(train)))
+    return settings
+
+
+def _open_store(st: _Study, tasks: list[FleetTask],
+                sources: dict[str, dict[str, Any] | None]) -> tuple[StudyStore | None, dict[str, dict[str, Any]]]:
+    """The study directory (None without ``out``) and the tasks it holds finished."""
+    if st.out is None:
+        return None, {}
+    path_files = {spec: src["sha256"] for spec, src in sources.items() if src is not None}
+    store = StudyStore(st.out)
+    store.open(_stored_settings(st), path_files, force=st.force, path_slugs={p: _slug(p) for p in st.paths},
+               run_info={"controller": st.ctrl_source, "robots": st.robots,
+                         "variant_seed_start": st.variant_seed_start, "paths": st.paths,
+                         "flexpath_version": __version__})
+    stored: dict[str, dict[str, Any]] = {}
+    for t in tasks:
+        doc = store.load(t)
+        if doc is not None:
+            stored[t.key] = doc
+    return store, stored
+
+
+def _execute(st: _Study, todo: list[FleetTask], sources, outcomes: _Outcomes, on_event) -> None:
+    """Run the tasks not yet finished: in this process, or on Dask (scratch space in ``out``)."""
+    if st.serial:
+        _run_serial(todo, st.ctrl_doc, st.options, sources, outcomes)
+        return
+    with contextlib.ExitStack() as stack:
+        scratch = (FsPath(st.out) / "dask-scratch" if st.out is not None
+                   else FsPath(stack.enter_context(tempfile.TemporaryDirectory(prefix="flexpath-fleet-"))))
+        _run_dask(todo, st.ctrl_doc, st.options, sources, outcomes, scheduler=st.scheduler,
+                  n_workers=st.n_workers, scratch=scratch, dashboard=st.dashboard, on_event=on_event)
+
+
+def _warn_failures(failures: list[dict[str, Any]], n_run: int, out) -> None:
+    """One warning for the tasks that failed twice, naming the first."""
+    f0 = failures[0]
+    log.warning("%d of %d tasks failed twice and have no result (first: %s on %s: %s); see "
+                "df.attrs['failures']%s", len(failures), n_run, f0["path"], f0["robot"], f0["error"],
+                f" and {FsPath(out) / 'failures.json'}" if out is not None else "")
+
+
+def _finish(st: _Study, tasks: list[FleetTask], stored: dict[str, dict[str, Any]], todo: list[FleetTask],
+            outcomes: _Outcomes, t_start: float):
+    """The table with its summary, failures, files and counts in ``df.attrs``; the outputs written."""
+    df = _table(tasks, outcomes, stored, train_per_robot=st.train_per_robot)
+    summary = summarize(df)
+    failures = list(outcomes.failures.values())
+    if failures:
+        _warn_failures(failures, len(todo), st.out)
+    files = {}
+    if st.out is not None:
+        files = write_outputs(df, summary, st.out, failures=failures, figures=st.figures)
+    scheduler = st.scheduler
+    df.attrs["summary"] = summary
+    df.attrs["failures"] = failures
+    df.attrs["files"] = {k: str(v) for k, v in files.items()}
+    df.attrs["study"] = {"n_tasks": len(tasks), "n_resumed": len(stored), "n_run": len(todo),
+                         "n_failed": len(failures), "wall_s": time.perf_counter() - t_start,
+                         "scheduler": "serial" if st.serial else (scheduler if isinstance(scheduler, str) or
+                                                                  scheduler is None else "client")}
+    return df
+
+
 def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("reference",), variant_seed_start: int = 0,
         train_per_robot: bool = False, scheduler=None, out=None, n_workers: int | None = None,
         robot: str = "kr6", seed: int = 0, train_mode: str | None = None, train_max_iterations: int = 8,
@@ -484,90 +652,17 @@ def run(controller, *, robots: int = 100, paths: Sequence[str] | str = ("referen
     """
     _require("pandas")
     t_start = time.perf_counter()
-    if isinstance(paths, str):
-        paths = [p.strip() for p in paths.split(",") if p.strip()]
-    paths = list(paths)
-    if not paths:
-        raise ValueError("paths is empty; give at least one path spec (reference, circles, a CSV/TOML file)")
-    if len(set(paths)) != len(paths):
-        raise ValueError(f"paths {paths}: each path may appear once")
-    if ":" in robot and not FsPath(robot).exists():
-        raise ValueError(f"robot = {robot!r}: give the base robot (e.g. kr6); the fleet's robots are its "
-                         "variants, chosen with robots and variant_seed_start")
-    serial = isinstance(scheduler, str) and scheduler == "serial"
-    if scheduler is not None and (n_workers is not None or dashboard):
-        log.warning("n_workers and dashboard apply to the local cluster only; ignored with scheduler=%r", scheduler)
-    if not serial:
-        _require("distributed")
-
-    base = load_robot(robot)  # fail on a bad robot before a cluster starts
-    ctrl_doc, ctrl_source = _controller_doc(controller)
-    mode = train_mode or ctrl_doc.get("trained_on", {}).get("mode") or "external"
-    if mode not in ("external", "internal"):
-        raise ValueError(f"train_mode {mode!r} is unknown; use 'external' or 'internal'")
-
-    if correction_limit_deg is None:
-        correction_limit_deg = learning_scales(base).correction_limit_deg
-    options = {"correction_limit_deg": limit_value(per_joint_limit(correction_limit_deg, "correction_limit_deg")), "train_per_robot": bool(train_per_robot),
-               "train_mode": mode, "train_max_iterations": int(train_max_iterations),
-               "unit_calibration": bool(unit_calibration)}
-    tasks = make_tasks(robots=robots, paths=paths, variant_seed_start=variant_seed_start, robot=robot, seed=seed)
-    sources = _path_sources(paths)
-
-    store = None
-    stored: dict[str, dict[str, Any]] = {}
-    if out is not None:
-        settings = {
-            "controller_sha256": hashlib.sha256(json.dumps(ctrl_doc, sort_keys=True).encode()).hexdigest(),
-            "robot": robot, "robot_source": base.source, "seed": int(seed),
-            "correction_limit_deg": options["correction_limit_deg"], "train_per_robot": bool(train_per_robot),
-        }
-        if unit_calibration:
-            settings["unit_calibration"] = True
-        if train_per_robot:
-            # every training setting, defaults included: a restart by a flexpath whose defaults
-            # changed (e.g. the static compensation, the model prior) must not mix its units in
-            train = TrainSettings(mode=mode, max_iterations=int(train_max_iterations)).to_dict()
-            settings.update(train_mode=mode, train_max_iterations=int(train_max_iterations),
-                            train_settings=json.loads(json.dumps(train)))
-        path_files = {spec: src["sha256"] for spec, src in sources.items() if src is not None}
-        store = StudyStore(out)
-        store.open(settings, path_files, force=force, path_slugs={p: _slug(p) for p in paths}, run_info={
-            "controller": ctrl_source, "robots": robots, "variant_seed_start": variant_seed_start,
-            "paths": paths, "flexpath_version": __version__})
-        for t in tasks:
-            doc = store.load(t)
-            if doc is not None:
-                stored[t.key] = doc
+    st = _study(controller, robots=robots, paths=paths, variant_seed_start=variant_seed_start,
+                train_per_robot=train_per_robot, scheduler=scheduler, out=out, n_workers=n_workers, robot=robot,
+                seed=seed, train_mode=train_mode, train_max_iterations=train_max_iterations,
+                correction_limit_deg=correction_limit_deg, force=force, dashboard=dashboard, figures=figures,
+                unit_calibration=unit_calibration)
+    tasks = make_tasks(robots=robots, paths=st.paths, variant_seed_start=variant_seed_start, robot=robot, seed=seed)
+    sources = _path_sources(st.paths)
+    store, stored = _open_store(st, tasks, sources)
     todo = [t for t in tasks if t.key not in stored]
     log.info("fleet study: %d tasks, %d finished before, %d to run", len(tasks), len(stored), len(todo))
     outcomes = _Outcomes(store, len(tasks), len(stored), progress, on_event)
     if todo:
-        if serial:
-            _run_serial(todo, ctrl_doc, options, sources, outcomes)
-        else:
-            with contextlib.ExitStack() as stack:
-                scratch = (FsPath(out) / "dask-scratch" if out is not None
-                           else FsPath(stack.enter_context(tempfile.TemporaryDirectory(prefix="flexpath-fleet-"))))
-                _run_dask(todo, ctrl_doc, options, sources, outcomes, scheduler=scheduler, n_workers=n_workers,
-                          scratch=scratch, dashboard=dashboard, on_event=on_event)
-
-    df = _table(tasks, outcomes, stored, train_per_robot=train_per_robot)
-    summary = summarize(df)
-    failures = list(outcomes.failures.values())
-    if failures:
-        f0 = failures[0]
-        log.warning("%d of %d tasks failed twice and have no result (first: %s on %s: %s); see "
-                    "df.attrs['failures']%s", len(failures), len(todo), f0["path"], f0["robot"], f0["error"],
-                    f" and {FsPath(out) / 'failures.json'}" if out is not None else "")
-    files = {}
-    if out is not None:
-        files = write_outputs(df, summary, out, failures=failures, figures=figures)
-    df.attrs["summary"] = summary
-    df.attrs["failures"] = failures
-    df.attrs["files"] = {k: str(v) for k, v in files.items()}
-    df.attrs["study"] = {"n_tasks": len(tasks), "n_resumed": len(stored), "n_run": len(todo),
-                         "n_failed": len(failures), "wall_s": time.perf_counter() - t_start,
-                         "scheduler": "serial" if serial else (scheduler if isinstance(scheduler, str) or
-                                                               scheduler is None else "client")}
-    return df
+        _execute(st, todo, sources, outcomes, on_event)
+    return _finish(st, tasks, stored, todo, outcomes, t_start)

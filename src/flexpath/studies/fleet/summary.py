@@ -20,9 +20,9 @@ import warnings
 from typing import Any
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from flexpath.studies.fleet.deviation import PARAMETER_GROUPS, deviation_columns
-from scipy.stats import spearmanr
 
 __all__ = ["CLAIM_REDUCTION", "summarize", "rank_correlation", "strongest_in_group"]
 

@@ -37,25 +37,24 @@ import os
 import socket
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path as FsPath
 from typing import Any
 
-from flexpath.io import atomic_write_bytes
+from flexpath import __version__
+from flexpath.controller.feedforward import FeedforwardController
 from flexpath.evaluate.metrics import reduction
+from flexpath.io import atomic_write_bytes
 from flexpath.paths import load_path
 from flexpath.paths.path import PathError
+from flexpath.robot.derive import learning_scales
+from flexpath.robot.limits import per_joint_limit
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import load_robot
 from flexpath.studies.compare import compare
 from flexpath.studies.geometry import geometry_floor
-from flexpath.controller.feedforward import FeedforwardController
-from flexpath.robot.model import RobotModel
-from flexpath.robot.limits import per_joint_limit
-from flexpath.robot.params import load_robot
-from dataclasses import replace
-from flexpath.training.driver import TrainSettings
 from flexpath.studies.twin import train_twin
-from flexpath.robot.derive import learning_scales
-from flexpath import __version__
+from flexpath.training.settings import TrainSettings
 
 __all__ = ["FleetTask", "QUANTITIES", "run_task", "worker_probe", "metric_columns"]
 
