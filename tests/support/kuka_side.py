@@ -8,7 +8,9 @@ late replies so far) and ``Digin``, reads ``<Sen>`` with ``xml.etree``, and
 applies the ``AK`` correction to its command — ideal axes: ``AIPos`` of the
 next cycle is this cycle's command.  A lost reply follows ``HOLDON``.
 ``ASPos`` is either the programmed setpoint or, as some controllers report
-it, the setpoint with the correction applied so far.
+it, the setpoint with the correction applied so far.  The axes go out with
+four decimals, as a KR 10 writes them, or ``decimals`` (the robot keeps its
+own figures exact; only the telegram rounds).
 
 Nothing here uses flexpath's telegram builder, parser or twin; it drives
 :meth:`flexpath.cell.rsi.RsiServer.handle` in-process (no socket), so a test can
@@ -38,15 +40,16 @@ class KukaRun:
     trigger_cycle: int
 
 
-def _attrs(values) -> str:
-    return " ".join(f'{a}="{v:.4f}"' for a, v in zip(AXES, values))
+def _attrs(values, decimals: int = 4) -> str:
+    return " ".join(f'{a}="{v:.{decimals}f}"' for a, v in zip(AXES, values))
 
 
-def telegram(aipos, aspos, delay: int, digin: int, ipoc: int) -> bytes:
-    """The robot's telegram for the example config's SEND list."""
+def telegram(aipos, aspos, delay: int, digin: int, ipoc: int, decimals: int = 4) -> bytes:
+    """The robot's telegram for the example config's SEND list (axes with ``decimals`` decimals)."""
     cart = 'X="500.0" Y="0.0" Z="800.0" A="0.0" B="90.0" C="0.0"'
-    return (f'<Rob TYPE="KUKA"><RIst {cart}/><RSol {cart}/><AIPos {_attrs(aipos)}/><ASPos {_attrs(aspos)}/>'
-            f'<Delay D="{delay}"/><Digin>{digin}</Digin><IPOC>{ipoc}</IPOC></Rob>').encode()
+    return (f'<Rob TYPE="KUKA"><RIst {cart}/><RSol {cart}/><AIPos {_attrs(aipos, decimals)}/>'
+            f'<ASPos {_attrs(aspos, decimals)}/><Delay D="{delay}"/><Digin>{digin}</Digin>'
+            f'<IPOC>{ipoc}</IPOC></Rob>').encode()
 
 
 def read_reply(data: bytes, ipoc: int) -> np.ndarray:
@@ -58,11 +61,12 @@ def read_reply(data: bytes, ipoc: int) -> np.ndarray:
 
 def run(server, setpoints_deg: np.ndarray, *, correction: str, holdon: bool, aspos: str = "setpoint",
         cycle_ms: int = 12, trigger_cycle: int = 5, lost=(), aspos_offset: np.ndarray | None = None,
-        ipoc0: int = 4_000_000) -> KukaRun:
+        ipoc0: int = 4_000_000, decimals: int = 4) -> KukaRun:
     """Run the program ``setpoints_deg`` (M, 6) against ``server``; lose the replies of cycles ``lost``.
 
     ``Digin`` is raised from ``trigger_cycle`` on; ``aspos_offset`` (M, 6) is
-    added to ``ASPos`` (a robot on another path, jumping or drifting).
+    added to ``ASPos`` (a robot on another path, jumping or drifting);
+    ``AIPos`` and ``ASPos`` are written with ``decimals`` decimals.
     """
     sp = np.asarray(setpoints_deg, float)
     M = sp.shape[0]
@@ -80,7 +84,7 @@ def run(server, setpoints_deg: np.ndarray, *, correction: str, holdon: bool, asp
         shown = sp[k] + (applied if aspos == "applied" else 0.0)
         if aspos_offset is not None:
             shown = shown + aspos_offset[k]
-        reply = server.handle(telegram(cmd, shown, late, int(k >= trigger_cycle), ipoc), ADDR)
+        reply = server.handle(telegram(cmd, shown, late, int(k >= trigger_cycle), ipoc, decimals), ADDR)
         if reply is None or k in lost:
             late += 1
             lost_log[k] = True

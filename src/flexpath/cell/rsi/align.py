@@ -157,7 +157,8 @@ def setpoint_at(rules: AlignRules, st: AlignState, k: int) -> list:
     return _interp(rules.setpoint_deg, kf)
 
 
-def align(rules: AlignRules, st: AlignState, k: int, program_deg, other_deg=None) -> tuple[int, str | None]:
+def align(rules: AlignRules, st: AlignState, k: int, program_deg, other_deg=None, *,
+          aligned_rr: float = 1e-6) -> tuple[int, str | None]:
     """Follow the time shift with this cycle's programmed setpoint.
 
     Parameters
@@ -174,6 +175,10 @@ def align(rules: AlignRules, st: AlignState, k: int, program_deg, other_deg=None
         The other candidate while it is not known how ``ASPos`` reads
         (``ASPos`` less the applied correction): the one that lies along the
         path (the smaller residual across it) is used.
+    aligned_rr : float
+        A squared residual ``r·r`` up to this is aligned (the shift stays):
+        the robot's resolution, ``(0.001°)²`` by default; the caller widens
+        it for a robot that writes fewer decimals, degrees².
 
     Returns
     -------
@@ -185,7 +190,7 @@ def align(rules: AlignRules, st: AlignState, k: int, program_deg, other_deg=None
     Notes
     -----
     A few µs per cycle: two interpolations and three dot products on six
-    axes; a residual below 0.001° (an aligned robot) leaves the shift as it
+    axes; a residual below 0.001° (an aligned robot; ``aligned_rr``) leaves the shift as it
     is, and the setpoint is kept for :func:`setpoint_at`.  Only cycles that
     were aligned or moved the shift count towards the lock.
     """
@@ -204,7 +209,7 @@ def align(rules: AlignRules, st: AlignState, k: int, program_deg, other_deg=None
             r = [p - q for p, q in zip(cand, sp)]
             for x in r:
                 rr += x * x
-            if rr <= 1e-6:  # (0.001°)²: aligned under this reading (its wire resolution)
+            if rr <= aligned_rr:  # aligned under this reading (to the robot's resolution)
                 best = None
                 if rules.moves[int(kf)]:
                     st.moving += 1

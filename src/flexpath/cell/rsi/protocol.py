@@ -33,6 +33,11 @@ Two stages, both on ``bytes`` (no decoding, ``float`` reads bytes):
    reports missing elements or attributes, non-numeric values and extra
    (unknown) elements or attributes instead of failing as a whole.
 
+Asked to (``decimals_of``: the robot's ``AIPos`` and ``ASPos``), either
+stage also counts the decimals the values are written with
+(``Telegram.decimals``): the robot's resolution, which the checks of
+:mod:`flexpath.cell.rsi.step` allow for.
+
 No DTD is ever read, so there is no entity expansion; packets above the
 size limit are refused before any parsing.  Nothing here raises on bad
 input: every outcome is a :class:`Telegram` with an ``error`` kind.
@@ -165,6 +170,12 @@ class Telegram(NamedTuple):
         Fields whose value is not a finite number.
     extra : int
         Elements or attributes present but not in the layout (ignored).
+    decimals : int
+        The most decimals any value of the parser's ``decimals_of`` fields
+        carries as written (``"-12.35"``: 2; ``"1.5e-3"``: 4): the robot's
+        resolution is ``10**-decimals``.  -1 when not asked or when none of
+        them has a decimal point (an integer tells nothing: its trailing
+        zeros may have been dropped).
     """
 
     error: str | None
@@ -174,6 +185,7 @@ class Telegram(NamedTuple):
     missing: tuple[str, ...] = ()
     invalid: tuple[str, ...] = ()
     extra: int = 0
+    decimals: int = -1
 
 
 _OVERSIZE = Telegram("oversize")
@@ -196,15 +208,20 @@ class TelegramParser:
         Indices of :attr:`Layout.fields` the caller uses: on the fast path
         only these are converted to float (every other value has been checked
         to be a number by the regex and is returned as NaN).  Default: all.
+    decimals_of : sequence of int, optional
+        Indices of :attr:`Layout.fields` whose decimals :meth:`parse` counts
+        (``Telegram.decimals``: the robot's resolution, e.g. its ``AIPos``
+        and ``ASPos``).  Default: none.
 
     Notes
     -----
     :meth:`parse` is called once per cycle; the fast path allocates the
-    match object, the list of values and the result tuple, nothing else.
+    match object, the list of values and the result tuple, nothing else
+    (counting decimals, when asked, reads the matched bytes in place).
     """
 
     def __init__(self, layout: Layout, *, max_bytes: int = MAX_TELEGRAM_BYTES,
-                 wanted: Sequence[int] | None = None):
+                 wanted: Sequence[int] | None = None, decimals_of: Sequence[int] | None = None):
         self.layout = layout
         self.max_bytes = int(max_bytes)
         self._fields = layout.fields
@@ -216,6 +233,9 @@ class TelegramParser:
         self._wanted: tuple[tuple[int, int], ...] | None = None
         if wanted is not None and len(self._numeric) == self._n:
             self._wanted = tuple((int(i), self._numeric[int(i)] - 1) for i in sorted(set(wanted)))
+        # field i is the value group grp[i + 1] of the fast match (grp[0] is the root's type)
+        self._dec_fields = frozenset(int(i) for i in decimals_of or ())
+        self._dec_groups = tuple(i + 1 for i in sorted(self._dec_fields))
 
     # ------------------------------------------------------------ fast path
     @staticmethod
@@ -246,8 +266,12 @@ class TelegramParser:
         parts.append(rb"\s*<IPOC>\s*(\d{1,18})\s*</IPOC>\s*</" + layout.root.encode() + rb">\s*")
         return re.compile(b"".join(parts)), tuple(numeric)
 
-    def parse(self, data: bytes) -> Telegram:
-        """Parse one datagram; never raises on bad input."""
+    def parse(self, data: bytes, decimals: bool = True) -> Telegram:
+        """Parse one datagram; never raises on bad input.
+
+        ``decimals=False`` skips counting the decimals of the ``decimals_of``
+        fields (``Telegram.decimals`` is then -1): the caller knows enough.
+        """
         if len(data) > self.max_bytes:
             return _OVERSIZE
         m = self._fast.fullmatch(data)
@@ -261,8 +285,11 @@ class TelegramParser:
                 values = [float(grp[i - 1]) for i in self._numeric]
             else:
                 values = self._fill_fast(grp)
+            if decimals and self._dec_groups:
+                return Telegram(None, grp[-1], grp[0], values, (), (), 0,
+                                _most_decimals([grp[g] for g in self._dec_groups]))
             return Telegram(None, grp[-1], grp[0], values)
-        return self._parse_general(data)
+        return self._parse_general(data, decimals)
 
     def _fill_fast(self, grp: tuple) -> list[float]:
         # layouts with STRING text elements: walk fields and groups together
@@ -277,7 +304,7 @@ class TelegramParser:
         return out
 
     # --------------------------------------------------------- general path
-    def _parse_general(self, data: bytes) -> Telegram:
+    def _parse_general(self, data: bytes, decimals: bool = True) -> Telegram:
         if b"<!" in data:
             up = data.upper()
             return _DTD if (b"<!DOCTYPE" in up or b"<!ENTITY" in up) else _MALFORMED
@@ -300,6 +327,8 @@ class TelegramParser:
         values = [_NAN] * self._n
         missing: list[str] = []
         invalid: list[str] = []
+        dec_fields = self._dec_fields if decimals else ()
+        dec_raw: list[bytes] = []
         for name, attrs, gtype in self.layout.groups:
             el = children.pop(name.encode(), None)
             if gtype == "?":
@@ -318,7 +347,10 @@ class TelegramParser:
                     if v is None:
                         invalid.append(f"{name}.{a}")
                     else:
-                        values[self._slot[(name, a)]] = v
+                        slot = self._slot[(name, a)]
+                        values[slot] = v
+                        if slot in dec_fields:
+                            dec_raw.append(raw.strip())
                 extra += len(el_attrs)
             else:
                 extra += len(el_attrs)
@@ -328,9 +360,38 @@ class TelegramParser:
                 if v is None:
                     invalid.append(name)
                 else:
-                    values[self._slot[(name, None)]] = v
+                    slot = self._slot[(name, None)]
+                    values[slot] = v
+                    if slot in dec_fields:
+                        dec_raw.append((text or b"").strip())
         extra += len(children)
-        return Telegram(None, ipoc, typ, values, tuple(missing), tuple(invalid), extra)
+        return Telegram(None, ipoc, typ, values, tuple(missing), tuple(invalid), extra,
+                        _most_decimals(dec_raw) if dec_raw else -1)
+
+
+def _most_decimals(nums: list[bytes]) -> int:
+    """The most decimals among numbers as written (``b"-12.35"``: 2, ``b"1.5e-3"``: 4), -1 if none has a point.
+
+    The resolution of a number is ``10**-decimals``: the digits after the
+    point, less the exponent.  A number without a point is skipped (an
+    integer may have lost its trailing zeros).
+    """
+    best = -1
+    for s in nums:
+        i = s.find(b".")
+        if i < 0:
+            continue
+        n = len(s) - i - 1
+        if n > best:
+            e = s.find(b"e", i)
+            if e < 0:
+                e = s.find(b"E", i)
+            if e >= 0:
+                n = e - i - 1 - int(s[e + 1:])
+                if n <= best:
+                    continue
+            best = n
+    return best
 
 
 def _number(raw: bytes, typ: str) -> float | None:

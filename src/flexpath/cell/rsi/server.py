@@ -59,7 +59,8 @@ Per-cycle work
 The rule itself is :func:`flexpath.cell.rsi.step.step` — ``(rules, state,
 telegram) → reply values``, no socket, clock or file — and this class
 wraps it: address check, parse (one regex match, floats only for the
-fields it uses), the step (plain lists, no numpy; the integer limiter on
+fields it uses; the decimals of ``AIPos``/``ASPos`` until they are fine
+enough to change no check, a KR 10's at the first telegram), the step (plain lists, no numpy; the integer limiter on
 six axes), one tuple appended to the log, the precomputed reply template
 (:class:`~flexpath.cell.rsi.protocol.ReplyTemplate`) formatting six numbers.
 Its cost is measured in-process and through the socket round trip by
@@ -585,7 +586,9 @@ class RsiServer:
             if sp is not None:
                 wanted += range(*sp)
         wanted += [i for i in (self._delay, self._trig_idx) if i is not None]
-        self.parser = TelegramParser(self.rob, max_bytes=max_bytes, wanted=wanted)
+        # the decimals of AIPos/ASPos: the robot's resolution, which every check of the step allows for
+        positions = [*range(*self._aipos), *(range(*self._aspos) if self._aspos is not None else ())]
+        self.parser = TelegramParser(self.rob, max_bytes=max_bytes, wanted=wanted, decimals_of=positions)
         if self._rist is None and model is None:
             raise RsiConfigError(f"{config.source}: the SEND list has no DEF_RIst; pass the robot model "
                                  "so that x_motor = fk(AIPos), or add DEF_RIst")
@@ -667,7 +670,7 @@ class RsiServer:
         elif self.peer_host is not None and addr[0] != self.peer_host:
             c["foreign"] += 1
             return None
-        tg = self.parser.parse(data)
+        tg = self.parser.parse(data, st.decimals < self.rules.fine_decimals)  # (counted until fine enough)
         if tg.error is not None:
             c[tg.error] += 1
             return None

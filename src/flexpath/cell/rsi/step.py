@@ -34,9 +34,36 @@ as many cycles as the bound needs); relative replies are ``C − A``.  Fades
 start from ``A``, so the robot's real total reaches zero.  Without
 ``DEF_Delay`` only IPOC gaps are seen (warned at start).  Cross-check: in
 the path stream, once ``ASPos`` is known to read ``start + A``, a
-difference beyond :data:`RESYNC_DEG` is ``path_mismatch`` — except, without
-``Delay``, the one the HOLDON rule gives for a lost last reply, which is
-adopted (``applied_resync``, a lost cycle of the budget).
+difference beyond :data:`RESYNC_DEG` — or the robot's resolution, if
+coarser (below) — is ``path_mismatch``; except, without ``Delay``, the one
+the HOLDON rule gives for a lost last reply, which is adopted
+(``applied_resync``, a lost cycle of the budget).
+
+The robot's resolution
+----------------------
+A robot writes its axes with a fixed number of decimals ``d`` (four on a
+KR 10; two on some emulators), so a value it sends is within half a step
+``10^-d / 2`` of what it holds, and one robot value against another (the
+following check: ``AIPos`` against the setpoint read from ``ASPos``) within
+a step.  Every comparison with what the robot reports therefore allows at
+least one step, ``r = 10^-d``::
+
+    start pose        |pos − start|                  ≤ max(start_tolerance, r)
+    ASPos             |ASPos − setpoint (+ A)|       ≤ max(path_tolerance, r)
+    cross-check       |ASPos − (start + A)|          ≤ max(RESYNC_DEG, r)
+    following         |AIPos − (setpoint + A)|       ≤ max(following_tolerance, r)
+    reading decided   once |A| ≥ max(0.02°, 4 r)
+    aligned           |p − q_d(k + σ)|² ≤ max((0.001°)², 6 r²)
+
+``d`` is the most decimals any ``AIPos``/``ASPos`` value has shown so far
+(``Telegram.decimals``, counted by the parser from the text): it only grows,
+so a robot that drops trailing zeros is judged by its finest value, and an
+integer tells nothing.  Until a value shows a decimal point ``r = 0`` (the
+tolerances as configured).  Once ``r`` is below every tolerance
+(:attr:`StepRules.fine_decimals`; a KR 10's four decimals at once) more
+digits change nothing and the server stops counting.  A drift or a jump
+larger than the step is still caught: at two decimals the cross-check
+allows 0.01° instead of 0.002°.
 
 ASPos, either reading
 ---------------------
@@ -106,8 +133,11 @@ COUNTER_KINDS: tuple[str, ...] = (
     "stopped",
 )
 
-#: Path stream, ASPos = start + applied correction: a disagreement beyond this re-reads the applied total, degrees.
+#: Path stream, ASPos = start + applied correction: a disagreement beyond this (or the robot's resolution,
+#: if coarser) is a fault or, without Delay, a lost reply adopted, degrees.
 RESYNC_DEG: float = 2e-3
+#: A programmed setpoint this close to the path (2-norm, degrees) is aligned: the shift stays (align.py).
+_ALIGNED_DEG: float = 1e-3
 
 _MAX_FAULT_LOG = 100
 #: Telegrams in a row whose IPOC does not advance before the robot's new clock is followed.
@@ -151,6 +181,10 @@ class StepRules:
         Start pose, ASPos and following tolerances, degrees.
     decide_deg : float
         Correction needed before the ASPos reading is decided, degrees.
+    fine_decimals : int
+        Decimals of the robot's values from which its resolution is below
+        every tolerance here: counting them further changes nothing
+        (module docstring, *The robot's resolution*).
     align : AlignRules or None
         Corrections stream with ``ASPos``: follow the time shift between the
         robot's program and the path (:mod:`flexpath.cell.rsi.align`); the sample
@@ -189,6 +223,7 @@ class StepRules:
     decide_deg: float = 0.02
     align: AlignRules | None = None
     record: bool = False
+    fine_decimals: int = 4
 
     @classmethod
     def from_plan(cls, plan, config: RsiConfig, layout: Layout, *, correction: str,
@@ -209,6 +244,14 @@ class StepRules:
         if path is not None and plan.stream == "corrections" and plan.max_shift_s > 0 and layout.has("ASPos"):
             align_rules = AlignRules.from_path(path.q * RAD_TO_DEG, T, max_shift_s=plan.max_shift_s,
                                                max_drift_s=plan.max_drift_s)
+        # the resolution from which every comparison with the robot's values is as configured
+        floors = [lim.start_tolerance_deg, lim.path_tolerance_deg, lim.following_tolerance_deg,
+                  cls.decide_deg / 4.0]
+        if plan.stream == "path":
+            floors.append(RESYNC_DEG)
+        if align_rules is not None:
+            floors.append(_ALIGNED_DEG / math.sqrt(N_JOINTS))
+        fine = max(0, math.ceil(-math.log10(min(floors)) - 1e-9))
         return cls(
             stream=plan.stream, relative=correction == "relative", cycle_ms=int(round(T * 1e3)), n=plan.n,
             units=plan.total_units.tolist(), base_deg=plan.base_deg.tolist(), mod_deg=plan.mod_deg.tolist(),
@@ -222,7 +265,8 @@ class StepRules:
             tol_path=lim.path_tolerance_deg, tol_follow=lim.following_tolerance_deg,
             aipos=layout.span("AIPos"), aspos=layout.span("ASPos"),
             delay=layout.index("Delay", "D") if layout.has("Delay") else None,
-            trig_idx=trigger[0], trig_mask=trigger[1], align=align_rules, record=path is None)
+            trig_idx=trigger[0], trig_mask=trigger[1], align=align_rules, record=path is None,
+            fine_decimals=fine)
 
 
 @dataclass(eq=False, slots=True)
@@ -262,6 +306,12 @@ class StepState:
         The robot's programmed setpoint at the last telegram, degrees.
     robot_cycle_ms : int or None
         The robot's cycle from its IPOC steps, once confirmed.
+    decimals : int
+        The most decimals the robot's ``AIPos``/``ASPos`` values have shown
+        (-1: none yet).
+    resolution_deg : float
+        ``10^-decimals``, the step every comparison with the robot's values
+        allows at least (0.0 until known), degrees.
     counters : dict
         Every kind of :data:`COUNTER_KINDS`.
     faults : list of dict
@@ -283,6 +333,8 @@ class StepState:
     cycle_prev: int = 0
     cycle_min: int = 0
     robot_cycle_ms: int | None = None
+    decimals: int = -1
+    resolution_deg: float = 0.0
     applied: list = field(default_factory=lambda: [0] * N_JOINTS)
     received: list = field(default_factory=lambda: [0] * N_JOINTS)
     sent: list = field(default_factory=lambda: [0] * N_JOINTS)
@@ -338,13 +390,16 @@ def step(rules: StepRules, st: StepState, tg) -> list[float]:
     st : StepState
     tg : Telegram
         A telegram that parsed (``tg.error is None``): ``ipoc`` bytes,
-        ``values``, ``missing``, ``invalid``, ``extra``.
+        ``values``, ``missing``, ``invalid``, ``extra``, ``decimals`` (the
+        robot's resolution; -1: not counted).
     """
     c = st.counters
     ipoc = int(tg.ipoc)
     vals = tg.values
     faulty = False
     st.lost_last = False
+    if tg.decimals > st.decimals:
+        _resolution(rules, st, tg.decimals, ipoc)
     if tg.extra:
         c["extra_tag"] += 1
     if tg.missing:
@@ -472,6 +527,23 @@ def _repeat(rules: StepRules, st: StepState) -> list[float]:
     return [v * q for v in (st.sent_total if st.pending else st.applied)]
 
 
+def _resolution(rules: StepRules, st: StepState, decimals: int, ipoc: int) -> None:
+    """The robot writes its axes with ``decimals`` decimals (more than seen so far): its step ``10^-decimals``.
+
+    Every comparison with the robot's values allows at least one step (module
+    docstring); the step only ever gets finer.
+    """
+    first = st.decimals < 0
+    st.decimals = decimals
+    st.resolution_deg = 10.0 ** -decimals
+    if decimals < rules.fine_decimals:
+        logger.info("RSI: the robot writes its axes with %d decimals (IPOC %d): its checks allow at least "
+                    "%g° (the step of its last decimal)", decimals, ipoc, st.resolution_deg)
+    elif not first:
+        logger.info("RSI: the robot writes its axes with %d decimals from IPOC %d on: the tolerances as "
+                    "configured", decimals, ipoc)
+
+
 def _robot_cycles(rules: StepRules, st: StepState, lost_first: bool, gap: int, ipoc: int) -> None:
     """Advance ``applied`` over the robot's cycles since the last telegram (module docstring)."""
     st.alt_applied = None
@@ -553,7 +625,7 @@ def _triggered(rules: StepRules, vals: list[float]) -> bool:
 
 def _start_ok(rules: StepRules, st: StepState, aipos: list[float], aspos: list[float] | None,
               ipoc: int) -> bool:
-    tol = rules.tol_start
+    tol = max(rules.tol_start, st.resolution_deg)  # at least the robot's step
     for name, pos in (("AIPos", aipos), ("ASPos", aspos)):
         if pos is None:
             continue
@@ -596,7 +668,8 @@ def _checks(rules: StepRules, st: StepState, k: int, ipoc: int, vals, aipos, asp
         if st.reading == _UNDECIDED and any(st.applied):
             q = rules.quantum_deg
             other = [s - a * q for s, a in zip(aspos, st.applied)]
-        _, why = align(rules.align, st.align, k, _program_setpoint(rules, st, k, aspos), other)
+        _, why = align(rules.align, st.align, k, _program_setpoint(rules, st, k, aspos), other,
+                       aligned_rr=max(_ALIGNED_DEG * _ALIGNED_DEG, N_JOINTS * st.resolution_deg ** 2))
         if why is not None:
             _fault(st, "path_mismatch", ipoc, why)
             return
@@ -607,7 +680,7 @@ def _checks(rules: StepRules, st: StepState, k: int, ipoc: int, vals, aipos, asp
             return
     last = st.setpoint
     if last is not None:
-        tol = rules.tol_follow
+        tol = max(rules.tol_follow, st.resolution_deg)  # AIPos and the setpoint from ASPos: one step each way
         q = rules.quantum_deg
         for j in range(N_JOINTS):
             dev = abs(aipos[j] - last[j] - st.applied[j] * q)
@@ -622,7 +695,7 @@ def _checks(rules: StepRules, st: StepState, k: int, ipoc: int, vals, aipos, asp
 def _aspos_ok(rules: StepRules, st: StepState, k: int, ipoc: int, aspos) -> bool:
     """ASPos against the planned setpoint under the robot's reading (either, until it is known)."""
     sp = _planned_setpoint(rules, k, st)
-    tol = rules.tol_path
+    tol = max(rules.tol_path, st.resolution_deg)  # at least the robot's step
     reading = st.reading
     if reading == _SETPOINT:  # the common case: one comparison per axis
         for j in range(N_JOINTS):
@@ -649,7 +722,8 @@ def _aspos_ok(rules: StepRules, st: StepState, k: int, ipoc: int, aspos) -> bool
         return False
     j = max(range(N_JOINTS), key=lambda i: abs(A[i]))
     a = abs(A[j]) * q
-    if a >= rules.decide_deg and min(dev_s[j], dev_a[j]) <= 0.25 * a:
+    # decided once the correction is four of the robot's steps: the reading that fits is within one
+    if a >= max(rules.decide_deg, 4.0 * st.resolution_deg) and min(dev_s[j], dev_a[j]) <= 0.25 * a:
         st.reading = _APPLIED if dev_a[j] < dev_s[j] else _SETPOINT
         logger.info("RSI: the robot's ASPos reads as the %s (decided at k = %d on %s: |Δ| %.4f° against %.4f° "
                     "with %.3f° applied)", "setpoint + applied correction" if st.reading == _APPLIED
@@ -661,7 +735,8 @@ def _cross_check(rules: StepRules, st: StepState, ipoc: int, aspos) -> bool:
     """Path stream, ASPos = start + A: the robot states its applied total; False (a fault) if it is not ours.
 
     With ``Delay`` the server's HOLDON account is exact: any disagreement
-    beyond :data:`RESYNC_DEG` (the robot's decimals) is ``path_mismatch``.
+    beyond :data:`RESYNC_DEG` — or one step of the robot's last decimal, if
+    coarser (``st.resolution_deg``) — is ``path_mismatch``.
     Without it a lost reply is unseen; the robot's figure is adopted only
     where the HOLDON rule explains it (the last reply lost, a lost cycle of
     the budget; ``applied_resync``), anything else (a drift, a jump) is
@@ -669,10 +744,11 @@ def _cross_check(rules: StepRules, st: StepState, ipoc: int, aspos) -> bool:
     """
     q = rules.quantum_deg
     start = rules.start_deg
-    if _off(aspos, start, st.applied, q) <= RESYNC_DEG:
+    tol = max(RESYNC_DEG, st.resolution_deg)  # the robot's ASPos is within half a step of its own figure
+    if _off(aspos, start, st.applied, q) <= tol:
         return True
     alt = st.alt_applied
-    if alt is not None and _off(aspos, start, alt, q) <= RESYNC_DEG:
+    if alt is not None and _off(aspos, start, alt, q) <= tol:
         st.applied = st.applied_lost = alt
         st.received = st.alt_received
         st.lost_last = True
