@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import runpy
 import shutil
 import subprocess
@@ -40,3 +41,16 @@ def test_file_loop_example(tmp_path):
                          "--robot", "kr6", "--path", "reference", "--seed", "5", "--json", "-"],
                         capture_output=True, text=True, timeout=300)
     assert json.loads(ev.stdout)["reduction"]["desired_arm"] > 0.6
+
+
+def test_every_example_writes_into_a_folder_git_ignores():
+    """An example run from the checkout leaves nothing git would pick up (its default work folder is ignored)."""
+    ignored = {line.strip() for line in (EXAMPLES.parent / ".gitignore").read_text(encoding="utf-8").splitlines()}
+    defaults = {}
+    for script in sorted(EXAMPLES.glob("*.sh")):
+        m = re.search(r'^WORK=\$\{1:-([^}]+)\}', script.read_text(encoding="utf-8"), flags=re.M)
+        assert m, f"{script.name}: no WORK=${{1:-FOLDER}} default"
+        defaults[script.name] = m.group(1)
+    assert defaults, "no example scripts found"
+    for name, folder in defaults.items():
+        assert f"{folder}/" in ignored, f"{name} writes into {folder}/, which .gitignore does not cover"
