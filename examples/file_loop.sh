@@ -16,7 +16,7 @@ mkdir -p "$WORK" && cd "$WORK"
 # 1. tracker calibration: static poses, the tracker's frame and clock against the robot's
 $FP export --standard --path calibration --out cal.csv --force
 $FP simulate --commands cal.csv $CELL --out-joints cal_joints.csv --out-tracker cal_tracker.csv --force
-$FP calibrate --tracker cal_tracker.csv --joints cal_joints.csv --out tracker.toml --force
+$FP calibrate --tracker cal_tracker.csv --joints cal_joints.csv --commands cal.csv --out tracker.toml --force
 
 # 2. the one measured run: standard controller + excitation, encoders and tracker
 $FP export --standard --path reference --excitation --out c0.csv --force

@@ -9,10 +9,16 @@ excitation and its seed, units)."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path as FsPath
 
 from flexpath.cell.logs import make_commands, write_commands
 from flexpath.cli._common import PATH_SPEC_HELP, add_json_arg, console, write_json
 from flexpath.conventions import RAD_TO_DEG
+from flexpath.io import refuse_existing
+from flexpath.paths.builtin import builtin_path
+from flexpath.paths.joints import write_joint_path_csv
+from flexpath.robot.model import RobotModel
+from flexpath.robot.params import load_robot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,6 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--unit-calibration", metavar="TRACKER.toml",
                    help="the calibration of the robot that will run the commands (flexpath calibrate on it): the "
                         "controller's static compensation is refitted to that unit")
+    p.add_argument("--hold-s", type=float, default=None, metavar="S",
+                   help="with --path calibration: hold each pose this long, s (default 1; 2 helps a robot whose "
+                        "joints settle or creep after a stop); the path planned so is written next to --out as "
+                        "OUT.path.csv and the commands are made for it")
     p.add_argument("--deg", action="store_true", help="write the joint commands in degrees (default radians)")
     p.add_argument("--out", required=True, metavar="COMMANDS.csv", help="command file to write (+ .meta.json sidecar)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
@@ -42,7 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.seed is not None and not args.excitation:
         raise ValueError("--seed is the excitation's seed; add --excitation (or drop --seed)")
-    commands = make_commands(args.path, robot=args.robot, controller=None if args.standard else args.controller,
+    path_spec = args.path if args.hold_s is None else _held_calibration(args)
+    commands = make_commands(path_spec, robot=args.robot, controller=None if args.standard else args.controller,
                              excite=args.excitation, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
                              correction_limit_deg=args.correction_limit_deg, unit_calibration=args.unit_calibration)
     csv_path, meta_path = write_commands(commands, args.out, deg=args.deg, overwrite=args.force)
@@ -58,3 +69,17 @@ def run(args: argparse.Namespace) -> int:
                            "cycle_s": commands.cycle_s, "path": meta["path"], "robot": meta["robot"],
                            "excitation": exc, "controller_sha256": meta["controller"]["sha256"]})
     return 0
+
+
+def _held_calibration(args: argparse.Namespace) -> str:
+    """The ``calibration`` path with holds of ``--hold-s``, planned for the robot and written as ``OUT.path.csv``."""
+    if args.path != "calibration":
+        raise ValueError(f"--hold-s is the hold time of the poses of --path calibration, not of {args.path!r}; "
+                         "drop it or use --path calibration")
+    out = FsPath(args.out)
+    file = out.with_name(f"{out.stem}.path.csv")
+    refuse_existing(file, overwrite=args.force)
+    model = RobotModel.from_params(load_robot(args.robot).nominal())
+    planned = builtin_path("calibration", model, cycle_s=args.cycle_ms / 1e3, hold_s=args.hold_s)
+    write_joint_path_csv(planned, file, unit="rad", overwrite=args.force)
+    return str(file)

@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", metavar="TRACKER.toml", help="tracker calibration (flexpath calibrate)")
     p.add_argument("--map", metavar="COLUMNS.toml", help="column mapping: names, units, separators, time unit")
     p.add_argument("--path", help="path spec (overrides the sidecar; needed without one)")
-    p.add_argument("--robot", help="robot type (overrides the sidecar)")
+    p.add_argument("--robot", help="robot type (default the one the sidecar names; given, it must be of that type)")
     p.add_argument("--clock", choices=["estimate", "calibration"], default="estimate",
                    help="tracker clock: estimate offset/drift from this run's motion (default) or take the "
                         "calibration's")
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"tracker: {t['n_valid']} valid samples at {t['rate_hz']:.4g} Hz ({t['unit']}), "
                           f"clock offset {c['offset_s'] * 1e3:.3f} ms, drift {c['drift'] * 1e6:.1f} ppm; "
                           f"x_external missing in {100 * t['x_external_missing_fraction']:.1f} % of the cycles")
-        print_metrics(f"{rec.meta['path']} imported", metrics)
+        print_metrics(f"{rec.meta['path']} imported", metrics, true_arm=False)
         console.print(f"wrote {args.out}")
     write_json(args.json, {"record": args.out, "meta": {k: rec.meta[k] for k in
                                                         ("path", "robot", "joints_log", "external")},

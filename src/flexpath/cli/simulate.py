@@ -8,7 +8,8 @@ from pathlib import Path
 
 from rich.table import Table
 
-from flexpath.cell.logs import read_commands, write_tracker_log, write_twin_bag, write_twin_trace
+from flexpath.cell.logs import read_commands, sidecar_path, write_tracker_log, write_twin_bag, write_twin_trace
+from flexpath.cell.logs.commands import resolve_robot
 from flexpath.cli._common import add_json_arg, add_robot_path_args, console, progress_bar, write_json
 from flexpath.evaluate.iso9283 import iso9283_path
 from flexpath.evaluate.metrics import path_metrics
@@ -21,6 +22,7 @@ from flexpath.twin.plant import TwinPlant, simulate_path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_robot_path_args(p, path_required=False)  # --path: required unless --commands
+    p.set_defaults(robot=None)  # with --commands the robot comes from their sidecar (a variant of it may be given)
     p.add_argument("--external", action="store_true", help="also measure with the simulated tracker")
     p.add_argument("--out", metavar="RUN.h5", help="write the run record (HDF5)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
@@ -51,14 +53,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_json_arg(p)
 
 
-def print_metrics(title: str, metrics: dict) -> None:
-    table = Table(title=title)
+#: What each path difference compares, in the words every command prints (normal to the desired motion).
+DIFFERENCES: dict[str, str] = {
+    "desired_motor": "desired path − TCP of the encoders",
+    "motor_arm": "TCP of the encoders − the twin's true arm",
+    "desired_arm": "desired path − the twin's true arm",
+    "desired_external": "desired path − the tracker's TCP",
+    "motor_external": "TCP of the encoders − the tracker's TCP",
+}
+
+
+def print_metrics(title: str, metrics: dict, *, true_arm: bool = True) -> None:
+    """The path differences (2 DOF normal to the desired motion, over the motion) as a named table.
+
+    ``true_arm=False`` (an imported run: the arm is known only through the
+    tracker) leaves out the ``…−arm`` rows, which would repeat the ``…−external`` ones.
+    """
+    table = Table(title=f"{title}: path differences normal to the motion")
     table.add_column("path difference")
+    table.add_column("of")
     table.add_column("rms / mm", justify="right")
     table.add_column("max / mm", justify="right")
     for key, val in metrics.items():
-        if isinstance(val, dict) and "rms_mm" in val:
-            table.add_row(key.replace("_", "−"), f"{val['rms_mm']:.3f}", f"{val['max_mm']:.3f}")
+        if isinstance(val, dict) and "rms_mm" in val and (true_arm or not key.endswith("_arm")):
+            table.add_row(key.replace("_", "−"), DIFFERENCES.get(key, ""), f"{val['rms_mm']:.3f}",
+                          f"{val['max_mm']:.3f}")
     console.print(table)
 
 
@@ -67,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_logs(args)
     if not args.path:
         raise ValueError("--path is required (or run exported commands with --commands … --out-joints …)")
+    args.robot = args.robot or "kr6"
     if args.repeats < 1:
         raise ValueError("--repeats must be ≥ 1")
     with progress_bar(f"simulating {args.path}") as update:
@@ -120,6 +140,13 @@ def _run_logs(args: argparse.Namespace) -> int:
     if args.commands:
         commands = read_commands(args.commands)
         cycle_s = commands.cycle_s
+        # the cell is the robot the sidecar names (--robot: that robot or another unit of its type)
+        found = resolve_robot(commands.meta.get("robot"), commands.meta.get("robot_type"), given=args.robot,
+                              where=sidecar_path(args.commands).name)
+        if found is None:
+            raise ValueError("the twin needs the robot of the cell: pass --robot (these commands name none)")
+        args.robot = args.robot or found[0]
+    args.robot = args.robot or "kr6"
     plant = TwinPlant(args.robot, cycle_s=cycle_s, seed=args.seed)
     if args.commands:
         q_command = commands.q_command

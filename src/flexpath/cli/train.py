@@ -7,9 +7,11 @@ a small versioned JSON file."""
 from __future__ import annotations
 
 import argparse
+import hashlib
 from pathlib import Path
 
 from flexpath.cell.logs import load_records, nominal_model, train_records
+from flexpath.cell.logs.offline import records_calibration, records_robot, training_error_name
 from flexpath.cli._common import add_json_arg, add_robot_path_args, console, write_json
 from flexpath.io import refuse_existing
 from flexpath.method.calibration import Calibration
@@ -61,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the sag and the zeros alone (the default before 2026-12-22)")
     p.add_argument("--calibration", metavar="TRACKER.toml",
                    help="with --records in external mode: the tracker calibration (flexpath calibrate), whose poses "
-                        "give the static compensation")
+                        "give the static compensation; default the one the records were imported with")
     p.add_argument("--records", nargs="+", metavar="RUN.h5",
                    help="learn offline from recorded runs (flexpath import), oldest first: one pass of "
                         "Levels 1-3; robot and path come from the records")
@@ -82,11 +84,17 @@ def run(args: argparse.Namespace) -> int:
     args.robot = args.robot or "kr6"
     quiet = args.json == "-"
 
+    seen = {"tracker_runs": 0}
+
     def line(info) -> None:
+        # the run of this iteration was measured if the tracker runs went up (its Δx is its own)
+        measured = info.tracker_runs > seen["tracker_runs"]
+        seen["tracker_runs"] = info.tracker_runs
         if not quiet:
+            name = training_error_name(args.mode, "this run" if measured else "the last measured run")
             console.print(f"iteration {info.iteration}: error rms {info.error_rms_mm:.3f} mm, "
-                          f"max {info.error_max_mm:.3f} mm — runs: {info.tracker_runs} tracker, "
-                          f"{info.encoder_runs} encoder")
+                          f"max {info.error_max_mm:.3f} mm ({name}) — runs: {info.tracker_runs} tracker, "
+                          f"{info.encoder_runs} encoder", highlight=False)
 
     settings = TrainSettings(mode=args.mode, frame=args.frame, max_iterations=args.max_iterations,
                              **_structure(args))
@@ -136,28 +144,40 @@ def _structure(args: argparse.Namespace) -> dict:
             "gear_deflection": not args.no_gear_deflection, "servo_model": not args.no_servo_model}
 
 
+def _records_static(args: argparse.Namespace, records, names) -> tuple[Calibration | None, str]:
+    """The calibration of the static compensation: --calibration, else the one the records were imported with."""
+    if args.mode != "external" or args.no_static:
+        return None, ""
+    if not args.calibration:
+        return records_calibration(records, files=args.records, names=names)
+    calibration = Calibration.from_toml(args.calibration)
+    said = f"{args.calibration} (--calibration)"
+    info = next((r.meta["calibration"]["file"] for r in reversed(records)
+                 if (r.meta.get("calibration") or {}).get("file")), None)
+    if info and info.get("sha256") and hashlib.sha256(Path(args.calibration).read_bytes()).hexdigest() != info["sha256"]:
+        said += f"; not the calibration the records were imported with ({info.get('path') or info['name']})"
+    return calibration, said
+
+
 def _run_records(args: argparse.Namespace) -> int:
     records = load_records(args.records)
-    calibration = None
-    if args.calibration:
-        calibration = Calibration.from_toml(args.calibration)
-    robot = args.robot or records[-1].meta.get("robot")
-    if not robot:
-        raise ValueError(f"{args.records[-1]}: no robot in the record's meta; pass --robot")
+    names = [Path(f).name for f in args.records]
+    robot, _ = records_robot(records, given=args.robot, names=names)
+    calibration, calibration_from = _records_static(args, records, names)
     path = None
     if args.path:
         path = load_path(args.path, nominal_model(robot), cycle_s=records[-1].cycle_s)
     result = train_records(records, settings=TrainSettings(mode=args.mode, frame=args.frame, **_structure(args)),
-                           robot=robot, path=path, calibration=calibration,
-                           names=[Path(f).name for f in args.records])
+                           robot=robot, path=path, calibration=calibration, calibration_from=calibration_from,
+                           names=names)
     result.controller.save(args.out, overwrite=args.force)
     if args.json != "-":
         names = [Path(args.records[i]).name for i in result.id_records]
         console.print(f"identified on {', '.join(names)}"
                       + (f"; Δx from {Path(args.records[result.delta_x_record]).name}"
                          if result.delta_x_record is not None else ""))
-        console.print(f"error of {Path(args.records[-1]).name}: rms {result.error_rms_mm:.3f} mm, "
-                      f"max {result.error_max_mm:.3f} mm")
+        console.print(f"error of {Path(args.records[-1]).name} ({result.error_name}): rms "
+                      f"{result.error_rms_mm:.3f} mm, max {result.error_max_mm:.3f} mm", highlight=False)
         for msg in result.messages:
             console.print(f"[yellow]{msg}[/]")
         console.print(f"wrote {args.out}")

@@ -30,6 +30,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from flexpath.method.calibration import Calibration, CalibrationError
+from flexpath.method.servo import motion_torques_along
 from flexpath.records import TrackerData
 
 _log = logging.getLogger(__name__)
@@ -108,6 +109,9 @@ def estimate_clock(
     fit_bias: bool = True,
     min_speed_m_s: float = 0.05,
     max_iter: int = 30,
+    q_motor: np.ndarray | None = None,
+    model: Any = None,
+    static: Calibration | None = None,
 ) -> ClockEstimate:
     """Estimate the device clock offset (and drift) from a motion run.
 
@@ -147,6 +151,22 @@ def estimate_clock(
         With ``"along"``, samples slower than this are not used, m/s.
     max_iter : int
         Gauss–Newton iterations.
+    q_motor : (N, 6) ndarray, optional
+        The encoder joint angles of the run, rad.  With ``model`` the robot
+        TCP is moved to the arm side by the predicted gear deflection
+        (:func:`gear_deflection_tcp`) before the fit: the deflection under
+        the motion's own torques otherwise biases each move's time shift by
+        ±0.1 ms, which the drift takes up.
+    model : RobotModel, optional
+        The nominal robot model (``motion_torques`` and the robot file's
+        ``joints.gear_stiffness``); see ``q_motor``.
+    static : Calibration, optional
+        The static-pose calibration of the same run (:func:`calibrate_static`,
+        with ``meta["windows_robot_s"]`` and ``pose_residuals_m``): its pose
+        residuals — the arm's pose-dependent static error (gravity sag,
+        joint zero errors) — are interpolated along each move between its
+        windows and subtracted.  Along the track a static error looks like a
+        time shift of ``error / speed``, different on every move.
 
     Returns
     -------
@@ -187,6 +207,9 @@ def estimate_clock(
     if components not in ("along", "all"):
         raise ValueError(f"components must be 'along' or 'all', got {components!r}")
     t_dev, y = _device_samples(tracker, R, p)
+    if q_motor is not None and model is not None:
+        x_robot = x_robot + gear_deflection_tcp(model, t_robot, q_motor)
+    static_error = _StaticError.of(static, t_robot, x_robot)
     t_c = float(np.mean(t_dev))
     u = t_dev - t_c
     if offset_guess_s is None:
@@ -197,7 +220,8 @@ def estimate_clock(
                                           search_s=search_s, grid_step_s=grid_step_s, drift=drift)
     fit = _ClockFit(spline=CubicSpline(t_robot, x_robot, axis=0), y=y, u=u,
                     t0=float(t_robot[0]), t1=float(t_robot[-1]), components=components,
-                    min_speed_m_s=min_speed_m_s, fit_drift=fit_drift, fit_bias=fit_bias)
+                    min_speed_m_s=min_speed_m_s, fit_drift=fit_drift, fit_bias=fit_bias,
+                    static_error=static_error)
     theta_tau, theta_delta, b, J, r = _gauss_newton(fit, tau_start, float(drift), max_iter)
     est = _clock_estimate(fit, J, r, theta_tau, theta_delta, b, t_c, ambiguous)
     _log.info(
@@ -290,6 +314,82 @@ class _ClockFit:
     min_speed_m_s: float
     fit_drift: bool
     fit_bias: bool
+    static_error: "_StaticError | None" = None
+
+
+def gear_deflection_tcp(model: Any, t_robot: np.ndarray, q_motor: np.ndarray) -> np.ndarray:
+    """Arm-side minus encoder TCP predicted from the gears' deflection under the motion's torques, (N, 3) m.
+
+    ``fk(q − K⁻¹ τ) − fk(q)`` with ``τ = M(q) q̈ + C(q, q̇) q̇`` of the nominal
+    model (gravity left out: the static sag is in the pose residuals) and
+    ``K`` its ``joints.gear_stiffness``; ``q̇``, ``q̈`` by central
+    differences at the log's median cycle.  Zeros (with an info line) for a
+    model without rigid-body dynamics or gear stiffnesses.
+    """
+    q = np.asarray(q_motor, float)
+    t = np.asarray(t_robot, float)
+    zeros = np.zeros((q.shape[0], 3))
+    torques = getattr(model, "motion_torques", None)
+    params = getattr(model, "params", None)
+    try:
+        K = np.asarray(params.arr("joints", "gear_stiffness"), float) if params is not None else None
+    except (KeyError, ValueError):
+        K = None
+    if torques is None or K is None or K.shape != (q.shape[1],) or not np.all(np.isfinite(K) & (K > 0)):
+        _log.info("clock fit: the robot model has no gear stiffnesses or dynamics; the encoder TCP is used as is")
+        return zeros
+    if q.shape[0] < 3:
+        return zeros
+    cycle_s = float(np.median(np.diff(t)))
+    dq = motion_torques_along(torques, q, cycle_s) / K
+    if not np.all(np.isfinite(dq)):
+        return zeros
+    return model.fk_many(q - dq) - model.fk_many(q)
+
+
+@dataclass(frozen=True)
+class _StaticError:
+    """The static pose residuals (device − robot) and where the robot TCP was at each pose, for interpolation."""
+
+    windows: np.ndarray  # (P, 2) robot time
+    residuals: np.ndarray  # (P, 3) m
+    centres: np.ndarray  # (P, 3) robot TCP in each window, m
+
+    @classmethod
+    def of(cls, static: Calibration | None, t_robot: np.ndarray, x_robot: np.ndarray) -> "_StaticError | None":
+        if static is None:
+            return None
+        w = np.asarray(static.meta.get("windows_robot_s", []), float).reshape(-1, 2)
+        e = np.asarray(static.pose_residuals_m, float).reshape(-1, 3)
+        if w.shape[0] < 2 or w.shape[0] != e.shape[0]:
+            _log.warning("clock fit: the static calibration has no pose windows matching its residuals; "
+                         "the static pose errors are not taken out")
+            return None
+        order = np.argsort(w[:, 0])
+        w, e = w[order], e[order]
+        centres = np.column_stack([np.interp(w.mean(axis=1), t_robot, x_robot[:, j]) for j in range(3)])
+        return cls(windows=w, residuals=e, centres=centres)
+
+    def at(self, tau: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """The static error at robot times ``tau`` (robot TCP ``x`` there), (n, 3) m.
+
+        Inside a window its residual; on the move from pose ``i`` to ``i+1``
+        the residuals blended by the progress along the chord,
+        ``f = clip((x − c_i)·(c_{i+1} − c_i) / |c_{i+1} − c_i|², 0, 1)``;
+        before the first and after the last window theirs.
+        """
+        w, e, c = self.windows, self.residuals, self.centres
+        i = np.clip(np.searchsorted(w[:, 0], tau, side="right") - 1, 0, w.shape[0] - 1)
+        out = e[i].copy()
+        move = (tau > w[i, 1]) & (i < w.shape[0] - 1)
+        if move.any():
+            k = np.flatnonzero(move)
+            a, b = c[i[k]], c[i[k] + 1]
+            chord = b - a
+            f = np.einsum("ni,ni->n", x[k] - a, chord) / np.maximum(np.einsum("ni,ni->n", chord, chord), 1e-12)
+            f = np.clip(f, 0.0, 1.0)
+            out[k] = e[i[k]] + f[:, None] * (e[i[k] + 1] - e[i[k]])
+        return out
 
 
 def _gauss_newton(fit: _ClockFit, theta_tau: float, theta_delta: float,
@@ -336,7 +436,10 @@ def _residuals(fit: _ClockFit, dspline, theta_tau: float, theta_delta: float,
             f"only {sel.size} device samples overlap a moving robot; record a motion "
             f"faster than {fit.min_speed_m_s} m/s for several seconds"
         )
-    res = fit.y[sel] - fit.spline(tau[sel]) - b  # (n, 3)
+    X = fit.spline(tau[sel])
+    res = fit.y[sel] - X - b  # (n, 3)
+    if fit.static_error is not None:
+        res = res - fit.static_error.at(tau[sel], X)
     cols = [-Xd]  # ∂res/∂τ_c
     if fit.fit_drift:
         # ∂res/∂δ = X'(τ) (t_dev − t_c)/(1 + δ)²

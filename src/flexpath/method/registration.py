@@ -127,8 +127,9 @@ def register_frames(
     rms = float(np.sqrt(np.mean(residuals**2)))
     if rms > max_rms_residual_m:
         _log.warning(
-            "calibration residuals are large (rms %.3f mm over %d poses): check that "
-            "device and robot poses are paired correctly and that the robot TCP is right",
+            "calibration residuals are large (rms %.3f mm over %d poses): the arm's static error "
+            "(gravity sag, joint zeros) or a set-up error (robot, tool frame, pairing, units); "
+            "flexpath calibrate tells which",
             rms * 1e3,
             n_poses,
         )
@@ -143,6 +144,10 @@ def register_frames(
 # ---------------------------------------------------------------------------
 # Static poses: windows, pairing, means
 # ---------------------------------------------------------------------------
+
+#: Joint stillness threshold for creeping joints, relative to the speed of the motion between the poses
+#: (:func:`calibrate_static`): 2 % of ~1 rad/s lets a wrist creep of several mrad/s count as still.
+RELATIVE_STILL: float = 0.02
 
 
 def static_windows(
@@ -344,6 +349,8 @@ def calibrate_static(
     min_duration_s: float = 0.5,
     margin_s: float = 0.05,
     min_extent_m: float = 0.05,
+    min_poses: int = 3,
+    relative_still: float = RELATIVE_STILL,
 ) -> Calibration:
     """Frame calibration from a run of static poses held ~1 s each.
 
@@ -371,12 +378,37 @@ def calibrate_static(
         Averaging windows are shrunk by this at both ends, s.
     min_extent_m : float
         Passed to :func:`register_frames`.
+    min_poses : int
+        Fewest usable poses; fewer raise :class:`CalibrationError` saying
+        what to do (the frame needs 3; the static compensation
+        :data:`flexpath.method.static.MIN_POSES`).
+    relative_still : float
+        See the notes, dimensionless.
 
     Returns
     -------
     Calibration
         Frame from the registration; clock offset from the window pairing
         (coarse, ~10 ms; refine with :func:`estimate_clock`), drift 0.
+
+    Raises
+    ------
+    CalibrationError
+        Fewer than ``min_poses`` poses could be paired and averaged, or the
+        registration fails (:func:`register_frames`).
+
+    Notes
+    -----
+    The device's samples are what "still" means for the frame fit: both
+    signals are averaged only where the device is still too.  A robot whose
+    joints creep after a stop (friction: a few mrad/s on the wrist) has no
+    still window at ``robot_max_speed``; when the robot log has fewer still
+    windows than the device data, the joints' threshold is raised to
+    ``relative_still`` times the speed of the motion between the poses (the
+    90th percentile of the joint speed over the run), at least
+    ``robot_max_speed``, and the windows found so are used if they are
+    more (a warning names the creep).  Where nothing creeps the windows
+    are those of ``robot_max_speed``.
     """
     signal = x_robot if q_motor is None else q_motor
     if robot_max_speed is None:
@@ -390,7 +422,14 @@ def calibrate_static(
         min_duration_s=min_duration_s,
     )
     _log.info("static windows: %d in the robot log, %d in the device data", len(rw), len(dw))
-    offset, pairs = match_windows(rw, dw)
+    threshold = robot_max_speed
+    if len(rw) < len(dw):
+        rw, threshold = _creeping_windows(t_robot, signal, rw, len(dw), robot_max_speed=robot_max_speed,
+                                          relative_still=relative_still, min_duration_s=min_duration_s)
+    try:
+        offset, pairs = match_windows(rw, dw)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{exc}{_too_few_hint(threshold)}") from None
     # average both signals over the same interval (robot clock)
     lo = np.maximum(rw[pairs[:, 0], 0], dw[pairs[:, 1], 0] - offset) + margin_s
     hi = np.minimum(rw[pairs[:, 0], 1], dw[pairs[:, 1], 1] - offset) - margin_s
@@ -399,6 +438,18 @@ def calibrate_static(
     b = static_means(t_robot, x_robot, w_robot)
     a = static_means(tracker.t, tracker.xyz, w_robot + offset, valid=tracker.valid)
     good = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    if int(good.sum()) < min_poses:
+        unit = "rad/s" if q_motor is not None else "m/s"
+        device = ("; the device saw fewer poses still than the robot held: check that it recorded the whole run "
+                  "(line of sight, its start and stop)" if len(dw) < len(rw) else "")
+        raise CalibrationError(
+            f"only {int(good.sum())} static poses could be paired and averaged ({len(rw)} still windows in the "
+            f"robot log at {threshold:.3g} {unit}, {len(dw)} in the device data); the calibration needs at "
+            f"least {min_poses}{device}{_too_few_hint(threshold)}"
+        )
+    meta_still: dict[str, Any] = {}
+    if threshold != robot_max_speed:
+        meta_still = {"robot_still_threshold": float(threshold)}
     cal = register_frames(
         a[good],
         b[good],
@@ -408,8 +459,51 @@ def calibrate_static(
             "n_robot_windows": len(rw),
             "n_device_windows": len(dw),
             "windows_robot_s": w_robot[good].tolist(),
+            **meta_still,
         },
     )
     if q_motor is not None:
         cal = dataclasses.replace(cal, poses_q_rad=static_means(t_robot, q_motor, w_robot)[good])
     return cal.with_clock(offset, 0.0, source="static-window pairing (coarse, ~10 ms)")
+
+
+def _creeping_windows(t: np.ndarray, signal: np.ndarray, rw: np.ndarray, n_device: int, *, robot_max_speed: float,
+                      relative_still: float, min_duration_s: float) -> tuple[np.ndarray, float]:
+    """The robot's still windows at a threshold relative to the motion, if they are more; and the threshold used."""
+    t = np.asarray(t, float)
+    s = np.asarray(signal, float).reshape(t.size, -1)
+    dt = float(np.median(np.diff(t)))
+    h = max(1, int(round(0.2 / (2.0 * dt))))
+    if t.size <= 2 * h:
+        return rw, robot_max_speed
+    v = np.linalg.norm(s[2 * h:] - s[:-2 * h], axis=1) / (t[2 * h:] - t[:-2 * h])
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return rw, robot_max_speed
+    threshold = max(robot_max_speed, relative_still * float(np.percentile(v, 90)))
+    if threshold <= robot_max_speed:
+        return rw, robot_max_speed
+    rw2 = static_windows(t, s, max_speed=threshold, min_duration_s=min_duration_s)
+    if len(rw2) <= len(rw):
+        return rw, robot_max_speed
+    # how fast the joints move inside the windows now found still (the creep)
+    still = np.zeros(t.size, bool)
+    for a, b in rw2:
+        still |= (t >= a) & (t <= b)
+    vk = np.r_[np.full(h, np.nan), np.linalg.norm(s[2 * h:] - s[:-2 * h], axis=1) / (t[2 * h:] - t[:-2 * h]),
+               np.full(h, np.nan)]
+    creep = float(np.nanmedian(vk[still])) if still.any() else float("nan")
+    _log.warning(
+        "the joints creep while the device sees the poses still: %d still windows in the robot log at %.3g, "
+        "%d at %.3g (2 %% of the motion between the poses; the joints move %.3g there), %d in the device data; "
+        "the poses are averaged where the device is still",
+        len(rw), robot_max_speed, len(rw2), threshold, creep, n_device,
+    )
+    return rw2, threshold
+
+
+def _too_few_hint(threshold: float) -> str:
+    """What to do when too few poses are still (the end of a message)."""
+    return (f"; hold each pose longer (flexpath export --path calibration --hold-s 2) and, if the joints creep "
+            f"after a stop, raise the joints' stillness threshold above their creep (flexpath calibrate "
+            f"--still-rad-s, now {threshold:.3g} rad/s; e.g. {max(2 * threshold, 0.02):.3g})")

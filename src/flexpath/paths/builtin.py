@@ -138,8 +138,13 @@ _LONG_BOX = np.array([[0.75, 1.30], [-0.45, 0.45], [0.50, 1.00]])
 _TOOL_DOWN_Q = np.array([0.0, 1.0, 0.0, 0.0])  # (qw, qx, qy, qz) of diag(1, −1, −1)
 
 
-def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
+def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S, hold_s: float | None = None) -> Path:
     """Plan the built-in path ``name`` for ``model`` at ``cycle_s``.
+
+    ``hold_s`` (``calibration`` only) sets how long each pose is held, s
+    (default 1.0, i.e. holds of ≥ 0.98 s): longer holds give the still-pose
+    detection more to work with on a robot whose joints settle or creep
+    after a stop (:func:`flexpath.method.registration.calibrate_static`).
 
     For a robot other than the KR6 the program is first moved and scaled into
     its reach (:mod:`flexpath.paths.workspace`) and started near the robot's
@@ -165,6 +170,8 @@ def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
         raise PathError(f"built-in path {name!r} unknown; use one of {', '.join(NAMED_PATHS)}")
     where = f"built-in path {name!r}"
     program = builtin_program(name) if name != "long" else long_program()
+    if hold_s is not None:
+        program = _with_hold(program, name, hold_s)
     geometry = arm_geometry(model)
     if geometry.same_as_kr6:
         if not np.allclose(model.limits.max_speed * RAD_TO_DEG, KR6_JOINT_SPEED_DEG_S):
@@ -213,6 +220,18 @@ def builtin_path(name: str, model, *, cycle_s: float = CYCLE_S) -> Path:
     raise PathError(f"{where} cannot be placed in the reach of robot {model.params.name!r}, even shrunk to "
                     f"{100 * _SHRINK_STEPS[-1]:.0f} % or moved by up to ±{_OFFSETS[-1]:g} R radially and "
                     f"vertically: {error}")
+
+
+def _with_hold(program: dict[str, Any], name: str, hold_s: float) -> dict[str, Any]:
+    """The program with every WAIT (the poses' holds) lasting ``hold_s``; only for ``calibration``."""
+    if name != "calibration":
+        raise PathError(f"a hold time is a setting of the built-in path 'calibration' (its poses), not of {name!r}")
+    if not (isinstance(hold_s, (int, float)) and np.isfinite(hold_s) and 0.5 <= hold_s <= 60.0):
+        raise PathError(f"hold time {hold_s!r} s of the calibration poses: give 0.5 … 60 s (default 1)")
+    moves = [{**m, "time": float(hold_s)} if str(m.get("type", "")).upper() == "WAIT" else m
+             for m in program["move"]]
+    return {**program, "move": moves,
+            "description": f"{program.get('description', name)} (holds of {hold_s:g} s)"}
 
 
 #: Successive shrink factors tried when a placed built-in path does not fit the robot.

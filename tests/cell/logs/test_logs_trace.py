@@ -392,12 +392,14 @@ def test_ambiguous_commanded_channels_do_not_block_the_joint_log(clean_trace):
 def test_every_command_of_the_example_loops_is_a_valid_command_line(tmp_path, script):
     """The loops' command lines against the parser (cheap; the trace loop also runs in full above)."""
     stub = tmp_path / "stub.py"
-    stub.write_text("import sys\nfrom flexpath.cli.main import build_parser\n"
-                    "args = build_parser().parse_args(sys.argv[1:])\n"
+    # the parser of the one sub-command named, as `flexpath` itself builds it (not all twelve: each
+    # would import every sub-command's dependencies, seconds per command line)
+    stub.write_text("import sys\nfrom flexpath.cli.main import build_parser, chosen_command\n"
+                    "args = build_parser(chosen_command(sys.argv[1:]) or '').parse_args(sys.argv[1:])\n"
                     "open(sys.argv[0] + '.log', 'a').write(args.command + '\\n')\n")
     env = {**os.environ, "FLEXPATH": f"{sys.executable} {stub}"}
     res = subprocess.run(["bash", str(EXAMPLES / script), str(tmp_path / "cell"), "2"], capture_output=True,
-                         text=True, env=env, timeout=120)
+                         text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     ran = (tmp_path / "stub.py.log").read_text().split()
     assert ran == ["export", "simulate", "calibrate", "export", "simulate", "import", "train"] + \

@@ -15,7 +15,7 @@ values written with ``repr`` so that they read back bit for bit.
     {"format": "flexpath-commands", "version": 2,
      "commands_file": "commands.csv", "commands_sha256": "…",
      "units": {"t": "s", "q": "rad"}, "cycle_s": 0.012, "n": 560,
-     "robot": "kr6", "path": "reference", "path_name": "reference",
+     "robot": "kr6", "robot_type": "kr6#db5c972a334b", "path": "reference", "path_name": "reference",
      "controller": {"file": "ctrl.json", "sha256": "…", "format_version": 2, "standard": false,
                     ["unit_calibration": {"file": "unit.toml", "sha256": "…"},]
                     … the controller's fields: "format", "version", "cycle_s", "n_d",
@@ -26,7 +26,10 @@ values written with ``repr`` so that they read back bit for bit.
      "excitation_rad": [[…], …] | null,
      "flexpath_version": "…", "created": "2025-…Z"}
 
-(``file`` and ``sha256`` are those of the controller file; with
+(``robot`` is a built-in spec as given, a robot file resolved to its absolute path;
+``robot_type`` its :attr:`~flexpath.robot.params.RobotParams.type_id`: a robot file found
+there later of another type is refused, :func:`resolve_robot`.  ``file`` and ``sha256`` are
+those of the controller file; with
 ``unit_calibration`` the fields after it are the controller refitted to that
 unit's calibration, :func:`flexpath.controller.files.for_unit`, which ran.)
 
@@ -63,13 +66,13 @@ from flexpath.paths import load_path
 from flexpath.robot.derive import correction_limits_deg, learning_scales
 from flexpath.robot.limits import limit_value, per_joint_limit
 from flexpath.robot.model import RobotModel
-from flexpath.robot.params import load_robot
+from flexpath.robot.params import BUILTIN_ROBOTS, load_robot, same_robot_type
 from flexpath.training.settings import TrainSettings
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["CommandSet", "make_commands", "write_commands", "read_commands", "sidecar_path",
-           "controller_from_meta", "COMMANDS_FORMAT", "COMMANDS_VERSION"]
+           "controller_from_meta", "stored_robot", "resolve_robot", "COMMANDS_FORMAT", "COMMANDS_VERSION"]
 
 COMMANDS_FORMAT: str = "flexpath-commands"
 COMMANDS_VERSION: int = 2
@@ -119,6 +122,76 @@ def sidecar_path(file: str | os.PathLike[str]) -> Path:
     """``commands.csv`` → ``commands.meta.json``."""
     p = Path(file)
     return p.with_name(p.stem + ".meta.json")
+
+
+def stored_robot(robot: Any) -> tuple[str, str]:
+    """(the robot spec as a sidecar, record or calibration stores it, the robot type's id).
+
+    Built-in specs (``kr6``, ``kr6:variant=3``) stay as they are; a robot file is
+    stored resolved (absolute path, a ``:variant=SEED`` kept), so that it is found
+    again from any directory, and :attr:`~flexpath.robot.params.RobotParams.type_id`
+    next to it tells whether the file found there later is still that robot type.
+    """
+    params = load_robot(robot)
+    if not isinstance(robot, str):  # RobotParams: its file, or its built-in name
+        base = params.name.partition(":")[0] if params.source == "builtin" else params.source
+        seed = params.data.get("variant_seed")
+        robot = base if seed is None else f"{base}:variant={seed}"
+    base, sep, opt = robot.partition(":")
+    if base not in BUILTIN_ROBOTS:
+        robot = str(Path(base).resolve()) + sep + opt
+    return robot, params.type_id
+
+
+def _type_or_none(robot: str) -> str | None:
+    try:
+        return load_robot(robot).type_id
+    except ValueError:  # gone or broken: nothing to compare with
+        return None
+
+
+def resolve_robot(stored: str | None, stored_type: str | None = None, *, given: Any = None,
+                  where: str = "the file") -> tuple[str, str] | None:
+    """The robot a file was made for, checked: ``(spec, type id)``; None if neither file nor ``given`` names one.
+
+    Parameters
+    ----------
+    stored, stored_type : str, optional
+        What the sidecar, record or calibration says (``robot``, ``robot_type``;
+        files written before the type was stored have no ``robot_type``).
+    given : str, optional
+        The robot given on the command line (``--robot``); it wins, but it must
+        be of the stored type (a variant of the type is that type).
+    where : str
+        The file, for messages.
+
+    Raises
+    ------
+    LogError
+        ``given`` of another type than the file's robot, or a stored robot file
+        that cannot be loaded or is now of another type (changed, or another
+        file under that name): both named.
+    """
+    if given is not None:
+        spec, type_id = stored_robot(given)
+        want = stored_type or (_type_or_none(stored) if stored else None)
+        if want is not None and not same_robot_type(type_id, want):
+            raise LogError(f"{where} was made for robot {stored!r} of type {want}, but the robot given ({given}) "
+                           f"is of type {type_id}: give the robot that ran it, or drop --robot to take {where}'s")
+        return spec, type_id
+    if not stored:
+        return None
+    try:
+        params = load_robot(stored)
+    except ValueError as exc:
+        typ = f" of type {stored_type}" if stored_type else ""
+        raise LogError(f"{where}: its robot {stored!r}{typ} cannot be loaded ({exc}); pass --robot with that "
+                       "robot's file") from None
+    if stored_type and not same_robot_type(params.type_id, stored_type):
+        raise LogError(f"{where} was made for robot type {stored_type}, but {stored} is of type {params.type_id} "
+                       "now (the file changed, or it is another robot's file under that name): pass --robot with "
+                       "the robot it was made for")
+    return stored, params.type_id
 
 
 def _sha256(data: bytes) -> str:
@@ -214,7 +287,7 @@ def _excited(q_ff: np.ndarray, ctrl: Any, planned, s: TrainSettings, limits, cyc
     return q_c, eps, exc_meta, seed
 
 
-def _sidecar_meta(*, path: str | os.PathLike[str], robot: str, planned, cycle_s: float, ctrl: Any,
+def _sidecar_meta(*, path: str | os.PathLike[str], robot: tuple[str, str], planned, cycle_s: float, ctrl: Any,
                   ctrl_file: Path | None, ctrl_sha: str | None, unit_meta: dict[str, Any] | None,
                   correction_limit_deg: np.ndarray, exc_meta: dict[str, Any] | None) -> dict[str, Any]:
     """The sidecar of the commands (see the module docstring), without ``units`` and the file's hash."""
@@ -224,7 +297,8 @@ def _sidecar_meta(*, path: str | os.PathLike[str], robot: str, planned, cycle_s:
         "version": COMMANDS_VERSION,
         "cycle_s": cycle_s,
         "n": planned.n,
-        "robot": str(robot),
+        "robot": robot[0],
+        "robot_type": robot[1],
         "path": os.fspath(path),
         "path_name": planned.name,
         "controller": {
@@ -313,6 +387,7 @@ def make_commands(
     cycle_s = check_cycle(cycle_s)
 
     model = RobotModel.from_params(load_robot(robot).nominal())
+    robot_stored = stored_robot(robot)  # a robot file resolved, with its type: found again from anywhere
     scales = learning_scales(model.params)
     s = (settings or TrainSettings()).for_robot(scales)
     if correction_limit_deg is None:
@@ -332,7 +407,7 @@ def make_commands(
     q_c = q_ff
     if excite:
         q_c, eps, exc_meta, seed = _excited(q_ff, ctrl, planned, s, limits, cycle_s, seed=seed, rng=rng)
-    meta = _sidecar_meta(path=path, robot=robot, planned=planned, cycle_s=cycle_s, ctrl=ctrl, ctrl_file=ctrl_file,
+    meta = _sidecar_meta(path=path, robot=robot_stored, planned=planned, cycle_s=cycle_s, ctrl=ctrl, ctrl_file=ctrl_file,
                          ctrl_sha=ctrl_sha, unit_meta=unit_meta, correction_limit_deg=correction_limit_deg,
                          exc_meta=exc_meta)
     logger.info("commands for %s (%d cycles), controller %s%s", planned.name, planned.n,
@@ -407,13 +482,17 @@ def _sidecar_of(csv_path: Path, meta_path: Path, raw: bytes, *, path: str | None
             raise LogError(f"{csv_path}: its sidecar {meta_path.name} is missing; flexpath export writes it next to "
                            "the commands — keep them together, or pass --path (and --robot) to import commands "
                            "made elsewhere")
+        if robot is None:
+            raise LogError(f"{csv_path}: its sidecar {meta_path.name} is missing and no robot is given: pass --robot "
+                           "(the robot that ran the commands) with --path")
         meta = {"format": COMMANDS_FORMAT, "version": COMMANDS_VERSION, "units": {"t": "s", "q": None},
-                "controller": None, "excitation": None, "robot": robot or "kr6", "path": path}
+                "controller": None, "excitation": None, "robot": None, "path": path}
         excitation = None
     if path is not None:
         meta["path"] = path
-    if robot is not None:
-        meta["robot"] = robot
+    if robot is not None:  # the robot given must be the one the sidecar names (its type)
+        meta["robot"], meta["robot_type"] = resolve_robot(meta.get("robot"), meta.get("robot_type"), given=robot,
+                                                          where=meta_path.name)
     return meta, excitation
 
 

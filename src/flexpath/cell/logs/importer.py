@@ -44,7 +44,13 @@ from typing import Any
 import numpy as np
 
 from flexpath import __version__
-from flexpath.cell.logs.commands import CommandSet, controller_from_meta, meta_correction_limit_rad, read_commands
+from flexpath.cell.logs.commands import (
+    CommandSet,
+    controller_from_meta,
+    meta_correction_limit_rad,
+    read_commands,
+    resolve_robot,
+)
 from flexpath.cell.logs.diadem import is_diadem_header, read_trace_joints
 from flexpath.cell.logs.joint_log import (
     DEFAULT_MAX_MISSING_CYCLES,
@@ -61,6 +67,7 @@ from flexpath.conventions import DEG_TO_RAD, RAD_TO_DEG
 from flexpath.method.calibration import Calibration, CalibrationError
 from flexpath.method.clock import ClockEstimate, estimate_clock, to_robot
 from flexpath.method.registration import calibrate_static
+from flexpath.method.static import MIN_POSES, StaticFitError, fit_static
 from flexpath.paths import load_path
 from flexpath.records import Record, TrackerData
 from flexpath.robot.model import RobotModel
@@ -69,7 +76,7 @@ from flexpath.robot.params import load_robot
 logger = logging.getLogger(__name__)
 
 __all__ = ["ImportResult", "LogCalibration", "import_run", "calibrate_logs", "nominal_model",
-           "MAX_EXTERNAL_MISFIT_M"]
+           "ResidualVerdict", "residual_verdict", "MAX_EXTERNAL_MISFIT_M"]
 
 #: Largest rms distance between x_external and x_motor accepted, m: beyond it
 #: the calibration does not belong to this cell (or the unit is wrong).
@@ -116,9 +123,10 @@ def _load_map(columns: ColumnMap | str | os.PathLike[str] | None) -> tuple[Colum
 
 
 def _load_calibration(calibration: Calibration | str | os.PathLike[str]) -> tuple[Calibration, dict | None]:
+    """The calibration and its file (name, absolute path, sha256: ``train --records`` finds it again)."""
     if isinstance(calibration, Calibration):
         return calibration, None
-    return Calibration.from_toml(calibration), _file_info(calibration)
+    return Calibration.from_toml(calibration), {**_file_info(calibration), "path": str(Path(calibration).resolve())}
 
 
 def _files_info(paths) -> list[dict[str, Any]]:
@@ -321,7 +329,11 @@ def _planned_commands(cs: CommandSet, cmd_file: str, *, path: str | None,
     Returns (commands with their joint unit known, robot spec, path spec,
     nominal model, planned path).
     """
-    robot_spec = robot or cs.meta.get("robot") or "kr6"
+    found = resolve_robot(cs.meta.get("robot"), cs.meta.get("robot_type"), given=robot, where=cmd_file)
+    if found is None:
+        raise LogError(f"{cmd_file}: no robot in the sidecar; pass --robot")
+    robot_spec, robot_type = found
+    cs = replace(cs, meta={**cs.meta, "robot": robot_spec, "robot_type": robot_type})
     path_spec = path or cs.meta.get("path")
     if not path_spec:
         raise LogError(f"{cmd_file}: no path spec in the sidecar; pass --path")
@@ -440,6 +452,7 @@ def _import_meta(commands, cs: CommandSet, planned, *, robot_spec: str, path_spe
     meta = {
         "cycle_s": cs.cycle_s,
         "robot": robot_spec,
+        "robot_type": cs.meta.get("robot_type"),
         "path": planned.name,
         "path_spec": str(path_spec),
         "source": "import",
@@ -583,6 +596,136 @@ class LogCalibration:
         return self.calibration.residuals_m * 1e3
 
 
+#: The tracker's 3-D position accuracy after calibration, m: the paper's ≈ 0.1 mm (the twin's
+#: tracker gives the same, :data:`flexpath.twin.tracker.DEFAULT_DISTANCE_NOISE_M`).  A pose's
+#: static mean averages a hundred samples or more, so its noise is smaller still.
+DEVICE_NOISE_M: float = 1e-4
+
+#: A registration residual up to this many times the device noise is noise and what no model
+#: holds (the target's centring on the tool, thermal drift of a stand): 1 mm rms.
+NOISE_FACTOR: float = 10.0
+
+#: Margin on the arm's expected static error computed from the robot file: its gear stiffness
+#: is derived by rules (``robot init``), a real gear may be half as stiff and sag twice as far.
+SAG_FACTOR: float = 2.0
+
+
+@dataclass(frozen=True)
+class ResidualVerdict:
+    """What a calibration's registration residuals say (:func:`residual_verdict`).
+
+    Attributes
+    ----------
+    rms_m : float
+        The residuals' rms, m.
+    limit_m : float
+        ``NOISE_FACTOR · DEVICE_NOISE_M + SAG_FACTOR · expected_static_m``, m.
+    expected_static_m : float
+        rms over the poses of the static error the robot file predicts (gear
+        sag under gravity ``J_p K⁻¹ g(q)`` and the type's tolerances of joint
+        zeros and link lengths), m.
+    static_left_m : float or None
+        The residual the static model (gear sag and joint zeros,
+        :func:`flexpath.method.static.fit_static`) leaves on poses it did not
+        see (leave-one-out rms), m; None with too few poses for the fit.
+    static_kept : bool
+        The fit predicts unseen poses clearly better than none (its own rule).
+    """
+
+    rms_m: float
+    limit_m: float
+    expected_static_m: float
+    static_left_m: float | None
+    static_kept: bool = False
+
+    @property
+    def sag(self) -> bool:
+        """The static model explains the residual down to the device's noise: it is the arm's sag."""
+        return (self.static_kept and self.static_left_m is not None
+                and self.static_left_m <= NOISE_FACTOR * DEVICE_NOISE_M)
+
+    @property
+    def refused(self) -> bool:
+        """Far beyond noise and sag, and not the arm's static error."""
+        return self.rms_m > self.limit_m and not self.sag
+
+    def line(self) -> str:
+        """One line: the residual against its limit, and what it is."""
+        mm = 1e3
+        head = (f"residual rms {self.rms_m * mm:.3f} mm against {self.limit_m * mm:.3g} mm "
+                f"({NOISE_FACTOR:g} × the device's {DEVICE_NOISE_M * mm:g} mm + {SAG_FACTOR:g} × the arm's expected "
+                f"static error {self.expected_static_m * mm:.3f} mm)")
+        if self.sag:
+            return (f"{head}: the static model (gear sag, joint zeros) leaves {self.static_left_m * mm:.3f} mm on "
+                    "poses it did not see — the residual is the arm's gravity sag, which training compensates "
+                    "(train --records … --mode external), not a pairing problem")
+        return f"{head}: {'refused' if self.refused else 'ok'}"
+
+    def error(self, robot: str) -> str:
+        """The refusal: the figures and the likely causes in order."""
+        mm = 1e3
+        left = ("" if self.static_left_m is None else
+                f"; the static model (gear sag, joint zeros) leaves {self.static_left_m * mm:.3g} mm of it")
+        return (f"the calibration's residuals are {self.rms_m * mm:.3g} mm rms, far beyond the device's noise and "
+                f"the arm's sag ({self.limit_m * mm:.3g} mm = {NOISE_FACTOR:g} × {DEVICE_NOISE_M * mm:g} mm + "
+                f"{SAG_FACTOR:g} × {self.expected_static_m * mm:.3g} mm expected static error){left}. Likely causes, "
+                f"most likely first: (1) the robot: the poses were computed with {robot} — is it the robot that ran "
+                "them? (--robot FILE, or --commands CAL.csv whose sidecar names it); (2) the tool frame: the robot "
+                "file's TCP is not where the tracker's target sits (robot init --tcp FRAME, the tool's offset); "
+                "(3) the pairing of the still poses: a pose missed in one log shifts the pairs (compare the windows "
+                "above with the run); (4) the units: the tracker's position unit or the joints' (set them in --map "
+                "COLUMNS.toml). Nothing written")
+
+
+def _expected_static_m(model: RobotModel, q: np.ndarray) -> float:
+    """rms over the poses of |J_p K⁻¹ g(q)| + the type's zero and link-length tolerances at the TCP, m."""
+    params = model.params
+    K = params.arr("joints", "gear_stiffness")
+    J = model.jacobians(q)[:, :3, :]                                     # (P, 3, 6)
+    sag = np.array([J[i] @ (model.gravity_torque(qq) / K) for i, qq in enumerate(q)])
+    tol = params.data.get("variant", {})
+    zero = float(tol.get("encoder_offset_abs_deg", 0.0)) * DEG_TO_RAD  # each joint's zero, ± (uniform)
+    links = float(tol.get("link_length_abs", 0.0))
+    # uniform ±a has rms a/√3; the zeros act through each joint's lever, the lengths add up along the chain
+    unit = np.sqrt(np.sum(J**2, axis=(1, 2)) * (zero / np.sqrt(3)) ** 2 + 7 * (links / np.sqrt(3)) ** 2)
+    sag = sag - sag.mean(axis=0)  # the registration absorbs the common shift (and the mastering pose's own sag)
+    return float(np.sqrt(np.mean(np.sum(sag**2, axis=1) + unit**2)))
+
+
+def residual_verdict(calibration: Calibration, robot: str) -> ResidualVerdict:
+    """Whether a calibration's residuals are the device's noise and the arm's static error, or a wrong set-up.
+
+    The residuals of a correct set-up are the device's noise (up to
+    ``NOISE_FACTOR · DEVICE_NOISE_M``) plus the arm's static error at the poses
+    — its gravity sag, joint zeros and link lengths, which the encoders do not
+    see (up to ``SAG_FACTOR`` times what the robot file predicts).  Beyond
+    that, a residual that the static model of :func:`~flexpath.method.static.fit_static`
+    (``model="joints"``) removes down to the noise is still the arm's sag
+    (gears softer than the file's); anything else is a wrong robot, tool
+    frame, pairing or unit (:meth:`ResidualVerdict.error`).
+
+    Parameters
+    ----------
+    calibration : Calibration
+        Made from the poses' joint angles (``poses_q_rad``).
+    robot : str
+        Robot spec whose nominal model gave the poses' TCP.
+    """
+    model = nominal_model(robot)
+    q = np.asarray(calibration.poses_q_rad, float).reshape(-1, 6)
+    rms = float(calibration.rms_residual_m)
+    expected = _expected_static_m(model, q) if q.shape[0] else 0.0
+    left, kept = None, False
+    if q.shape[0] >= MIN_POSES:
+        try:
+            quality = fit_static(calibration, model, model="joints").quality
+            left, kept = quality["leave_one_out_rms_mm"] / 1e3, bool(quality["kept"])
+        except StaticFitError:
+            pass
+    return ResidualVerdict(rms_m=rms, limit_m=NOISE_FACTOR * DEVICE_NOISE_M + SAG_FACTOR * expected,
+                           expected_static_m=expected, static_left_m=left, static_kept=kept)
+
+
 def calibrate_logs(
     joints: str | os.PathLike[str] | None = None,
     tracker: str | os.PathLike[str] | None = None,
@@ -596,6 +739,7 @@ def calibrate_logs(
     robot_max_speed: float = 5e-3,
     min_extent_m: float = 0.05,
     clock_search_s: float = 0.05,
+    min_poses: int = MIN_POSES,
 ) -> LogCalibration:
     """Tracker calibration (frame and clock) from a run of static poses.
 
@@ -616,11 +760,14 @@ def calibrate_logs(
     commands : str or PathLike, optional
         The commands of the run (tells degrees from radians, if needed).
     robot_max_speed : float
-        Stillness threshold of the joints, rad/s.
+        Stillness threshold of the joints, rad/s (raised relative to the
+        motion when the joints creep, see :func:`calibrate_static`).
     min_extent_m : float
         Poses whose thinnest rms extent is below this are flagged poorly spread, m.
     clock_search_s : float
         Half-width of the clock search around the window-pairing offset, s.
+    min_poses : int
+        Fewest still poses accepted (default what the static compensation needs).
 
     Returns
     -------
@@ -648,9 +795,10 @@ def calibrate_logs(
         raise LogError("a calibration needs the tracker's samples of the run: --tracker FILE or --tracker-topic TOPIC")
     tl, tracker_label, _ = found
     cal = calibrate_static(jl.t, x, tl.data, q_motor=jl.q, robot_max_speed=robot_max_speed,
-                           min_extent_m=min_extent_m)
+                           min_extent_m=min_extent_m, min_poses=min_poses)
     coarse = cal.clock_offset_s
-    est = estimate_clock(jl.t, x, tl.data, cal.R, cal.p, offset_guess_s=coarse, search_s=clock_search_s)
+    est = estimate_clock(jl.t, x, tl.data, cal.R, cal.p, offset_guess_s=coarse, search_s=clock_search_s,
+                         q_motor=jl.q, model=model, static=cal)
     cal = cal.with_clock(est.offset_s, est.drift, source="estimate_clock on the calibration run's motion")
     meta = dict(cal.meta)
     meta.update(robot=str(robot), joints_file=Path(joints).name if joints is not None else src.label,

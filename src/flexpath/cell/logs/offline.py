@@ -24,17 +24,20 @@ otherwise.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 from dataclasses import dataclass, replace
+from pathlib import Path as FilePath
 from typing import Any, Sequence
 
 import numpy as np
 
-from flexpath.cell.logs.commands import controller_from_meta, meta_correction_limit_rad
+from flexpath.cell.logs.commands import controller_from_meta, meta_correction_limit_rad, resolve_robot
 from flexpath.cell.logs.importer import nominal_model
 from flexpath.cell.logs.table import LogError
 from flexpath.evaluate.metrics import motion_frame, motion_mask
+from flexpath.method.calibration import Calibration
 from flexpath.method.identify import identify
 from flexpath.paths.path import Path
 from flexpath.records import Record, load_h5
@@ -46,7 +49,7 @@ from flexpath.training.settings import TrainSettings
 logger = logging.getLogger(__name__)
 
 __all__ = ["OfflineResult", "train_records", "excitation_of", "path_from_record", "RecordPlant",
-           "MissingRunError", "load_records"]
+           "MissingRunError", "load_records", "records_robot", "records_calibration", "training_error_name"]
 
 
 class MissingRunError(RuntimeError):
@@ -125,6 +128,8 @@ class OfflineResult:
         Free-run prediction errors of the joint model, rad: held out on the
         last identification record when there are two or more.
     messages : tuple of str
+    error_name : str
+        Which error ``error_rms_mm`` is, in the words every command prints.
     """
 
     controller: Any
@@ -136,9 +141,10 @@ class OfflineResult:
     model_quality: dict[str, Any]
     messages: tuple[str, ...] = ()
     seconds: dict[str, float] | None = None
+    error_name: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"error_rms_mm": self.error_rms_mm, "error_max_mm": self.error_max_mm,
+        return {"error_name": self.error_name, "error_rms_mm": self.error_rms_mm, "error_max_mm": self.error_max_mm,
                 "id_records": list(self.id_records), "delta_x_record": self.delta_x_record,
                 "delta_x_change_mm": self.delta_x_change_mm, "model_quality": self.model_quality,
                 "messages": list(self.messages), "seconds": self.seconds}
@@ -146,6 +152,87 @@ class OfflineResult:
 
 def _name(record: Record, i: int, names: Sequence[str] | None) -> str:
     return names[i] if names else f"record {i + 1}"
+
+
+def training_error_name(mode: str, delta_x_from: str | None = None) -> str:
+    """Which error training reports and minimises, in the words every command prints.
+
+    External mode: ``desired−external`` as the encoders plus Δx (Eq. 7, the
+    tracker's low-passed offset of the measured run) see it; internal mode:
+    ``desired−motor``.  Both normal to the motion, with the predicted effect of
+    the run's excitation removed (the error of the controller itself) — so it
+    differs from the ``desired−external`` an import measures, which holds the
+    excitation and the tracker's noise.
+    """
+    if mode == "external":
+        src = f" from {delta_x_from}" if delta_x_from else ""
+        return f"desired−external estimated as encoders + Δx{src}, normal to the motion, the excitation removed"
+    return "desired−motor (encoders), normal to the motion, the excitation removed"
+
+
+def records_robot(records: Sequence[Record], *, given: str | None = None,
+                  names: Sequence[str] | None = None) -> tuple[str, str]:
+    """The robot the records were made on: ``(spec, type id)``, checked (:func:`~flexpath.cell.logs.commands.resolve_robot`).
+
+    Every record must name one robot type; ``given`` (``--robot``) must be of
+    it too.  A robot file the records name is loaded from where they name it
+    (stored resolved by the import) and refused if its type is not the one
+    recorded.
+
+    Raises
+    ------
+    LogError
+        Records of different robot types, a given robot of another type, a
+        robot file gone or changed, or no robot named anywhere.
+    """
+    found: list[tuple[str, str, str]] = []
+    for i, rec in enumerate(records):
+        stored, stored_type = rec.meta.get("robot"), rec.meta.get("robot_type")
+        if not stored:
+            continue
+        where = _name(rec, i, names)
+        spec, type_id = resolve_robot(stored, stored_type, given=given, where=where)
+        if found and found[0][1].partition("#")[2] != type_id.partition("#")[2]:
+            raise LogError(f"{found[0][2]} was made on robot type {found[0][1]} but {where} on {type_id}: train on "
+                           "the runs of one robot type")
+        found.append((spec, type_id, where))
+    if found:
+        return found[-1][0], found[-1][1]
+    if given is None:
+        raise LogError(f"{_name(records[-1], len(records) - 1, names)}: no robot in the record's meta; pass --robot")
+    return resolve_robot(None, given=given)
+
+
+def records_calibration(records: Sequence[Record], *, files: Sequence[str | os.PathLike[str]] | None = None,
+                        names: Sequence[str] | None = None) -> tuple[Calibration | None, str]:
+    """The tracker calibration the records were imported with: ``(calibration or None, what was found)``.
+
+    The most recent record that names a calibration file wins.  The file is
+    looked for where the import stored it (its absolute path), then next to
+    the record (``files``); it must have the recorded sha256.
+
+    Raises
+    ------
+    LogError
+        The file is gone, or changed since the import (both named, with what to pass).
+    """
+    for i in reversed(range(len(records))):
+        info = (records[i].meta.get("calibration") or {}).get("file")
+        if info:
+            break
+    else:
+        return None, "the records name no calibration (imported without a tracker, or records of the twin)"
+    where = _name(records[i], i, names)
+    places = [info.get("path")] + ([FilePath(files[i]).parent / info["name"]] if files else [])
+    file = next((FilePath(c) for c in places if c and FilePath(c).is_file()), None)
+    if file is None:
+        raise LogError(f"{where} was imported with the calibration {info.get('path') or info['name']}, which is gone: "
+                       "pass --calibration TRACKER.toml (that file) for the static compensation, or --no-static")
+    sha = hashlib.sha256(file.read_bytes()).hexdigest()
+    if info.get("sha256") and sha != info["sha256"]:
+        raise LogError(f"{file} changed since {where} was imported with it (sha256 {sha[:12]}… ≠ {info['sha256'][:12]}…): "
+                       "pass --calibration with the file to use as it is now, or --no-static")
+    return Calibration.from_toml(file), f"{file}, the calibration {where} was imported with"
 
 
 def _check_one_path(records: Sequence[Record], names: Sequence[str] | None) -> None:
@@ -241,16 +328,28 @@ def _ran_controller(records: Sequence[Record], names: Sequence[str] | None, mess
     return ran
 
 
-def _static_compensation(s, kin, calibration, messages: list[str]):
+def _static_compensation(s, kin, calibration, messages: list[str], *, ran=None, calibration_from: str = "",
+                         ran_name: str = "the last record"):
     """The static compensation: fitted to the calibration, else that of the controller that ran the record.
 
     ``"run"`` keeps the latter; None with static off or in internal mode (the
-    encoders alone cannot see it).
+    encoders alone cannot see it).  A message says which, and why.
     """
     external = s.mode == "external"
     static = "run" if external and s.static else None
-    if external and s.static and calibration is not None:
+    if not external:
+        messages.append("static compensation off: internal mode (the encoders cannot see the arm's static error)")
+    elif not s.static:
+        messages.append("static compensation off: --no-static (settings.static)")
+    elif calibration is not None:
         static = static_from_calibration(calibration, kin, messages, model=s.static_model)
+        if static is not None:
+            messages.append(f"static compensation: fitted to the poses of {calibration_from or 'the calibration given'}")
+    elif ran is not None and getattr(ran, "static", None) is not None:
+        messages.append(f"static compensation: kept from the controller that ran {ran_name} (no calibration given)")
+    else:
+        messages.append(f"static compensation off: no calibration ({calibration_from or 'none given'}); pass "
+                        "--calibration TRACKER.toml (flexpath calibrate) for it")
     return static
 
 
@@ -262,6 +361,7 @@ def train_records(
     path: Path | None = None,
     names: Sequence[str] | None = None,
     calibration=None,
+    calibration_from: str = "",
 ) -> OfflineResult:
     """Learn the next controller from recorded runs of one path (Levels 1–3 once).
 
@@ -285,6 +385,9 @@ def train_records(
         calibrate``): the controller gets the static compensation fitted to it
         (``settings.static``); without it, that of the controller that ran the
         last record is kept.
+    calibration_from : str
+        Where ``calibration`` came from, for the message (or, without one, why
+        there is none).
 
     Returns
     -------
@@ -308,7 +411,7 @@ def train_records(
     last = records[-1]
     s = (settings or TrainSettings()).for_cycle(last.cycle_s)  # n_s, n_d from seconds
     _check_one_path(records, names)
-    robot = robot or last.meta.get("robot") or "kr6"
+    robot = robot or records_robot(records, names=names)[0]
     kin = nominal_model(robot)
     if s.robot_units:
         s = s.for_robot(learning_scales(kin.params))
@@ -322,7 +425,8 @@ def train_records(
     q_last = records[id_idx[-1]]
     trained_on = _trained_on(records, robot, kin, path, s, names)
     ran = _ran_controller(records, names, messages)
-    static = _static_compensation(s, kin, calibration, messages)
+    static = _static_compensation(s, kin, calibration, messages, ran=ran, calibration_from=calibration_from,
+                                  ran_name=_name(last, len(records) - 1, names))
     step = learn_step(path, kin, last, settings=s, excitation_in_record=eps[-1], model=model, static=static,
                       id_runs=((q_last.q_command, q_last.q_motor),), delta_x=delta_x, compliance=compliance,
                       trained_on=trained_on, current=ran,
@@ -334,7 +438,9 @@ def train_records(
     logger.info("trained on %d records: error of the last %.3f mm rms", len(records), step.error_rms_mm)
     return OfflineResult(controller=ctrl, error_rms_mm=step.error_rms_mm, error_max_mm=step.error_max_mm,
                          id_records=tuple(id_idx), delta_x_record=dx_idx, delta_x_change_mm=dx_change,
-                         model_quality=mq, messages=tuple(messages), seconds=dict(step.seconds))
+                         model_quality=mq, messages=tuple(messages), seconds=dict(step.seconds),
+                         error_name=training_error_name(s.mode, None if dx_idx is None else
+                                                        _name(records[dx_idx], dx_idx, names)))
 
 
 class RecordPlant:
