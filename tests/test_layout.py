@@ -40,8 +40,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 
 #: Third-party packages that may be imported inside a function: optional extras or heavy
 #: back-ends that a plain ``import flexpath`` must not load.
-OPTIONAL: frozenset[str] = frozenset({"dask", "distributed", "pandas", "pyarrow", "matplotlib", "mujoco",
-                                      "rosbags", "example_robot_data", "os", "resource"})
+OPTIONAL: frozenset[str] = frozenset({"dask", "distributed", "pandas", "pyarrow", "mujoco"})
 
 
 def _modules() -> dict[str, Path]:

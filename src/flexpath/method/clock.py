@@ -338,8 +338,8 @@ def gear_deflection_tcp(model: Any, t_robot: np.ndarray, q_motor: np.ndarray) ->
     if torques is None or K is None or K.shape != (q.shape[1],) or not np.all(np.isfinite(K) & (K > 0)):
         _log.info("clock fit: the robot model has no gear stiffnesses or dynamics; the encoder TCP is used as is")
         return zeros
-    if q.shape[0] < 3:
-        return zeros
+    if q.shape[0] < 2:
+        return zeros  # no cycle to difference at (fewer than 3 samples: motion_torques_along gives zeros)
     cycle_s = float(np.median(np.diff(t)))
     dq = motion_torques_along(torques, q, cycle_s) / K
     if not np.all(np.isfinite(dq)):
