@@ -13,7 +13,10 @@ Two robots:
 * ``kr6`` (built-in) on ``reference`` (6.7 s) at 12 ms —
   :meth:`TwinPlant.simulate` (steady state: the servo loop alone) and
   :meth:`TwinPlant.run` (plus the encoder and arm TCP of every cycle);
-  the first 60 s of ``long`` at 12 and at 4 ms;
+  the first 60 s of ``long`` at 12 and at 4 ms; and ``kr6+all`` — every optional
+  physics switch of :mod:`benchmarks.robustness` on (``changes("all")``: stiffening
+  gear, Stribeck friction, velocity feedforward and filter) — on ``reference``
+  (:meth:`TwinPlant.simulate`, the row that benchmark's speed column measures);
 * a URDF robot: the UR10 description of the PyPI package
   ``example-robot-data`` (read where it installs), the KR6's gears and
   controller (``base = "kr6"``), on a horizontal loop in its reach
@@ -470,6 +473,16 @@ def run(args: argparse.Namespace) -> dict:
         print("  ur10 done", flush=True)
     else:
         ur_note = "example-robot-data not installed: UR10 rows skipped (pip install -e .[test])"
+    from flexpath.robot.params import load_robot
+
+    from .robustness import changes
+
+    all_on = load_robot("kr6").updated(changes("all"), name="kr6+all")
+    all_plant = TwinPlant(all_on, cycle_s=CYCLE_S, seed=args.seed)
+    all_plant.simulate(ref.q[:50])
+    rows.append(_rtf_row("kr6+all reference", all_plant, ref.q, repeats))
+    rows[-1]["substeps"] = all_plant.dynamics.substeps
+    print("  kr6+all done", flush=True)
     rows[0]["substeps"] = plant.dynamics.substeps
     rows[0]["highest_mode_hz"] = plant.dynamics.highest_mode_hz
 
@@ -500,6 +513,7 @@ def run(args: argparse.Namespace) -> dict:
         "real_time_factor_long_4ms": rows[3]["real_time_factor"],
         "real_time_factor_cpu": rows[0]["real_time_factor_cpu"],
         "real_time_factor_cpu_urdf": rows[4]["real_time_factor_cpu"] if ur is not None else None,
+        "real_time_factor_cpu_all_switches": rows[-1]["real_time_factor_cpu"],
         "rows": rows,
         "whole_process": whole,
         "import_cpu_s": import_cpu,

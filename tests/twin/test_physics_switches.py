@@ -82,6 +82,26 @@ def test_stribeck_table_of_the_fast_path_is_the_friction_law():
                                rtol=1e-6)
 
 
+def test_window_rows_of_the_fast_path_are_the_step_rows():
+    # the tabulated per-window rows of a stiffening gear (_build_spring_rows) = _step_rows at (k, c)
+    p = load_robot("kr6").updated(STIFF)
+    tw = ElasticTwin(p, RobotModel.from_params(p), CYCLE_S, rng=np.random.default_rng(0))
+    K_lo, K_hi, _ = tw.spring
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        k, c = K_lo + (K_hi - K_lo) * rng.random(6), rng.normal(0.0, 50.0, 6)
+        tw._window_rows(k, c)
+        Ch, P, G = tw._spring_consts(k)
+        tau_rows, S_c, W_c = tw._step_rows(k, Ch, P, G, c)
+        for got, want in ((tw._S_c, S_c), (tw._tau_rows, tau_rows), (tw._W_c, W_c),
+                          (np.asarray(tw._arm_model.armature), tw._armature0 + tw.h * G)):
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+        # the re-aimed offset column with the held tangent
+        tw._rows_buf[tw._c_rows, 30] = (tw._c_coef * c).ravel()
+        np.testing.assert_allclose(tw._S_c, S_c, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(tw._tau_rows, tau_rows, rtol=1e-13, atol=1e-15)
+
+
 @pytest.mark.parametrize("changes, tol_max_mm, tol_rms_mm", [
     (STIFF, 0.03, 0.006),
     (_merge(STRIBECK, SERVO), 0.01, 0.003),

@@ -325,22 +325,54 @@ def gear_spring(params: RobotParams) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """``(K_lo, K_hi, δ_c)`` of a stiffening (harmonic-drive-like) gear, or None for a linear one.
 
     With ``joints.stiffness_ratio`` ``r > 1`` and ``joints.stiffness_knee_torque``
-    ``T_c`` the gear spring is ``τ_s(δ) = K_hi δ − (K_hi − K_lo) δ_c tanh(δ/δ_c)``:
-    tangent stiffness ``k(δ) = K_lo + (K_hi − K_lo) tanh²(δ/δ_c)``, rising from
-    ``K_lo`` at zero torque to ``K_hi = r K_lo`` at high torque.  ``joints.gear_stiffness``
-    ``K`` stays the stiffness at the knee: ``k(δ_c) = K`` with ``τ_s(δ_c) = T_c``, so
-    ``K_lo = K / (1 + (r − 1) tanh²1)`` and ``δ_c = T_c / (K_hi − (K_hi − K_lo) tanh 1)``.
+    ``T_c`` the gear spring is ``τ_s(δ) = K_hi δ − (K_hi − K_lo) δ_c tanh(δ/δ_c)``
+    (:func:`stiffening_law`).
     """
     j = params.section("joints")
     r = float(j.get("stiffness_ratio", 1.0))
     if r <= 1.0:
         return None
-    K = params.arr("joints", "gear_stiffness")
+    return stiffening_law(params.arr("joints", "gear_stiffness"), r, params.arr("joints", "stiffness_knee_torque"))
+
+
+def stiffening_law(K: np.ndarray, ratio, knee_torque: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K_lo, K_hi, δ_c)`` of the stiffening spring with knee stiffness ``K``, ratio ``r`` and knee torque ``T_c``.
+
+    The spring ``τ_s(δ) = K_hi δ − (K_hi − K_lo) δ_c tanh(δ/δ_c)`` has the
+    tangent stiffness ``k(δ) = K_lo + (K_hi − K_lo) tanh²(δ/δ_c)``, rising from
+    ``K_lo`` at zero torque to ``K_hi = r K_lo`` at high torque.  ``K`` (the
+    robot file's ``joints.gear_stiffness``) is the stiffness at the knee:
+    ``k(δ_c) = K`` with ``τ_s(δ_c) = T_c``, so::
+
+        K_lo = K / (1 + (r − 1) tanh²1),    δ_c = T_c / (K_hi − (K_hi − K_lo) tanh 1)
+
+    ``r`` is one number or one per joint (``r = 1``: the linear spring ``K δ``).
+    """
     t1 = np.tanh(1.0)
-    K_lo = K / (1.0 + (r - 1.0) * t1 * t1)
-    K_hi = r * K_lo
-    d_c = params.arr("joints", "stiffness_knee_torque") / (K_hi - (K_hi - K_lo) * t1)
+    K_lo = K / (1.0 + (ratio - 1.0) * t1 * t1)
+    K_hi = ratio * K_lo
+    d_c = knee_torque / (K_hi - (K_hi - K_lo) * t1)
     return K_lo, K_hi, d_c
+
+
+def spring_deflection(law: tuple[np.ndarray, np.ndarray, np.ndarray], tau: np.ndarray) -> np.ndarray:
+    """The deflection ``δ`` at which the spring of :func:`stiffening_law` carries ``τ``, rad.
+
+    Newton from ``δ = τ/K_lo``: ``τ_s`` is odd and concave towards ``δ = 0``
+    (convex for ``δ > 0``), so the iteration descends monotonically; 40 steps
+    reach machine precision on any torque a joint carries.  It stops early once
+    every step is below 1e-12 of ``δ``: convergence is quadratic, so the next
+    one would be below the rounding (the twin solves this per run, ~6 steps).
+    """
+    K_lo, K_hi, d_c = law
+    d = tau / K_lo
+    for _ in range(40):
+        t = np.tanh(d / d_c)
+        step = (K_hi * d - (K_hi - K_lo) * d_c * t - tau) / (K_lo + (K_hi - K_lo) * t * t)
+        d = d - step
+        if np.all(np.abs(step) <= 1e-12 * np.abs(d)):
+            break
+    return d
 
 
 def derive_substeps(highest_mode_hz: float, servo_rate_hz: float) -> int:

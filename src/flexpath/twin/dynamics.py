@@ -99,8 +99,10 @@ comments and sources in ``robot/data/kr6.toml``:
   armature follow).  Fast path: the same per *window*, about the deflection
   predicted for its middle, ``Δ* = Δ + Δ̇ T_w/2``: the tangent ``k(Δ*)`` in the
   step rows and armature, the offset ``c*`` on the constant column of the
-  step map; a window whose tangent is within ``TANGENT_TOL`` of the held one
-  only re-aims ``c*``.
+  step map (the entries they change are, per joint, linear combinations of
+  nine features of ``k`` and ``c*``: one tabulated product per window,
+  :meth:`ElasticTwin._build_spring_rows`); a window whose tangent is within
+  ``TANGENT_TOL`` of the held one on every joint only re-aims ``c*``.
 * *Stribeck friction* (``joints.static_friction`` F_s, ``joints.stribeck_velocity`` v_s)::
 
       F(θ̇) = (F_c + (F_s − F_c) exp(−(θ̇/v_s)²)) tanh(θ̇/ε) + F_v θ̇
@@ -124,10 +126,18 @@ comments and sources in ``robot/data/kr6.toml``:
   :func:`~flexpath.robot.stability.servo_loop_modes` models both; with the
   KR6's tuning the delay makes the A1/A2 loops unstable and the robot is refused.
 
-Cost: per servo tick O(54 · 73) flops in 3 numpy calls; per window one
-``computeABADerivatives``, one gravity and one gravity-derivative call and
-log2(substeps) + ~15 small matrix operations (``benchmarks/simulator.py``
-measures it).
+Cost: per servo tick O(54 · 73) flops in 3 numpy calls (O(60 · 79) with the
+velocity filter; Stribeck friction: a table ``interp`` for the ``tanh``); per
+window one ``computeABADerivatives``, one gravity and one gravity-derivative
+call and log2(substeps) + ~15 small matrix operations, with the stiffening
+gear ~15 more (the tangent) and, when it moved by more than ``TANGENT_TOL``,
+one 144 × 54 product and a scatter (the rows).  Per run: the scatter of
+all cycles (one ``lfilter`` for the disturbance's low-pass), the static
+equilibrium and, once per process, the Stribeck table.  ``kr6`` on
+``reference`` at 12 ms, :meth:`TwinPlant.simulate`, CPU time, best of 10 on
+a shared 2-core machine: ~78× real time with the switches off, ~55× with all
+of them on (``benchmarks/robustness.py`` ``changes("all")``; ~72× and ~37× before
+these costs were cut); ``benchmarks/simulator.py`` measures both.
 """
 
 from __future__ import annotations
@@ -137,6 +147,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.signal import lfilter
 
 try:  # the compiled core of numpy.interp (no argument checks: a third of its cost on six values)
     from numpy._core.multiarray import interp as _interp
@@ -146,12 +157,12 @@ except ImportError:  # pragma: no cover - other numpy layouts
 from flexpath.conventions import DEG_TO_RAD, N_JOINTS
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotParams, without_payload
-from flexpath.robot.stability import check_dynamics, gear_spring
+from flexpath.robot.stability import check_dynamics, gear_spring, spring_deflection
 
 #: Velocity scale of the smooth Coulomb friction model, rad/s (the least; see :func:`friction_eps`).
 FRICTION_EPS = 2e-3
-#: Relative change of a stiffening gear's tangent stiffness below which a window keeps the
-#: previous window's step rows and only re-aims the spring's affine offset (fast path).
+#: Relative change of a stiffening gear's tangent stiffness (every joint's, against its own) below which
+#: a window keeps the previous window's step rows and only re-aims the spring's affine offset (fast path).
 TANGENT_TOL = 0.05
 #: Window over which the fast path holds its linearisation of the rigid-body terms, s
 #: (rounded to whole command cycles).
@@ -192,13 +203,7 @@ def gear_deflection(params: RobotParams, tau: np.ndarray) -> np.ndarray:
     law = gear_spring(params)
     if law is None:
         return tau / params.arr("joints", "gear_stiffness")
-    K_lo, K_hi, d_c = law
-    # Newton from δ = τ/K_lo: τ_s is odd and convex for δ > 0, so it descends monotonically
-    d = tau / K_lo
-    for _ in range(40):
-        t = np.tanh(d / d_c)
-        d = d - (K_hi * d - (K_hi - K_lo) * d_c * t - tau) / (K_lo + (K_hi - K_lo) * t * t)
-    return d
+    return spring_deflection(law, tau)
 
 
 def stribeck_table(params: RobotParams, eps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -209,19 +214,32 @@ def stribeck_table(params: RobotParams, eps: np.ndarray) -> tuple[np.ndarray, np
     (one call for the six joints instead of six ufuncs; ``F̂ = max(F_c, F_s)``):
     dense (spacing ≤ 0.004 in ``θ̇/ε``) over ``|θ̇| ≤ max(40 ε, 5 v_s)``, where the
     Stribeck term has fallen below ``e⁻²⁵``, flat (``±F_c/F̂``) beyond.  Returns
-    ``(xp, fp, offsets)``.
+    ``(xp, fp, offsets)``, shared — not to be modified: the table of a friction
+    law and ``ε`` is built once per process (~10 ms, a tenth of a run; the arrays
+    stay writeable, as ``interp`` would copy read-only ones on every call).
     """
     if "static_friction" not in params.section("joints"):
         return None
-    xs, fs = [], []
     vs = params.arr("joints", "stribeck_velocity")
-    for j in range(N_JOINTS):
-        A = max(40.0, 5.0 * vs[j] / eps[j])
-        a = np.linspace(-A, A, int(np.ceil(2 * A / 0.004)) | 1)
-        a = np.concatenate([[-4e6], a, [4e6]])
-        xs.append(a + j * 1e7)
-        fs.append(stribeck_shape(params, eps, a * eps[j], j))
-    return np.concatenate(xs), np.concatenate(fs), np.arange(N_JOINTS) * 1e7
+    key = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (
+        params.arr("joints", "coulomb_friction"), params.arr("joints", "static_friction"), vs, eps))
+    table = _STRIBECK_TABLES.get(key)
+    if table is None:
+        xs, fs = [], []
+        for j in range(N_JOINTS):
+            A = max(40.0, 5.0 * vs[j] / eps[j])
+            a = np.linspace(-A, A, int(np.ceil(2 * A / 0.004)) | 1)
+            a = np.concatenate([[-4e6], a, [4e6]])
+            xs.append(a + j * 1e7)
+            fs.append(stribeck_shape(params, eps, a * eps[j], j))
+        table = np.concatenate(xs), np.concatenate(fs), np.arange(N_JOINTS) * 1e7
+        if len(_STRIBECK_TABLES) >= 16:
+            _STRIBECK_TABLES.clear()
+        _STRIBECK_TABLES[key] = table
+    return table
+
+
+_STRIBECK_TABLES: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 def stribeck_shape(params: RobotParams, eps: np.ndarray, v: np.ndarray, j: int | None = None) -> np.ndarray:
@@ -284,7 +302,10 @@ def static_equilibrium(model: RobotModel, params: RobotParams, theta: np.ndarray
     q = theta.copy()
     if gear_spring(params) is not None:
         for _ in range(8):
-            q = theta - gear_deflection(params, net_gravity(model, params, q))
+            q_new = theta - gear_deflection(params, net_gravity(model, params, q))
+            if np.array_equal(q_new, q):  # a fixed point: the remaining iterations would return it
+                break
+            q = q_new
         return q
     for _ in range(8):
         q = theta - net_gravity(model, params, q) / K
@@ -434,6 +455,8 @@ class ElasticTwin:
         self._lin_cycles = max(1, int(round(LINEARISE_S / cycle_s)))
         self._build_constant_rows()
         self._half_window = 0.5 * self._lin_cycles * cycle_s
+        if self.spring is not None:
+            self._build_spring_rows()
         self._z = [self._buf[0, 0:self.nz]]  # the state now: row 0 of the tick buffer (a view)
         self.tick = 0
 
@@ -581,63 +604,94 @@ class ElasticTwin:
         W_c[18:24] = h * np.eye(6)
         return tau_rows, S_c, W_c
 
+    def _build_spring_rows(self) -> None:
+        """Tables and buffers of the stiffening gear's per-window rows (:meth:`_window_rows`).
+
+        The entries of the step map that depend on the tangent ``K`` and offset
+        ``c`` — rows ``θ'`` (S_c 0:6) and ``θ̇'`` (S_c 12:18) and the link-torque
+        rows, each on ``[θ, q, θ̇, q̇, u, 1]`` of its joint; the diagonals of ``W_c``;
+        the armature ``hG``; the coefficients of ``c`` in column 30 — are, per
+        joint, linear combinations of nine features ``F = [1, K, c] ⊗ [1, P̃, P̃Ĉ]``
+        (``P̃ = Ph = 1/((B + hF_v/2)/h + Ĉ)``, ``Ĉ = D/2 + hK/4``, so
+        ``Ĉ P̃Ĉ = (D/2) P̃Ĉ + (h/4) P̃ĈK``).  Their coefficients, the formulas of
+        :meth:`_step_rows`, are tabulated here: a window is one product ``A F``
+        (24 × 6 entries from 9 × 6 features), one scatter and the armature.
+        """
+        h, d, e = self.h, self.D / 2, self.h / 4
+        Bh = (self.B - h * self.Fv / 2) / h
+        # features, rows of F: 1, K, c, P̃, P̃K, P̃c, Q = P̃Ĉ, QK, Qc
+        _1, _K, _c, _P, _PK, _Pc, _Q, _QK, _Qc = range(9)
+        S0, TH, TR = 0, 6, 12  # rows of θ', θ̇', τ_link: + kind 0..5 of [θ, q, θ̇, q̇, u, 1]
+        WT, WV, ARM, C_S0, C_TH, C_TR = range(18, 24)
+        table = {
+            # θ̂ = P̃ [−K, K, (B − hF_v/2)/h − Ĉ, Ĉ, 1, −c];  θ̇' = θ̂ + Q q̇'  (q̇' = q̇ + hã: W_c)
+            TH + 0: {_PK: -1.0}, TH + 1: {_PK: 1.0}, TH + 2: {_P: Bh, _Q: -1.0}, TH + 3: {_Q: 2.0},
+            TH + 4: {_P: 1.0}, TH + 5: {_Pc: -1.0},
+            # θ' = θ + h/2 (θ̇ + θ̂ + Q q̇')
+            S0 + 0: {_1: 1.0, _PK: -h / 2}, S0 + 1: {_PK: h / 2},
+            S0 + 2: {_1: h / 2, _P: h / 2 * Bh, _Q: -h / 2}, S0 + 3: {_Q: h}, S0 + 4: {_P: h / 2},
+            S0 + 5: {_Pc: -h / 2},
+            # τ_link = KΔ + c + ĈΔ̇ + Ĉθ̂ − G q̇,  G = Ĉ − Ĉ Q
+            TR + 0: {_K: 1.0, _QK: -1.0}, TR + 1: {_K: -1.0, _QK: 1.0},
+            TR + 2: {_1: d, _K: e, _Q: Bh - d, _QK: -e},
+            TR + 3: {_1: -2 * d, _K: -2 * e, _Q: 2 * d, _QK: 2 * e},
+            TR + 4: {_Q: 1.0}, TR + 5: {_c: 1.0, _Qc: -1.0},
+            # W_c: θ' and θ̇' on ã; the armature hG
+            WT: {_Q: h * h / 2}, WV: {_Q: h},
+            ARM: {_1: self._armature0 + h * d, _K: h * e, _Q: -h * d, _QK: -h * e},
+            # column 30 per unit c (the offset re-aimed with the held tangent)
+            C_S0: {_P: -h / 2}, C_TH: {_P: -1.0}, C_TR: {_1: 1.0, _Q: -1.0},
+        }
+        A = np.zeros((24, N_JOINTS, 9, N_JOINTS))  # (entry, joint) over (feature, joint)
+        jj = np.arange(N_JOINTS)
+        for entry, terms in table.items():
+            for feature, coef in terms.items():
+                A[entry, jj, feature, jj] = coef
+        self._A = A.reshape(24 * N_JOINTS, 9 * N_JOINTS)
+        self._F = np.zeros((9, N_JOINTS))
+        self._F[_1] = 1.0
+        self._V = np.zeros((24, N_JOINTS))
+        self._ch_coef, self._a_h = (d, e), (self.B + h * self.Fv / 2) / h
+        # S_c (31 rows), the link-torque rows (6) and W_c in one buffer: one scatter per window
+        flat = self._rows_flat = np.zeros(37 * 31 + 31 * 6)
+        buf, W = flat[0:37 * 31].reshape(37, 31), flat[37 * 31:].reshape(31, 6)
+        buf[0:31], buf[31:37], W[:] = self._S_c, self._tau_rows, self._W_c
+        self._rows_buf, self._S_c, self._tau_rows, self._W_c = buf, buf[0:31], buf[31:37], W
+        j, kind = np.arange(N_JOINTS), np.arange(6)[:, None]
+        col = np.where(kind < 5, 6 * kind + j, 30)  # (kind, joint) → column of b
+        at = [(r0 + j) * 31 + col for r0 in (0, 12, 31)] + [37 * 31 + (r0 + j) * 6 + j for r0 in (0, 12)]
+        self._scatter = np.concatenate([np.broadcast_to(a, (6, 6)) for a in at[:3]] + [np.stack(at[3:])])
+        self._c_rows = np.concatenate([j, j + 12, j + 31])
+        self._c_coef, self._c_tmp = self._V[C_S0:C_TR + 1], np.empty((3, N_JOINTS))
+        # [Δ, Δ*, Δ*/δ_c] from the state's first 24 entries: Δ = θ − q, Δ* = Δ + (θ̇ − q̇) T_w/2
+        I, hw = np.eye(N_JOINTS), self._half_window
+        K_lo, K_hi, d_c = self.spring
+        self._dlt_rows = np.block([[I, -I, 0 * I, 0 * I], [I, -I, hw * I, -hw * I]])
+        self._dlt_rows = np.vstack([self._dlt_rows, self._dlt_rows[6:12] / d_c[:, None]])
+        self._dd = np.empty(18)
+        self._law = (K_lo, K_hi - K_lo, K_hi, (K_hi - K_lo) * d_c)
+        self._k_held = None
+
     def _window_rows(self, K, c) -> None:
         """:meth:`_step_rows` for a window's tangent stiffness ``K`` and offset ``c``, in place.
 
-        The same rows, written as per-joint coefficients on ``θ, q, θ̇, q̇, u, 1``
-        and scattered into the structurally non-zero entries (a tenth of the cost
-        of building them from the selection matrices); also the armature ``hG``.
+        The entries that depend on them, from the features ``F`` and the table
+        ``A`` of :meth:`_build_spring_rows`, scattered into the structurally
+        non-zero entries of ``S_c``, the link-torque rows and ``W_c``; also the
+        armature ``hG`` and the held tangent.
         """
-        if not hasattr(self, "_rows_buf"):
-            r = np.tile(np.arange(6), 6)
-            kind = np.repeat(np.arange(6), 6)
-            c_idx = np.where(kind < 5, 6 * kind + r, 30)
-            # S_c (31 rows) and the link-torque rows (6) in one buffer: one scatter per window
-            buf = self._rows_buf = np.zeros((37, 31))
-            buf[0:31] = self._S_c
-            self._S_c, self._tau_rows = buf[0:31], buf[31:37]
-            self._W_c = self._W_c.copy()
-            self._sc_r = np.concatenate([r, r + 12, r + 31])
-            self._sc_c = np.tile(c_idx, 3)
-            self._X6 = np.zeros((6, 6))
-            self._X6[4] = 1.0
-            self._Bh = (self.B - self.h * self.Fv / 2) / self.h
-            self._ar = np.concatenate([np.arange(6), np.arange(6) + 12])
-            self._ar_c = np.tile(np.arange(6), 2)
-        Ch, P, G = self._spring_consts(K)
-        h = self.h
-        Ph = P * h
-        phc = Ph * Ch
-        X = self._X6  # th = Ph [−K, K, (B − hF_v/2)/h − Ĉ, Ĉ, 1, −c]
-        X[0] = -K
-        X[1] = K
-        X[2] = self._Bh - Ch
-        X[3] = Ch
-        X[5] = -c
-        th = X * Ph
-        tr = Ch * th
-        tr[0] += K
-        tr[1] -= K
-        tr[2] += Ch
-        tr[3] -= Ch + G
-        tr[5] += c
-        s0 = 0.5 * h * th
-        s0[0] += 1.0
-        s0[2] += 0.5 * h
-        s0[3] += 0.5 * h * phc
-        th[3] += phc
-        self._rows_buf[self._sc_r, self._sc_c] = np.concatenate([s0, th, tr], axis=None)
-        self._W_c[self._ar, self._ar_c] = np.concatenate([0.5 * h * h * phc, h * phc])
-        self._arm_model.armature = self._armature0 + h * G
-        # the offset's column (30) of rows 0:6, 12:18 of S_c and of the link-torque rows, per unit c
+        F, (d, e) = self._F, self._ch_coef
+        F[1], F[2] = K, c
+        Ch = d + e * K  # Ĉ
+        np.reciprocal(self._a_h + Ch, out=F[3])  # P̃ = P h
+        np.multiply(F[0:3], F[3], out=F[3:6])
+        np.multiply(F[3:6], Ch, out=F[6:9])
+        V = self._V
+        np.dot(self._A, F.reshape(-1), out=V.reshape(-1))
+        self._rows_flat[self._scatter] = V[0:20]
+        self._arm_model.armature = V[20]
         self._k_held = K.copy()
-        self._c_rows = np.concatenate([np.arange(6), np.arange(6) + 12, np.arange(6) + 31])
-        self._c_coef = np.array([-0.5 * h * Ph, -Ph, 1.0 - Ch * Ph])
-        self._c_tmp = np.empty((3, 6))
-
-    def _spring_torque(self, dlt):
-        K_lo, K_hi, d_c = self.spring
-        return K_hi * dlt - (K_hi - K_lo) * d_c * np.tanh(dlt / d_c)
+        self._k_tol = TANGENT_TOL * K
 
     def _spring_consts(self, K):
         """Step constants ``Ĉ = D/2 + hK/4``, ``P``, ``G`` for the (tangent) stiffness ``K``."""
@@ -663,17 +717,22 @@ class ElasticTwin:
         g = pin.computeGeneralizedGravity(pm, pd, q_s)[1]
         dg = pin.computeGeneralizedGravityDerivatives(pm, pd, q_s)[1]
         if self.spring is not None:
-            # stiffening gear: tangent stiffness and offset at the deflection predicted for the window's middle
-            dlt = theta - q
-            d_s = dlt + (z[12:18] - dq) * self._half_window
-            k, c = self._tangent(d_s)
-            k_held = getattr(self, "_k_held", None)
-            if k_held is None or np.abs(k - k_held).max() > TANGENT_TOL * k_held.min():
+            # stiffening gear: tangent stiffness and offset at the deflection predicted for the window's
+            # middle (the law of _tangent): c* = τ_s(Δ*) − k Δ* = (K_hi − k) Δ* − (K_hi − K_lo) δ_c t,
+            # t = tanh(Δ*/δ_c)
+            dd = np.dot(self._dlt_rows, z[0:24], out=self._dd)
+            dlt, d_s = dd[0:6], dd[6:12]  # Δ, Δ* = Δ + Δ̇ T_w/2 and Δ*/δ_c
+            K_lo, dK, K_hi, dKd_c = self._law
+            t = np.tanh(dd[12:18], out=dd[12:18])
+            k = K_lo + dK * (t * t)
+            k_held = self._k_held
+            if k_held is not None and (np.abs(k - k_held) <= self._k_tol).all():
+                k = k_held  # tangent within TANGENT_TOL of the held one: keep it, re-aim the offset at Δ*
+                c = (K_hi - k) * d_s - dKd_c * t
+                self._rows_buf[self._c_rows, 30] = np.multiply(self._c_coef, c, out=self._c_tmp).ravel()
+            else:
+                c = (K_hi - k) * d_s - dKd_c * t
                 self._window_rows(k, c)
-            else:  # tangent within TANGENT_TOL of the held one: keep it, re-aim the offset at δ*
-                k = k_held
-                c = self._spring_torque(d_s) - k * d_s
-                self._rows_buf[self._c_rows, 30] = np.multiply(self._c_coef, c[None], out=self._c_tmp).ravel()
             tau_s = k * dlt + c
         else:
             tau_s = self.K * (theta - q)
@@ -726,6 +785,8 @@ class ElasticTwin:
         self.cmd_prev = q_start.copy()
         self.cmd_prev2 = q_start.copy()
         self._e_last = np.zeros(N_JOINTS)
+        if self.spring is not None:  # the first window builds its step rows
+            self._k_held = None
         self.tick = 0
         self.fine = []
         self.saturated[:] = 0
@@ -749,12 +810,12 @@ class ElasticTwin:
         """
         w = self.rng.standard_normal((m, 2, self.ticks, N_JOINTS))
         Lw = np.matmul(self._dist_L, w[:, 0])
-        e = np.empty_like(Lw)
-        last = self._e_last
-        for c in range(m):
-            e[c] = self._dist_pow * last + Lw[c]
-            last = e[c, -1]
-        self._e_last = last
+        # the cycles' last ticks ℓ_c = a^ticks ℓ_(c−1) + Lw_c[−1] by lfilter (the same multiply and add per
+        # step as a loop), then every tick from the previous cycle's last: e_c = a^(j+1) ℓ_(c−1) + Lw_c
+        a_t = self._dist_pow[-1, 0]
+        ends = lfilter([1.0], [1.0, -a_t], Lw[:, -1], axis=0, zi=(a_t * self._e_last)[None])[0]
+        e = self._dist_pow * np.concatenate([self._e_last[None], ends[:-1]])[:, None, :] + Lw
+        self._e_last = ends[-1]
         dist = (e * self._dist_sigma).reshape(-1, N_JOINTS)
         cenc = (self.offset * self.inv_res + w[:, 1] * self.enc_counts).reshape(-1, N_JOINTS)
         return dist, cenc
@@ -873,7 +934,7 @@ class ElasticTwin:
             for src, dst, n, f in rows:
                 dot(src, out=dst)
                 rint(n, out=n)
-                f[:] = interp(f, xp, fp)
+                f[...] = interp(f, xp, fp)  # [...]: a third of the cost of [:]
             tanh = self._strib_shape
         else:
             for src, dst, n, f in rows:
@@ -896,7 +957,7 @@ class ElasticTwin:
 
     def _strib_shape(self, f: np.ndarray, out: np.ndarray) -> None:
         """The friction nonlinearity of the fast path with Stribeck friction (``tanh`` otherwise)."""
-        out[:] = _interp(f, self._strib[0], self._strib[1])
+        out[...] = _interp(f, self._strib[0], self._strib[1])
 
     def _limit(self, za: np.ndarray, zb: np.ndarray) -> None:
         """Torque limit with anti-windup on the tick just computed (``za`` before, ``zb`` after)."""
