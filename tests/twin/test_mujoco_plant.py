@@ -154,3 +154,59 @@ def test_a_missing_mujoco_says_how_to_install_it(monkeypatch, capsys):
     assert main(["simulate", "--engine", "mujoco", "--path", "reference"]) == 2
     err = capsys.readouterr().err.strip()
     assert MISSING_MUJOCO in err and len(err.splitlines()) == 1
+
+
+def test_the_file_loop_runs_on_the_mujoco_cell(tmp_path, capsys):
+    """``examples/file_loop.sh`` with ``--engine mujoco``: the cell's own logs in, a controller that learns out."""
+    def fp(*argv: str) -> dict:
+        out = tmp_path / "out.json"
+        force = [] if argv[0] == "evaluate" else ["--force"]  # (evaluate writes no file but its JSON)
+        assert main([*argv, *force, "--json", str(out)]) == 0, capsys.readouterr().err[-1500:]
+        return json.loads(out.read_text())
+
+    cell = ("--robot", "kr6", "--seed", "11", "--engine", "mujoco")
+    w = {n: str(tmp_path / n) for n in ("cal.csv", "cal_j.csv", "cal_t.csv", "tracker.toml", "c0.csv", "j0.csv",
+                                         "t0.csv", "run0.h5", "ctrl1.json")}
+    fp("export", "--standard", "--path", "calibration", "--out", w["cal.csv"])
+    logs = fp("simulate", "--commands", w["cal.csv"], *cell, "--out-joints", w["cal_j.csv"], "--out-tracker", w["cal_t.csv"])
+    assert logs["robot"] == "kr6" and set(logs["tracker_truth"]) >= {"R", "p_m", "clock_offset_s"}
+    fp("calibrate", "--tracker", w["cal_t.csv"], "--joints", w["cal_j.csv"], "--commands", w["cal.csv"],
+       "--out", w["tracker.toml"])
+    fp("export", "--standard", "--path", "reference", "--excitation", "--out", w["c0.csv"])
+    fp("simulate", "--commands", w["c0.csv"], *cell, "--out-joints", w["j0.csv"], "--out-tracker", w["t0.csv"])
+    fp("import", "--commands", w["c0.csv"], "--joints", w["j0.csv"], "--tracker", w["t0.csv"],
+       "--calibration", w["tracker.toml"], "--out", w["run0.h5"])
+    fp("train", "--records", w["run0.h5"], "--mode", "external", "--calibration", w["tracker.toml"],
+       "--out", w["ctrl1.json"])
+    res = fp("evaluate", "--controller", w["ctrl1.json"], "--robot", "kr6", "--path", "reference", "--seed", "5",
+             "--engine", "mujoco")
+    print(f"file loop on the MuJoCo cell, one measured run: desired−arm {res['standard']['desired_arm']['rms_mm']:.3f}"
+          f" → {res['controller']['desired_arm']['rms_mm']:.3f} mm")
+    assert res["reduction"]["desired_arm"] > 0.8  # −88 % measured (2026-12-25; −93 % after two encoder rounds)
+    assert "geometry_floor" not in res  # a twin's figure; the MuJoCo cell is judged on its own truth
+
+
+def test_evaluate_engine_mujoco_runs_both_controllers_on_the_cell(tmp_path, capsys):
+    from flexpath.controller.feedforward import FeedforwardController
+
+    ctrl = tmp_path / "std.json"
+    FeedforwardController.standard().save(ctrl)
+    out = tmp_path / "e.json"
+    assert main(["evaluate", "--controller", str(ctrl), "--path", "reference", "--engine", "mujoco",
+                 "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["reduction"]["desired_arm"] == pytest.approx(0.0, abs=0.02)  # one cell, the same commands twice
+    assert res["standard"]["desired_arm"]["rms_mm"] == pytest.approx(1.69, rel=0.1)
+    assert "(mujoco)" in capsys.readouterr().err
+
+
+def test_the_cell_runs_without_its_tick_of_delay(kr6):
+    """``delay_ticks = 0`` applies each torque in the tick it is computed (the ablation row of the benchmark)."""
+    from dataclasses import replace
+
+    from flexpath.twin.mujoco_plant import MujocoCellParams
+
+    _, path, std = kr6
+    rec = MujocoPlant("kr6", seed=0, cell=replace(MujocoCellParams(), delay_ticks=0)).run(path)
+    a, b = _rms(std)["desired_motor"], _rms(rec)["desired_motor"]
+    assert np.all(np.isfinite(rec.q_motor)) and b != a and abs(b / a - 1) < 0.2

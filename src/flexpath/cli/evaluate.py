@@ -1,5 +1,5 @@
-"""Compare a learned controller with the standard controller on the twin:
-``flexpath evaluate --controller ctrl.json --robot kr6:variant=3 --path circles``."""
+"""Compare a learned controller with the standard controller on the twin (or the MuJoCo cell):
+``flexpath evaluate --controller ctrl.json --robot kr6:variant=3 --path circles [--engine mujoco]``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from flexpath.controller.files import load_controller
 from flexpath.evaluate.metrics import BAND_SPLIT_HZ as SPLIT_HZ
 from flexpath.evaluate.metrics import band_split
 from flexpath.robot.params import load_robot
-from flexpath.studies.compare import compare
+from flexpath.studies.compare import PLANTS, compare
 from flexpath.studies.geometry import geometry_floor
 
 
@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="kr6", help="robot spec of the twin (default kr6)")
     p.add_argument("--path", required=True, help=PATH_SPEC_HELP)
     p.add_argument("--seed", type=int, default=0, help="seed of the twin's scatter (default 0)")
+    p.add_argument("--engine", choices=sorted(PLANTS), default="twin",
+                   help="the plant both run on: the digital twin (default) or 'mujoco', the independent cell with "
+                        "its own gears and servo (needs pip install -e '.[mujoco]')")
     add_payload_arg(p)
     p.add_argument("--correction-limit-deg", type=float, default=None,
                    help="refuse commands that correct any axis by more than this, deg, on every joint (default: "
@@ -34,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     ctrl = load_controller(args.controller)
     cmp_ = compare(ctrl, with_payload_spec(args.robot, args.payload), args.path, seed=args.seed, correction_limit_deg=args.correction_limit_deg,
-                   unit_calibration=args.unit_calibration, keep_records=True)
+                   unit_calibration=args.unit_calibration, keep_records=True, engine=args.engine)
     out = cmp_.to_dict()
     # desired−arm below and above the split: the slow error and the arm's vibration
     out["band_split"] = {"split_hz": SPLIT_HZ}
@@ -43,13 +46,14 @@ def run(args: argparse.Namespace) -> int:
         out["band_split"][name] = {"below_rms_mm": low.rms_mm, "above_rms_mm": high.rms_mm}
     # another unit of the type: its own geometry bounds what the type's controller can show on it
     params = load_robot(args.robot)
-    floor = None if params.nominal() is params else geometry_floor(params, args.path,
+    floor = None if params.nominal() is params or args.engine != "twin" else geometry_floor(params, args.path,
                                                                    cycle_s=cmp_.standard_record.cycle_s)
     if floor is not None and floor.rms_mm > 0:
         out["geometry_floor"] = {**floor.to_dict(),
                                  "reduction_bound": 1.0 - floor.rms_mm / out["standard"]["desired_arm"]["rms_mm"]}
     if args.json != "-":
-        table = Table(title=f"{cmp_.path} on {cmp_.robot}: standard vs {args.controller}")
+        engine = "" if args.engine == "twin" else f" ({args.engine})"
+        table = Table(title=f"{cmp_.path} on {cmp_.robot}{engine}: standard vs {args.controller}")
         for col in ("path difference", "standard rms", "max", "controller rms", "max", "reduction"):
             table.add_column(col, justify="right")
         for key in ("desired_motor", "motor_arm", "desired_arm"):

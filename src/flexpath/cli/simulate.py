@@ -11,14 +11,21 @@ from rich.table import Table
 
 from flexpath.cell.logs import read_commands, sidecar_path, write_tracker_log, write_twin_bag, write_twin_trace
 from flexpath.cell.logs.commands import resolve_robot
-from flexpath.cli._common import (add_json_arg, add_payload_arg, add_robot_path_args, console, progress_bar,
-                                  with_payload_spec, write_json)
+from flexpath.cli._common import (
+    add_json_arg,
+    add_payload_arg,
+    add_robot_path_args,
+    console,
+    progress_bar,
+    with_payload_spec,
+    write_json,
+)
 from flexpath.evaluate.iso9283 import iso9283_path
 from flexpath.evaluate.metrics import path_metrics
 from flexpath.io import refuse_existing
 from flexpath.paths import load_path
 from flexpath.records import save_h5
-from flexpath.twin.files import simulate_logs, write_twin_logs
+from flexpath.twin.files import write_twin_logs
 from flexpath.twin.mujoco_plant import MujocoPlant, simulate_mujoco
 from flexpath.twin.plant import TwinPlant, simulate_path
 
@@ -93,8 +100,6 @@ def print_metrics(title: str, metrics: dict, *, true_arm: bool = True) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.commands or args.out_joints or args.out_tracker or args.out_trace or args.out_bag:
-        if args.engine != "twin":
-            raise ValueError("--commands and the log outputs run on the twin only; drop --engine mujoco")
         return _run_logs(args)
     if not args.path:
         raise ValueError("--path is required (or run exported commands with --commands … --out-joints …)")
@@ -160,13 +165,13 @@ def _run_logs(args: argparse.Namespace) -> int:
             raise ValueError("the twin needs the robot of the cell: pass --robot (these commands name none)")
         args.robot = args.robot or found[0]
     args.robot = with_payload_spec(args.robot or "kr6", args.payload)
-    plant = TwinPlant(args.robot, cycle_s=cycle_s, seed=args.seed)
+    plant = ENGINES[args.engine][0](args.robot, cycle_s=cycle_s, seed=args.seed)
     if args.commands:
         q_command = commands.q_command
     else:
         q_command = load_path(args.path, plant.nominal_model, cycle_s=cycle_s).q
     measure = bool(args.out_tracker or args.bag_tracker_topic)
-    logs = simulate_logs(plant, q_command, tracker=measure)
+    logs = plant.logs(q_command, tracker=measure)
     written = []
     if args.out_joints:
         write_twin_logs(logs, args.out_joints, args.out_tracker, overwrite=args.force)

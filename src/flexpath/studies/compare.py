@@ -1,4 +1,4 @@
-"""Standard controller against a learned one, on any robot and path of the twin."""
+"""Standard controller against a learned one, on any robot and path of the twin (or of the MuJoCo cell)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,12 @@ from flexpath.evaluate.metrics import PathMetrics, path_metrics, reduction
 from flexpath.paths import load_path
 from flexpath.paths.path import Path
 from flexpath.robot.derive import correction_limits_deg
+from flexpath.twin.mujoco_plant import MujocoPlant
 from flexpath.twin.plant import TwinPlant
+
+#: The plants a comparison runs on (``engine``): the digital twin, or the independent MuJoCo cell
+#: (:class:`flexpath.twin.mujoco_plant.MujocoPlant`, extra ``[mujoco]``).
+PLANTS: dict[str, type] = {"twin": TwinPlant, "mujoco": MujocoPlant}
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,7 @@ class Comparison:
 
 def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
             cycle_s: float | None = None, correction_limit_deg: float | np.ndarray | None = None,
-            keep_records: bool = False, unit_calibration=None) -> Comparison:
+            keep_records: bool = False, unit_calibration=None, engine: str = "twin") -> Comparison:
     """Run ``path`` on the twin ``robot`` with the standard and the given controller.
 
     Parameters
@@ -65,20 +70,25 @@ def compare(controller, robot: str = "kr6", path="reference", *, seed: int = 0,
         its TOML file, or ``"twin"`` — the twin unit's device
         measures the static ``calibration`` path first (its own scatter, so
         the two runs compared are the same as without it).
+    engine : {"twin", "mujoco"}
+        The plant both run on (:data:`PLANTS`): the digital twin, or the MuJoCo
+        cell built from the same robot file (its own gears and servo).
 
     Returns
     -------
     Comparison
     """
     cycle_s = cycle_s or getattr(controller, "cycle_s", CYCLE_S)
-    plant = TwinPlant(robot, cycle_s=cycle_s, seed=seed)
+    if engine not in PLANTS:
+        raise ValueError(f"engine {engine!r} unknown; use {', '.join(PLANTS)}")
+    plant = PLANTS[engine](robot, cycle_s=cycle_s, seed=seed)
     if not isinstance(path, Path):
         path = load_path(path, plant.nominal_model, cycle_s=cycle_s)
     if correction_limit_deg is None:
         correction_limit_deg = correction_limits_deg(plant.params.nominal())
     if unit_calibration is not None:
         if isinstance(unit_calibration, str) and unit_calibration == "twin":
-            unit_calibration = TwinPlant(robot, cycle_s=cycle_s, seed=seed + 1_000_003).calibration()
+            unit_calibration = PLANTS[engine](robot, cycle_s=cycle_s, seed=seed + 1_000_003).calibration()
         controller = for_unit(controller, unit_calibration, plant.nominal_model)
     std = plant.run(path)
     q_c = controller.apply(path.q, limits=plant.params.limits,

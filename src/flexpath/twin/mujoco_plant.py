@@ -94,6 +94,7 @@ from flexpath.paths.path import Path
 from flexpath.records import Record
 from flexpath.robot.model import TCP_FRAME, RobotModel
 from flexpath.robot.params import RobotParams, load_robot
+from flexpath.twin.files import TwinLogs
 from flexpath.twin.tracker import TrackerParams, simulate_tracker
 
 log = logging.getLogger(__name__)
@@ -148,7 +149,7 @@ class MujocoCellParams:
     velocity_filter_hz : float
         Corner of the first-order velocity filter, Hz.
     delay_ticks : int
-        Servo ticks between computing a torque and applying it.
+        Servo ticks between computing a torque and applying it (0: applied in the tick it is computed).
     torque_noise : float
         White motor-torque noise per tick, × ``torque_limit`` (run-to-run scatter).
     max_step_phase : float
@@ -541,6 +542,7 @@ class MujocoPlant:
         hyst_h, sigma = self.hyst_h.tolist(), self.hyst_sigma.tolist()
         integ = tau_hold.tolist()
         pending = [tau_hold.tolist() for _ in range(c.delay_ticks)]
+        delayed = c.delay_ticks > 0
         tau_h = [0.0] * N_JOINTS
         delta_prev = (theta0 - q0).tolist()
         count_prev = [float(x) for x in np.floor(theta0 / res - self.encoder_zero / res + 0.5)]
@@ -573,7 +575,9 @@ class MujocoPlant:
                 counts[i // ticks] = cnt
                 if balance:  # the balancer's torque, updated once a cycle (it follows the slow pose)
                     bal = (balancer * self.gravity_torque(link)).tolist()
-            tau_m = pending.pop(0)  # one tick of delay: the torque of the last tick acts now
+            # the tick(s) of delay: the torque of the last tick acts now; none: this tick's, computed
+            # below joint by joint before it is applied
+            tau_m = pending.pop(0) if delayed else torque
             for j in joints:
                 # filtered velocity; P position loop with velocity feed-forward; PI velocity loop
                 v = v_f[j] + alpha * ((cnt[j] - count_prev[j]) * vel_gain[j] - v_f[j])
@@ -615,7 +619,8 @@ class MujocoPlant:
                 off = ts + hj - kt * dl
                 force[j] = off + bal[j]
                 force[N_JOINTS + j] = tau_m[j] + noise_i[j] - off
-            pending.append(torque[:])
+            if delayed:
+                pending.append(torque[:])
             stiff[:] = k_t
             qfrc[:] = force
             step(m, d, sub)
@@ -675,6 +680,30 @@ class MujocoPlant:
         return Record(t=t, q_desired=path.q, q_command=q_command, q_motor=sim["q_motor"], x_desired=path.x,
                       x_motor=x_motor, q_arm=sim["q_arm"], x_arm=x_arm, x_external=x_external, tracker=tracker,
                       meta=meta)
+
+    def logs(self, q_command: np.ndarray, *, tracker: bool = True, clock_spread_s: float = 0.2) -> TwinLogs:
+        """Run ``q_command`` (N, 6) and record it as a cell would: the encoder log and the device's samples.
+
+        What ``flexpath simulate --engine mujoco --commands …`` writes (the file
+        loop on this cell).  The device's clock offset of the run is its own
+        plus a uniform draw in ``± clock_spread_s``; its pose in the registered
+        frame is the truth a calibration should find (:meth:`TwinLogs.truth`).
+        """
+        q_command = np.asarray(q_command, float)
+        sim = self.simulate(q_command)
+        t = np.arange(q_command.shape[0]) * self.cycle_s
+        if not tracker:
+            self.runs["encoder"] += 1
+            return TwinLogs(t=t, q_motor=sim["q_motor"])
+        self.runs["external"] += 1
+        base = self.tracker_params
+        params = dc_replace(base, clock_offset_s=base.clock_offset_s
+                            + (self.rng.uniform(-clock_spread_s, clock_spread_s) if clock_spread_s > 0 else 0.0))
+        data = simulate_tracker(sim["t_fine"], sim["x_fine"], params, rng=self.rng)
+        # the tracker's pose in the registered frame: x = A(R x_tr + p), A the registration
+        pts = self.arm_frame(np.vstack([params.p, params.p + params.R.T]))
+        return TwinLogs(t=t, q_motor=sim["q_motor"], tracker=data, tracker_params=params,
+                        R_registered=(pts[1:] - pts[0]).T, p_registered=pts[0])
 
     # --- frames -----------------------------------------------------------------
     def arm_frame(self, x: np.ndarray) -> np.ndarray:

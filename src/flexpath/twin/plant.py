@@ -29,6 +29,7 @@ from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotParams, load_robot
 from flexpath.robot.stability import check_dynamics
 from flexpath.twin.dynamics import SimResult, mastering_offset, simulate, static_equilibrium
+from flexpath.twin.files import TwinLogs, simulate_logs
 from flexpath.twin.tracker import TrackerParams, simulate_tracker
 
 log = logging.getLogger(__name__)
@@ -157,6 +158,10 @@ class TwinPlant:
         """
         offset = self.params.encoder_offset + mastering_offset(self.model, self.params)
         return self.arm_frame(self.model.fk_many(np.asarray(q_encoder, float) - offset))
+
+    def logs(self, q_command: np.ndarray, *, tracker: bool = True, clock_spread_s: float = 0.2) -> TwinLogs:
+        """Run ``q_command`` and record it as a cell would (:func:`flexpath.twin.files.simulate_logs`)."""
+        return simulate_logs(self, q_command, tracker=tracker, clock_spread_s=clock_spread_s)
 
     # --- external device ------------------------------------------------
     @property
