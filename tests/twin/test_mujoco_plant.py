@@ -210,3 +210,50 @@ def test_the_cell_runs_without_its_tick_of_delay(kr6):
     rec = MujocoPlant("kr6", seed=0, cell=replace(MujocoCellParams(), delay_ticks=0)).run(path)
     a, b = _rms(std)["desired_motor"], _rms(rec)["desired_motor"]
     assert np.all(np.isfinite(rec.q_motor)) and b != a and abs(b / a - 1) < 0.2
+
+
+def test_the_cell_and_the_twin_agree_on_the_rigid_arm_and_its_stiff_gears(kr6):
+    """Two engines, one robot file: gravity, inertia and the sag of linear gears are the same physics.
+
+    MuJoCo's gravity torques and joint-space inertia of the links equal Pinocchio's (the twin's
+    ``RobotModel``) at random configurations; with the cell's gears made linear at the robot file's
+    stiffness, its static link angles under gravity equal the twin's static equilibrium.
+    """
+    from dataclasses import replace
+
+    from flexpath.twin.dynamics import static_equilibrium
+    from flexpath.twin.mujoco_plant import MujocoCellParams
+
+    plant, _, _ = kr6
+    lim = plant.params.limits
+    rng = np.random.default_rng(7)
+    mj = plant.mj
+    m = mj.MjModel.from_xml_string(plant.mjcf)  # the cell's model as built (its run re-aims the tendons)
+    m.tendon_stiffness[:] = 0.0
+    m.tendon_damping[:] = 0.0
+    d = mj.MjData(m)
+    for _ in range(5):
+        q = rng.uniform(0.8 * lim.lower, 0.8 * lim.upper)
+        g_mj, g_pin = plant.gravity_torque(q), plant.model.gravity_torque(q)
+        assert np.allclose(g_mj, g_pin, rtol=1e-6, atol=1e-6 * np.abs(g_pin).max())
+        # MuJoCo's inverse dynamics at rest, one unit link acceleration at a time: M's columns (+ gravity)
+        d.qpos[:] = 0.0
+        d.qpos[0:6] = d.qpos[6:12] = q
+        d.qvel[:] = 0.0
+        M = np.empty((6, 6))
+        for i in range(6):
+            d.qacc[:] = 0.0
+            d.qacc[i] = 1.0
+            mj.mj_inverse(m, d)
+            M[:, i] = d.qfrc_inverse[0:6] - g_mj
+        M_pin = plant.model.mass_matrix(q)
+        # (the MJCF gives each link body at least 1e-6 kg·m² about each axis: 6e-6 … 1e-6 on A1 … A6)
+        assert np.allclose(M, M_pin, rtol=1e-6, atol=1e-5)
+    linear = MujocoPlant("kr6", seed=0, cell=replace(MujocoCellParams(), stiffness_low=1.0, stiffness_rise=1.0))
+    twin = TwinPlant("kr6", seed=0)
+    for _ in range(3):
+        theta = rng.uniform(0.6 * lim.lower, 0.6 * lim.upper)
+        sag_mj = theta - linear.static_link(theta)
+        sag_twin = theta - static_equilibrium(twin.model, twin.params, theta)
+        assert np.abs(sag_mj).max() > 1e-4  # the arm does sag (rad)
+        assert np.allclose(sag_mj, sag_twin, rtol=1e-5, atol=1e-9)
