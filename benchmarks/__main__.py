@@ -42,7 +42,7 @@ REGISTRY: dict[str, str] = {
     "urdf_robots": "benchmarks.urdf_robots",
     "model_fit": "benchmarks.model_fit",
     "robustness": "benchmarks.robustness",
-    "path_fit": "benchmarks.path_fit",
+    "shrink": "benchmarks.shrink",
 }
 
 #: Top-level JSON key reserved for the environment description.

@@ -43,10 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Eq. 4 inverts the servo loops itself (by default it acts on the inverse of the servo "
                         "cascade identified from the first excited run — position and velocity loops, the load of "
                         "the nominal model, friction; controller file version 6)")
-    p.add_argument("--path-fit-runs", type=int, default=0, metavar="N",
-                   help="after training, path mode continues on the training path for N encoder runs and Eq. 4 is "
-                        "refitted to its commands (Level 3 on commands the robot showed to be better; default 0 = "
-                        "off; not with --records)")
+    p.add_argument("--shrink", type=float, default=0.0, metavar="RIDGE",
+                   help="shrink the trained coefficients towards zero where the training path barely determines "
+                        "them (ridge relative to the mean eigenvalue; 1e-4 measured; default 0 = off)")
     p.add_argument("--model-inverse-below-deg", type=float, default=0.0, metavar="DEG",
                    help="joints moving less than DEG on the training path take the inverse of their identified "
                         "servo model outright (default 0 = none: the model prior holds them there)")
@@ -80,9 +79,6 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--frame applies to --mode internal; external mode uses the 2 DOF normal to the motion "
                          "that the tracker measures")
     if args.records:
-        if args.path_fit_runs:
-            raise ValueError("--path-fit-runs runs path mode on the robot; with --records there is none — train "
-                             "from the records, then run flexpath refine on the cell")
         return _run_records(args)
     if args.calibration:
         raise ValueError("--calibration applies to --records (on the twin the calibration is made by the twin)")
@@ -104,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
                           f"{info.encoder_runs} encoder", highlight=False)
 
     settings = TrainSettings(mode=args.mode, frame=args.frame, max_iterations=args.max_iterations,
-                             path_fit_runs=args.path_fit_runs, **_structure(args))
+                             **_structure(args))
     result, path = train_twin(args.robot, args.path, seed=args.seed, cycle_s=args.cycle_ms / 1e3,
                               settings=settings, on_iteration=line)
     result.controller.save(args.out, overwrite=args.force)
@@ -148,7 +144,8 @@ def _structure(args: argparse.Namespace) -> dict:
     return {**sched, "model_inverse_below_deg": args.model_inverse_below_deg,
             "model_prior": args.model_prior, "model_prior_floor": args.model_prior_floor, "static": not args.no_static,
             "static_model": args.static_model,
-            "gear_deflection": not args.no_gear_deflection, "servo_model": not args.no_servo_model}
+            "gear_deflection": not args.no_gear_deflection, "servo_model": not args.no_servo_model,
+            "shrink_ridge": args.shrink}
 
 
 def _records_static(args: argparse.Namespace, records, names) -> tuple[Calibration | None, str]:

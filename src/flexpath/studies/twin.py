@@ -20,7 +20,6 @@ from flexpath.training.driver import (
     train,
     twin_calibration,
 )
-from flexpath.training.pathfit import path_fit
 from flexpath.training.refine import RefineResult, RefineSettings, refine
 from flexpath.training.settings import TrainSettings
 from flexpath.twin.plant import TwinPlant
@@ -65,7 +64,7 @@ def train_twin(robot: str = "kr6", path: str | Path = "reference", *, mode: str 
     rng = np.random.default_rng([seed, 1])
     result = train(plant, path, plant.nominal_model, settings=s, rng=rng, robot_name=plant.params.name,
                    on_iteration=on_iteration, calibration=twin_calibration(plant, s))
-    return path_fit(plant, path, plant.nominal_model, result, robot_name=plant.params.name), path
+    return result, path
 
 
 def refine_twin(robot: str = "kr6", path: str | Path = "reference", *, controller=None, mode: str = "external",

@@ -70,7 +70,7 @@ from flexpath.plant import Plant
 from flexpath.records import Record
 from flexpath.robot.derive import learning_scales
 from flexpath.training.errors import error_terms, measured_offset, normal_rms_mm
-from flexpath.training.level3 import fit_level3
+from flexpath.training.level3 import fit_level3, shrink
 from flexpath.training.settings import TrainSettings
 
 log = logging.getLogger(__name__)
@@ -602,7 +602,12 @@ def _finish(ws: _Workspace) -> TrainResult:
     if latest is None and ws.delta_x is not None:
         latest = (ws.delta_x, ws.compliance, ws.measured)
     latest = latest or (None, None, None)
-    ctrl = replace(ws.ctrl, trained_on={**ws.ctrl.trained_on, **ws.trained_on, "iterations": len(ws.history)},
+    ctrl = ws.ctrl
+    if ws.s.shrink_ridge > 0 and not ctrl.is_standard:
+        ctrl = shrink(ctrl, ws.path, ws.kinematics, ws.s.shrink_ridge)
+        ws.messages.append(f"coefficients shrunk where the training path barely determines them (ridge "
+                           f"{ws.s.shrink_ridge:g})")
+    ctrl = replace(ctrl, trained_on={**ctrl.trained_on, **ws.trained_on, "iterations": len(ws.history)},
                    model_quality={**ws.ctrl.model_quality, "held_out": ws.quality.to_dict(), "n_s": ws.s.n_s})
     return TrainResult(controller=ctrl, model=ws.model, history=tuple(ws.history), tracker_runs=ws.tracker_runs,
                        encoder_runs=ws.encoder_runs, converged=ws.converged, rolled_back=ws.rolled_back,

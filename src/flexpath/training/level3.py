@@ -27,6 +27,7 @@ from flexpath.method.direct import command_effect, direct_feedforward
 from flexpath.method.elastic import arm_taps
 from flexpath.method.feedforward import ControllerError, controller_target, model_inverse_coefficients
 from flexpath.method.servo import ServoModel, ServoModelError, identify_servo, load_torque
+from flexpath.evaluate.metrics import motion_mask
 from flexpath.paths.path import Path
 from flexpath.training.settings import TrainSettings
 
@@ -96,6 +97,38 @@ def fit_level3(s: TrainSettings, path: Path, kinematics, terms: list, w3: list, 
         ctrl = ctrl.with_theta(_refine_direct(s, path, kinematics, ctrl, current, terms, w3, q_ff, target,
                                               mask, still, (r_m, grams, moving)))
     return ctrl
+
+
+def shrink(ctrl: FeedforwardController, path: Path, kinematics, ridge: float) -> FeedforwardController:
+    """Eq. 4's coefficients shrunk towards zero where the training path barely determines them.
+
+    Per joint ``j``, with ``Φ_j`` the controller's own regressors on the moving
+    samples of the training path (:meth:`FeedforwardController.basis`: the
+    preview differences of its target, the schedule and coupling blocks when it
+    has them) and ``G_j = Φ_jᵀ Φ_j``::
+
+        θ_j ← (G_j + λ̄_j I)⁻¹ G_j θ_j,      λ̄_j = ridge · tr(G_j) / P
+
+    — the ridge least-squares refit of the controller to its own commands on
+    that path.  A direction the path excites well (eigenvalue of ``G_j`` ≫ λ̄)
+    keeps its coefficient; one it barely excites, where Level 3's model prior
+    and the direct refinement left it, goes to zero, and the controller's
+    commands on the training path change by little.  ``ridge = 0`` returns
+    ``ctrl``.  ``O(N P²)`` per joint.
+    """
+    if not ridge > 0:
+        return ctrl
+    target = ctrl.target(path.q, kinematics=kinematics)
+    phi = ctrl.basis(path.q, kinematics=kinematics, target=target)  # (N, 6, P)
+    moving = motion_mask(path.x, path.cycle_s)
+    theta = ctrl.theta.copy()
+    for j in range(N_JOINTS):
+        A = phi[moving, j, :]
+        G = A.T @ A
+        tr = float(np.trace(G))
+        if tr > 0:
+            theta[:, j] = np.linalg.solve(G + ridge * tr / G.shape[0] * np.eye(G.shape[0]), G @ theta[:, j])
+    return ctrl.with_theta(theta)
 
 
 def check_current(s: TrainSettings, current) -> None:

@@ -217,12 +217,10 @@ class TrainSettings:
     single_first_run: bool = True
     #: Lower band edge of that excitation, Hz.
     measured_excitation_low_hz: float = 6.0
-    #: After training: path mode continues on the training path for this many encoder runs and Eq. 4 is
-    #: refitted to its commands (:mod:`flexpath.training.pathfit`, Level 3 on commands the robot showed to
-    #: be better); 0 = off.  Needs the plant (not offline training from records).
-    path_fit_runs: int = 0
-    #: Ridge of that refit, relative to the mean eigenvalue of each joint's Gram matrix.
-    path_fit_ridge: float = 1e-4
+    #: The trained controller's coefficients shrunk towards zero where the training path barely
+    #: determines them (:func:`flexpath.training.level3.shrink`; the ridge relative to the mean eigenvalue
+    #: of each joint's Gram matrix; ``1e-4`` measured in ``python -m benchmarks shrink``); 0 = off.
+    shrink_ridge: float = 0.0
 
     # ---- units ----
     #: The values above are the KR6's; :func:`~flexpath.training.driver.train` converts them to the
@@ -293,7 +291,7 @@ class TrainSettings:
                 raise ValueError(f"{name} must be None (from seconds) or an integer >= 1, got {v!r}")
         if not (self.model_s > 0 and self.preview_s > 0):
             raise ValueError(f"model_s and preview_s must be > 0 s, got {self.model_s!r}, {self.preview_s!r}")
-        for name in ("excited_runs", "remeasure_after", "max_measured_runs", "path_fit_runs", "path_fit_ridge",
+        for name in ("excited_runs", "remeasure_after", "max_measured_runs", "shrink_ridge",
                      "direct_along_weight", "direct_joint_weight", "joint_weight", "direct_ridge",
                      "coupling_ridge", "model_inverse_below_deg", "model_prior", "model_prior_floor"):
             if not getattr(self, name) >= 0:  # NaN fails too

@@ -44,6 +44,7 @@ from flexpath.records import Record, load_h5
 from flexpath.robot.derive import learning_scales
 from flexpath.training.driver import learn_step, static_from_calibration
 from flexpath.training.errors import measured_offset, normal_rms_mm
+from flexpath.training.level3 import shrink
 from flexpath.training.settings import TrainSettings
 
 logger = logging.getLogger(__name__)
@@ -433,7 +434,8 @@ def train_records(
                       delta_x_q=None if dx_idx is None else records[dx_idx].q_motor)
     quality = held_out if held_out is not None else step.model.quality(q_last.q_command, q_last.q_motor)
     mq = {("held_out" if held_out is not None else "in_sample"): quality.to_dict(), "n_s": s.n_s}
-    ctrl = replace(step.controller, trained_on={**step.controller.trained_on, **trained_on, "iterations": len(id_idx)},
+    ctrl = shrink(step.controller, path, kin, s.shrink_ridge)  # (off unless s.shrink_ridge > 0)
+    ctrl = replace(ctrl, trained_on={**ctrl.trained_on, **trained_on, "iterations": len(id_idx)},
                    model_quality={**step.controller.model_quality, **mq})
     logger.info("trained on %d records: error of the last %.3f mm rms", len(records), step.error_rms_mm)
     return OfflineResult(controller=ctrl, error_rms_mm=step.error_rms_mm, error_max_mm=step.error_max_mm,

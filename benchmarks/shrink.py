@@ -1,15 +1,16 @@
-"""Level 3 on path mode's commands: is Eq. 4 refitted to them better, and on the plant nobody tuned?
+"""Eq. 4's coefficients shrunk where the training path barely determines them: better, and on plants nobody tuned?
 
-``python -m benchmarks path_fit [--path-fit-runs 2] [--quick]``
+``python -m benchmarks shrink [--shrink-ridge 1e-4] [--quick]``
 
-Three plants, each trained like ``flexpath train --path reference --mode external`` (12 ms, seed 0,
-the defaults) once without and once with :attr:`~flexpath.training.settings.TrainSettings.path_fit_runs`
-(:mod:`flexpath.training.pathfit`): the built-in twin ``kr6``; the twin with every physics switch of
-``benchmarks/robustness.py`` on (``all``); the MuJoCo cell (:class:`flexpath.twin.mujoco_plant.MujocoPlant`,
-its own gear, hysteresis and servo).  Each controller is judged on a fresh plant of seed 100 on the
-trained path and on four it never saw (``circles``, ``vertical_loop``, ``corners``, ``inclined_circle``):
-desired−arm rms normal to the motion, the reduction against the standard controller, side by side, and
-the runs each training used.  ``--quick``: the twin only.
+Plants, each trained like ``flexpath train --path reference --mode external`` (seed 0, the defaults)
+once without and once with :attr:`~flexpath.training.settings.TrainSettings.shrink_ridge`
+(:func:`flexpath.training.level3.shrink`): the built-in twin ``kr6`` at 12 ms and at 4 ms
+(``kr6@4ms``); the twin with every physics switch of ``benchmarks/robustness.py`` on (``kr6+all``);
+the MuJoCo cell (:class:`flexpath.twin.mujoco_plant.MujocoPlant`, its own gear, hysteresis and servo).
+Each controller is judged on a fresh plant of seed 100 on the trained path and on four it never
+saw (``circles``, ``vertical_loop``, ``corners``, ``inclined_circle``): the desired−arm reduction
+against the standard controller (rms normal to the motion), side by side, and the gain in points.
+The shrink needs no run.  ``--quick``: the twin at 12 ms only.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ import argparse
 import time
 
 PATHS = ("reference", "circles", "vertical_loop", "corners", "inclined_circle")
-PLANTS = ("kr6", "kr6+all", "mujoco")
+PLANTS = ("kr6", "kr6@4ms", "kr6+all", "mujoco")
 
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
-    group.add_argument("--path-fit-runs", type=int, default=2, metavar="N",
-                       help="path_fit: encoder runs of path mode before the refit (default 2)")
+    group.add_argument("--shrink-ridge", type=float, default=1e-4, metavar="RIDGE",
+                       help="shrink: the ridge, relative to the mean eigenvalue (default 1e-4)")
 
 
 def _plant(name: str, seed: int):
@@ -35,23 +36,23 @@ def _plant(name: str, seed: int):
     if name == "mujoco":
         return MujocoPlant("kr6", seed=seed)
     base = load_robot("kr6")
-    return TwinPlant(base if name == "kr6" else base.updated(changes("all"), name=name), seed=seed)
+    cycle = 0.004 if name.endswith("@4ms") else 0.012
+    return TwinPlant(base if name != "kr6+all" else base.updated(changes("all"), name=name), seed=seed,
+                     cycle_s=cycle)
 
 
-def _train(name: str, runs: int):
+def _train(name: str, ridge: float):
     import numpy as np
 
     from flexpath.paths import load_path
     from flexpath.training.driver import train, twin_calibration
-    from flexpath.training.pathfit import path_fit
     from flexpath.training.settings import TrainSettings
 
     plant = _plant(name, 0)
-    s = TrainSettings(mode="external", path_fit_runs=runs)
+    s = TrainSettings(mode="external", shrink_ridge=ridge)
     path = load_path("reference", plant.nominal_model, cycle_s=plant.cycle_s)
-    res = train(plant, path, plant.nominal_model, settings=s, rng=np.random.default_rng([0, 1]),
-                robot_name=name, calibration=twin_calibration(plant, s))
-    return path_fit(plant, path, plant.nominal_model, res, robot_name=name)
+    return train(plant, path, plant.nominal_model, settings=s, rng=np.random.default_rng([0, 1]),
+                 robot_name=name, calibration=twin_calibration(plant, s))
 
 
 def _judge(name: str, controller) -> dict:
@@ -70,30 +71,30 @@ def _judge(name: str, controller) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Run the benchmark; return the JSON-serialisable result (see module doc)."""
-    runs = args.path_fit_runs
-    if runs < 1:
-        raise ValueError(f"--path-fit-runs must be >= 1, got {runs}")
+    ridge = args.shrink_ridge
+    if not ridge > 0:
+        raise ValueError(f"--shrink-ridge must be > 0, got {ridge}")
     t0 = time.perf_counter()
     rows = []
     for name in (PLANTS[:1] if args.quick else PLANTS):
-        for n in (0, runs):
-            print(f"  {name}, path_fit_runs = {n}", flush=True)
-            res = _train(name, n)
-            rows.append({"plant": name, "path_fit_runs": n, "tracker_runs": res.tracker_runs,
+        for r in (0.0, ridge):
+            print(f"  {name}, shrink_ridge = {r:g}", flush=True)
+            res = _train(name, r)
+            rows.append({"plant": name, "shrink_ridge": r, "tracker_runs": res.tracker_runs,
                          "encoder_runs": res.encoder_runs, "paths": _judge(name, res.controller)})
-    return {"trained_on": "reference, 12 ms, seed 0, external", "judged_at_seed": 100, "rows": rows,
-            "wall_s": time.perf_counter() - t0}
+    return {"trained_on": "reference, seed 0, external (12 ms; kr6@4ms: 4 ms)", "judged_at_seed": 100,
+            "rows": rows, "wall_s": time.perf_counter() - t0}
 
 
 def print_table(result: dict) -> None:
     print(f"Trained on {result['trained_on']}; judged on fresh plants of seed {result['judged_at_seed']}")
     print("desired−arm reduction against the standard controller (rms normal to the motion)")
-    print(f"{'plant':10s} {'path fit':>8s} {'runs':>6s}  " + " ".join(f"{p:>15s}" for p in PATHS))
+    print(f"{'plant':10s} {'shrink':>8s} {'runs':>6s}  " + " ".join(f"{p:>15s}" for p in PATHS))
     print("-" * (28 + 16 * len(PATHS)))
     for r in result["rows"]:
-        print(f"{r['plant']:10s} {r['path_fit_runs']:8d} {r['tracker_runs']}t {r['encoder_runs']}e  "
+        print(f"{r['plant']:10s} {r['shrink_ridge']:8g} {r['tracker_runs']}t {r['encoder_runs']}e  "
               + " ".join(f"{-100 * r['paths'][p]['reduction']:+14.1f}%" for p in PATHS))
-    by = {(r["plant"], r["path_fit_runs"] > 0): r for r in result["rows"]}
+    by = {(r["plant"], r["shrink_ridge"] > 0): r for r in result["rows"]}
     for plant in dict.fromkeys(r["plant"] for r in result["rows"]):
         off, on = by.get((plant, False)), by.get((plant, True))
         if off and on:
