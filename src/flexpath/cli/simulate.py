@@ -25,18 +25,20 @@ from flexpath.evaluate.metrics import path_metrics
 from flexpath.io import refuse_existing
 from flexpath.paths import load_path
 from flexpath.records import save_h5
+from flexpath.studies.compare import PLANTS
 from flexpath.twin.files import write_twin_logs
-from flexpath.twin.mujoco_plant import MujocoPlant, simulate_mujoco
-from flexpath.twin.plant import TwinPlant, simulate_path
+from flexpath.twin.mujoco_plant import simulate_mujoco
+from flexpath.twin.plant import simulate_path
 
-#: The simulators ``--engine`` chooses from: the digital twin, or the independent MuJoCo cell (extra ``[mujoco]``).
-ENGINES: dict[str, tuple] = {"twin": (TwinPlant, simulate_path), "mujoco": (MujocoPlant, simulate_mujoco)}
+#: What ``--engine`` runs a path with (the plants: :data:`flexpath.studies.compare.PLANTS`): the digital twin, or
+#: the independent MuJoCo cell (extra ``[mujoco]``).
+SIMULATE: dict[str, object] = {"twin": simulate_path, "mujoco": simulate_mujoco}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_robot_path_args(p, path_required=False)  # --path: required unless --commands
     p.set_defaults(robot=None)  # with --commands the robot comes from their sidecar (a variant of it may be given)
-    p.add_argument("--engine", choices=sorted(ENGINES), default="twin",
+    p.add_argument("--engine", choices=sorted(PLANTS), default="twin",
                    help="simulator: the digital twin (default) or an independent elastic-joint cell in MuJoCo "
                         "with its own gears and servo (needs pip install -e '.[mujoco]')")
     p.add_argument("--external", action="store_true", help="also measure with the simulated tracker")
@@ -107,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise ValueError("--repeats must be ≥ 1")
     with progress_bar(f"simulating {args.path}") as update:
-        rec = ENGINES[args.engine][1](args.robot, args.path, cycle_s=args.cycle_ms / 1e3, seed=args.seed,
+        rec = SIMULATE[args.engine](args.robot, args.path, cycle_s=args.cycle_ms / 1e3, seed=args.seed,
                                       external=args.external, progress=update)
     metrics = path_metrics(rec).to_dict()
     if args.repeats > 1:
@@ -123,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _iso9283(args: argparse.Namespace, first) -> dict:
     """AT_p / RT_p (ISO 9283) of the true arm path over ``args.repeats`` runs of one command set."""
-    plant = ENGINES[args.engine][0](args.robot, cycle_s=args.cycle_ms / 1e3, seed=args.seed + 1)
+    plant = PLANTS[args.engine](args.robot, cycle_s=args.cycle_ms / 1e3, seed=args.seed + 1)
     path = load_path(args.path, plant.nominal_model, cycle_s=args.cycle_ms / 1e3)
     runs = [first.x_arm] + [plant.run(path).x_arm for _ in range(args.repeats - 1)]
     res = iso9283_path(path.x, runs, cycle_s=path.cycle_s, interpolation="cubic")
@@ -165,7 +167,7 @@ def _run_logs(args: argparse.Namespace) -> int:
             raise ValueError("the twin needs the robot of the cell: pass --robot (these commands name none)")
         args.robot = args.robot or found[0]
     args.robot = with_payload_spec(args.robot or "kr6", args.payload)
-    plant = ENGINES[args.engine][0](args.robot, cycle_s=cycle_s, seed=args.seed)
+    plant = PLANTS[args.engine](args.robot, cycle_s=cycle_s, seed=args.seed)
     if args.commands:
         q_command = commands.q_command
     else:

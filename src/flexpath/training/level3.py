@@ -118,8 +118,7 @@ def shrink(ctrl: FeedforwardController, path: Path, kinematics, ridge: float) ->
     """
     if not ridge > 0:
         return ctrl
-    target = ctrl.target(path.q, kinematics=kinematics)
-    phi = ctrl.basis(path.q, kinematics=kinematics, target=target)  # (N, 6, P)
+    phi = ctrl.basis(path.q, kinematics=kinematics)  # (N, 6, P), on the controller's target
     moving = motion_mask(path.x, path.cycle_s)
     theta = ctrl.theta.copy()
     for j in range(N_JOINTS):

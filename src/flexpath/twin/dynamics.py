@@ -726,12 +726,13 @@ class ElasticTwin:
             t = np.tanh(dd[12:18], out=dd[12:18])
             k = K_lo + dK * (t * t)
             k_held = self._k_held
-            if k_held is not None and (np.abs(k - k_held) <= self._k_tol).all():
+            keep = k_held is not None and (np.abs(k - k_held) <= self._k_tol).all()
+            if keep:
                 k = k_held  # tangent within TANGENT_TOL of the held one: keep it, re-aim the offset at Δ*
-                c = (K_hi - k) * d_s - dKd_c * t
+            c = (K_hi - k) * d_s - dKd_c * t
+            if keep:
                 self._rows_buf[self._c_rows, 30] = np.multiply(self._c_coef, c, out=self._c_tmp).ravel()
             else:
-                c = (K_hi - k) * d_s - dKd_c * t
                 self._window_rows(k, c)
             tau_s = k * dlt + c
         else:

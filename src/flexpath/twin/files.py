@@ -35,7 +35,7 @@ from flexpath.twin.tracker import TrackerParams, simulate_tracker
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["TwinLogs", "simulate_logs", "measure_run", "write_twin_logs"]
+__all__ = ["TwinLogs", "simulate_logs", "measure_run", "measured_logs", "write_twin_logs"]
 
 
 @dataclass(frozen=True)
@@ -147,13 +147,20 @@ def measure_run(
             params, clock_offset_s=params.clock_offset_s + plant.rng.uniform(-clock_spread_s, clock_spread_s))
     x_true = plant.model.fk_many(sim.q_arm_fine)
     data = simulate_tracker(sim.t_fine, x_true, params, rng=plant.rng)
-    # pose of the tracker in the registered frame: x = A(R x_tr + p), A affine
-    pts = plant.arm_frame(np.vstack([params.p, params.p + params.R.T]))
-    p_reg = pts[0]
-    R_reg = (pts[1:] - p_reg).T
     logger.info("twin logs: %d cycles, %d tracker samples (%d lost)", t.size, data.t.size, int((~data.valid).sum()))
-    return TwinLogs(t=t, q_motor=sim.q_motor, tracker=data, tracker_params=params,
-                    R_registered=R_reg, p_registered=p_reg)
+    return measured_logs(plant.arm_frame, t, sim.q_motor, data, params)
+
+
+def measured_logs(arm_frame, t: np.ndarray, q_motor: np.ndarray, data: TrackerData,
+                  params: TrackerParams) -> TwinLogs:
+    """The logs of a measured run, with the tracker's true pose in the frame ``arm_frame`` registers to.
+
+    ``x = A(R x_tr + p)``, ``A`` the plant's (affine) registration: the device's
+    origin and axes mapped by it (:meth:`TwinLogs.truth`).
+    """
+    pts = arm_frame(np.vstack([params.p, params.p + params.R.T]))
+    return TwinLogs(t=t, q_motor=q_motor, tracker=data, tracker_params=params,
+                    R_registered=(pts[1:] - pts[0]).T, p_registered=pts[0])
 
 
 def write_twin_logs(

@@ -94,7 +94,7 @@ from flexpath.paths.path import Path
 from flexpath.records import Record
 from flexpath.robot.model import TCP_FRAME, RobotModel
 from flexpath.robot.params import RobotParams, load_robot
-from flexpath.twin.files import TwinLogs
+from flexpath.twin.files import TwinLogs, measured_logs
 from flexpath.twin.tracker import TrackerParams, simulate_tracker
 
 log = logging.getLogger(__name__)
@@ -696,14 +696,8 @@ class MujocoPlant:
             self.runs["encoder"] += 1
             return TwinLogs(t=t, q_motor=sim["q_motor"])
         self.runs["external"] += 1
-        base = self.tracker_params
-        params = dc_replace(base, clock_offset_s=base.clock_offset_s
-                            + (self.rng.uniform(-clock_spread_s, clock_spread_s) if clock_spread_s > 0 else 0.0))
-        data = simulate_tracker(sim["t_fine"], sim["x_fine"], params, rng=self.rng)
-        # the tracker's pose in the registered frame: x = A(R x_tr + p), A the registration
-        pts = self.arm_frame(np.vstack([params.p, params.p + params.R.T]))
-        return TwinLogs(t=t, q_motor=sim["q_motor"], tracker=data, tracker_params=params,
-                        R_registered=(pts[1:] - pts[0]).T, p_registered=pts[0])
+        data, params = self._tracker_run(sim, clock_spread_s)
+        return measured_logs(self.arm_frame, t, sim["q_motor"], data, params)
 
     # --- frames -----------------------------------------------------------------
     def arm_frame(self, x: np.ndarray) -> np.ndarray:
@@ -733,13 +727,15 @@ class MujocoPlant:
             self._tracker_params = TrackerParams()
         return self._tracker_params
 
-    def _tracker_run(self, sim: dict):
-        base = self.tracker_params  # the device clock starts anew every run
-        params = dc_replace(base, clock_offset_s=base.clock_offset_s + self.rng.uniform(-0.2, 0.2))
-        return simulate_tracker(sim["t_fine"], sim["x_fine"], params, rng=self.rng)
+    def _tracker_run(self, sim: dict, clock_spread_s: float = 0.2):
+        """The device's samples of a run and the device of that run (its clock starts anew: ± ``clock_spread_s``)."""
+        base = self.tracker_params
+        spread = self.rng.uniform(-clock_spread_s, clock_spread_s) if clock_spread_s > 0 else 0.0
+        params = dc_replace(base, clock_offset_s=base.clock_offset_s + spread)
+        return simulate_tracker(sim["t_fine"], sim["x_fine"], params, rng=self.rng), params
 
     def _measure(self, sim: dict, x_motor: np.ndarray):
-        data = self._tracker_run(sim)
+        data = self._tracker_run(sim)[0]
         calib = self.calibration()
         t = np.arange(sim["q_motor"].shape[0]) * self.cycle_s
         offset, drift = estimate_clock(t, x_motor, data, calib.R, calib.p, offset_guess_s=calib.clock_offset_s,
@@ -752,7 +748,7 @@ class MujocoPlant:
         if self._calibration is None:
             path = load_path("calibration", self.nominal_model, cycle_s=self.cycle_s)
             sim = self.simulate(path.q)
-            data = self._tracker_run(sim)
+            data = self._tracker_run(sim)[0]
             x_motor = self.nominal_model.fk_many(sim["q_motor"])
             t = np.arange(path.n) * self.cycle_s
             self._calibration = calibrate_static(t, x_motor, data, q_motor=sim["q_motor"], robot_max_speed=5e-3)
