@@ -6,7 +6,8 @@ Each row switches on one piece of the twin's optional physics
 (:data:`SWITCHES`, the keys documented in ``robot/data/kr6.toml``) on the
 plain twin ``kr6:physics=plain`` (the ``kr6`` with all of them off) —
 ``RobotParams.updated`` — or all of them at once (``all``: the default
-``kr6``, on which they are all on), then does what ``flexpath train --robot kr6
+``kr6``, on which they are all on; ``all+wrist_coupling`` and the like: the
+default ``kr6`` with a switch that is off in it, :func:`parts`), then does what ``flexpath train --robot kr6
 --path reference --mode external`` and ``flexpath evaluate`` do:
 :func:`flexpath.studies.twin.train_twin` with the default settings (12 ms,
 seed ``S``, default 0) and :func:`flexpath.studies.compare.compare` on
@@ -99,20 +100,37 @@ FILE_ROUNDS = 2
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--robustness-rows", default=None, metavar="R1,R2,…",
-                       help=f"rows to run (default: all): {', '.join([*SWITCHES, 'all', 'mujoco'])}")
+                       help=f"rows to run (default: all): {', '.join([*SWITCHES, 'all', 'mujoco'])}; "
+                            "A+B joins switches, e.g. all+wrist_coupling (the default kr6 with the coupling)")
     group.add_argument("--robustness-seed", type=int, default=0, metavar="S",
                        help="seed of training and evaluation (default 0)")
     group.add_argument("--no-file-loop", action="store_true",
                        help="robustness: direct training only (leave out the file-loop columns)")
 
 
+def parts(name: str) -> list[str]:
+    """The switches of a row: ``all`` = :data:`ALL`; ``A+B`` = both (later parts win), e.g. ``all+wrist_coupling``."""
+    out: list[str] = []
+    for part in name.split("+"):
+        out += list(ALL) if part == "all" else [part]
+    return out
+
+
 def changes(name: str) -> dict:
-    """The ``RobotParams.updated`` changes of a row (``all``: every switch)."""
+    """The ``RobotParams.updated`` changes of a row (``all``: every switch; ``all+X``: the default kr6 and X)."""
     out: dict = {}
-    for part in (ALL if name == "all" else (name,)):
+    for part in parts(name):
         for sec, kv in SWITCHES[part][0].items():
             out.setdefault(sec, {}).update(kv)
     return out
+
+
+def _what(name: str) -> str:
+    if name in SWITCHES:
+        return SWITCHES[name][1]
+    if name == "all":
+        return "every switch above at once: the default kr6"
+    return " + ".join("the default kr6" if p == "all" else SWITCHES[p][1] for p in name.split("+"))
 
 
 def _speed(params, q, repeats: int) -> float:
@@ -147,7 +165,7 @@ def _row(name: str, base, seed: int, repeats: int) -> dict:
     res, path = train_twin(params, "reference", mode="external", seed=seed)
     c = compare(res.controller, params, path, seed=seed)
     std, ctl = c.standard.desired_arm, c.controller.desired_arm
-    return {"row": name, "what": SWITCHES[name][1] if name in SWITCHES else "every switch above at once: the default kr6",
+    return {"row": name, "what": _what(name),
             "changes": changes(name), "standard_rms_mm": std.rms_mm, "learned_rms_mm": ctl.rms_mm,
             "standard_max_mm": std.max_mm, "learned_max_mm": ctl.max_mm,
             "reduction": float(c.reduction["desired_arm"]),
@@ -273,7 +291,7 @@ def run(args: argparse.Namespace) -> dict:
     every = [*SWITCHES, "all", *MUJOCO_ROWS]
     names = every if not args.robustness_rows else \
         [n.strip() for n in args.robustness_rows.split(",") if n.strip()]
-    unknown = [n for n in names if n not in every]
+    unknown = [n for n in names if n not in every and not ("+" in n and all(p in [*SWITCHES, "all"] for p in n.split("+")))]
     if unknown:
         raise ValueError(f"robustness rows {', '.join(unknown)} unknown; use {', '.join(every)}")
     if args.quick:
@@ -300,12 +318,13 @@ def print_table(result: dict) -> None:
     print(f"Trained on {result['trained_on']}; evaluated on reference at seed {result['evaluation_seed']}")
     print("desired−arm rms normal to the motion, mm; speed = simulated s / CPU s of one reference run")
     loop = any("file_loop" in r for r in result["rows"])
-    print(f"{'':26s} {'direct training':^40s}" + (f" {'file loop':^30s}" if loop else ""))
-    print(f"{'row':26s} {'standard':>9s} {'learned':>9s} {'reduction':>10s} {'× real time':>12s}  runs"
+    w = max([26, *(len(r["row"]) for r in result["rows"])])
+    print(f"{'':{w}s} {'direct training':^40s}" + (f" {'file loop':^30s}" if loop else ""))
+    print(f"{'row':{w}s} {'standard':>9s} {'learned':>9s} {'reduction':>10s} {'× real time':>12s}  runs"
           + (f" {'standard':>9s} {'learned':>9s} {'reduction':>10s}  gap" if loop else ""))
-    print("-" * (78 + (38 if loop else 0)))
+    print("-" * (w + 52 + (38 if loop else 0)))
     for r in result["rows"]:
-        line = (f"{r['row']:26s} {r['standard_rms_mm']:9.3f} {r['learned_rms_mm']:9.3f} "
+        line = (f"{r['row']:{w}s} {r['standard_rms_mm']:9.3f} {r['learned_rms_mm']:9.3f} "
                 f"{-100 * r['reduction']:+9.1f}% {r['real_time_factor_cpu']:12.1f}  "
                 f"{r['tracker_runs']}t {r['encoder_runs']}e")
         f = r.get("file_loop")

@@ -543,3 +543,22 @@ def test_robot_check_names_the_switches_physics_plain_takes_out(capsys):
     assert "controller.interpolation       given" in out
     assert main(["robot", "check", "kr6"]) == 0
     assert "OFF" not in capsys.readouterr().out
+
+
+def test_the_robustness_rows_all_and_all_plus_a_switch_are_the_default_kr6_and_that_switch():
+    from benchmarks import robustness as rb
+
+    def switches(p):
+        return {(sec, key): p.data[sec].get(key) for sec, key in PHYSICS_KEYS}
+
+    PHYSICS_KEYS = [(sec, key) for sec, kv in rb.changes("all").items() for key in kv]
+    plain = load_robot(PLAIN)
+    assert switches(plain.updated(rb.changes("all"))) == switches(load_robot("kr6"))
+    assert plain.updated(rb.changes("all")).data["controller"]["interpolation"] == "cubic_lookahead"
+    both = plain.updated(rb.changes("all+rv_main_axes+wrist_coupling_error"))
+    assert both.data["joints"]["stiffness_ratio"] == RV["joints"]["stiffness_ratio"]  # the later part wins
+    assert both.data["joints"]["wrist_coupling"] == CW and both.data["joints"]["wrist_coupling_error"] == 0.02
+    assert both.data["joints"]["static_friction"] == load_robot("kr6").data["joints"]["static_friction"]
+    assert rb.parts("all+wrist_coupling") == [*rb.ALL, "wrist_coupling"]
+    with pytest.raises(KeyError):
+        rb.changes("all+no_such_switch")
