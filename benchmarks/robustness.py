@@ -69,7 +69,7 @@ SWITCHES: dict[str, tuple[dict, str]] = {
                         "gear hysteresis: H tanh(δ̇/ε_h) inside the gear, H ≈ 1 % of τ_max"),
     "lookahead_interpolation": ({"controller": {"interpolation": "cubic_lookahead"}},
                                 "fine interpolation with one command of look-ahead: C¹ cubic, one cycle later"),
-    # off in the default kr6 too (not in ALL): kr6.toml's commented examples
+    # off in the default kr6 (not in ALL): kr6.toml's commented examples; the wrist coupling is on in it
     "rv_main_axes": ({"joints": {"stiffness_ratio": [2.79, 4.16, 6.58, 2.0, 2.0, 2.0],
                                  "stiffness_knee_torque": [16.8, 21.6, 10.8, 15.0, 13.0, 8.0]}},
                      "RV main axes (1 arcmin lost motion within ±3 % of rated torque), harmonic-drive wrist"),
@@ -78,9 +78,9 @@ SWITCHES: dict[str, tuple[dict, str]] = {
     "wrist_coupling_error": ({"joints": {"wrist_coupling": [-0.0111, 0.0124, 0.0111], "wrist_coupling_error": 0.02}},
                              "the wrist coupling with the true robot's 2 % off the controller's"),
 }
-#: the default kr6's switches (the rows rv_main_axes and wrist_coupling* are off in it, not here)
+#: the default kr6's switches (the rows rv_main_axes and wrist_coupling_error are off in it, not here)
 ALL = ("stiffening_gear", "velocity_feedforward", "velocity_filter", "stribeck", "acceleration_feedforward",
-       "gear_hysteresis", "lookahead_interpolation")
+       "gear_hysteresis", "lookahead_interpolation", "wrist_coupling")
 
 #: MuJoCo rows: name -> (MujocoCellParams changes, what the row takes out of the cell).
 MUJOCO_ROWS: dict[str, tuple[dict, str]] = {

@@ -8,7 +8,15 @@ import pytest
 from flexpath.conventions import DEG_TO_RAD
 from flexpath.robot.model import RobotModel, dh_transform
 from flexpath.robot.params import RobotSpecError, load_robot
-from flexpath.twin.dynamics import gear_deflection, mastering_offset, net_gravity, simulate, static_equilibrium
+from flexpath.twin.dynamics import (
+    gear_deflection,
+    mastering_offset,
+    motor_angles,
+    net_gravity,
+    simulate,
+    static_equilibrium,
+    wrist_coupling,
+)
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +79,10 @@ def test_static_hold_deflects_by_the_gear_law(kr6):
     q_arm = res.q_arm[-1]
     theta = res.theta[-1]
     tau = net_gravity(m, p, q_arm)
-    np.testing.assert_allclose(theta - q_arm, gear_deflection(p, tau), rtol=2e-3, atol=1e-6)  # ~ 2 counts
+    # the kr6's wrist motors are coupled, q = C θ: the gears twist by θ − C⁻¹ q and carry Cᵀ τ
+    C, _ = wrist_coupling(p)
+    np.testing.assert_allclose(theta - np.linalg.solve(C, q_arm), gear_deflection(p, C.T @ tau),
+                               rtol=2e-3, atol=1e-6)  # ~ 2 counts
     # the default kr6's gears stiffen with torque: below the knee (A2, A3 here) they are softer than
     # gear_stiffness, the tangent stiffness at the knee, and sag more than τ / K
     assert np.all(np.abs(tau[1:3]) < p.arr("joints", "stiffness_knee_torque")[1:3])
@@ -86,14 +97,14 @@ def test_encoder_readings_are_quantised(kr6):
     p, m = kr6
     q_c = np.array([0, -60, 100, 0, 50, 0]) * DEG_TO_RAD
     res = simulate(p, m, np.tile(q_c, (20, 1)), 0.012, rng=np.random.default_rng(2))
-    counts = res.q_motor / p.encoder_resolution
+    counts = motor_angles(p, res.q_motor) / p.encoder_resolution  # the encoders count the motors' turns
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
 
 
 def test_mastering_absorbs_static_deflection_at_the_mastering_pose(kr6):
     p, m = kr6
     q_m = p.arr("kinematics", "mastering_deg") * DEG_TO_RAD
-    theta = q_m - mastering_offset(m, p)  # motor angle whose reading is q_m
+    theta = motor_angles(p, q_m) - mastering_offset(m, p)  # motor angle whose reading is q_m
     q = static_equilibrium(m, p, theta)
     np.testing.assert_allclose(q, q_m, atol=1e-9)
 

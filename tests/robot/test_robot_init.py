@@ -223,7 +223,10 @@ def test_robot_init_writes_the_switches_on_and_commented_out_they_are_off(tmp_pa
     capsys.readouterr()
     assert main(["robot", "check", str(f)]) == 0
     out = capsys.readouterr().out
-    assert out.count("switched on, derived") == len(derive.SWITCH_RULES), out
+    # the rules' switches, and a KR AGILUS's wrist coupling (its published machine data)
+    assert out.count("switched on, derived") == len(derive.SWITCH_RULES) + 1, out
+    assert on.data["joints"]["wrist_coupling"] == list(derive.AGILUS_WRIST_COUPLING)
+    assert "joints.wrist_coupling          switched on, derived (a KR AGILUS wrist" in out
     # commented out, a switch is off: the base kr6's own values (sized for its gears) are not inherited
     off_file = tmp_path / "off.toml"
     off_file.write_text("\n".join("# " + line if (line.split(" = ")[0] in {k for _, k in derive.SWITCH_RULES})
@@ -234,3 +237,29 @@ def test_robot_init_writes_the_switches_on_and_commented_out_they_are_off(tmp_pa
     assert main(["robot", "check", str(off_file)]) == 0
     out = capsys.readouterr().out
     assert out.count("OFF (not in the file") == len(derive.SWITCH_RULES), out
+
+
+def test_robot_init_couples_the_wrist_of_a_kuka_and_of_no_other_make(tmp_path, capsys):
+    from urdfs import SHARED_URDF
+
+    agilus = SHARED_URDF / "kuka_kr6_r900_2.urdf"
+    if not agilus.is_file():
+        pytest.skip(f"{agilus} not beside the checkout")
+    # another KUKA: the same file named as a KR 16 from a support package that is not the AGILUS's
+    kr16 = tmp_path / "kr16_2.urdf"
+    kr16.write_text(agilus.read_text().replace('name="kr6_r900_2"', 'name="kr16_2"')
+                    .replace("kuka_agilus_support", "kuka_kr16_support"))
+    wrote = {}
+    for urdf in (kr16, SHARED_URDF / "abb_irb120_3_58.urdf", SHARED_URDF / "fanuc_lrmate200id.urdf"):
+        f = tmp_path / f"{urdf.stem}.toml"
+        assert main(["robot", "init", "--urdf", str(urdf), "--out", str(f)]) == 0
+        wrote[urdf.stem] = load_robot(str(f))
+        capsys.readouterr()
+        assert main(["robot", "check", str(f)]) == 0
+        wrote[urdf.stem + ".check"] = capsys.readouterr().out
+    ratios = wrote["kr16_2"].data["joints"]["gear_ratio"]
+    assert wrote["kr16_2"].data["joints"]["wrist_coupling"] == derive.kuka_wrist_coupling(ratios)
+    assert "switched on, derived (a KUKA wrist, the KR16's couplings per gear ratio)" in wrote["kr16_2.check"]
+    for other in ("abb_irb120_3_58", "fanuc_lrmate200id"):
+        assert "wrist_coupling" not in wrote[other].data["joints"]  # the base kr6's is not inherited
+        assert "joints.wrist_coupling          OFF (not a KUKA robot" in wrote[other + ".check"]

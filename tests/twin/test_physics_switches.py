@@ -13,7 +13,7 @@ from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotSpecError, load_robot
 from flexpath.robot.stability import check_dynamics, gear_spring
 from flexpath.robot import derive
-from flexpath.robot.params import OFF_SWITCHES, _builtin_data
+from flexpath.robot.params import KUKA_SWITCHES, OFF_SWITCHES, _builtin_data
 from flexpath.twin.dynamics import (
     ElasticTwin,
     gear_deflection,
@@ -61,12 +61,12 @@ def _tcp_mm(model, a, b):
 
 def test_switches_are_on_in_the_builtin_kr6_and_physics_plain_takes_them_out():
     full = load_robot("kr6")
-    all_on = _merge(STIFF, STRIBECK, SERVO, HYST, ACCEL, LOOKAHEAD)
+    all_on = _merge(STIFF, STRIBECK, SERVO, HYST, ACCEL, LOOKAHEAD, COUPLING)
     for sec, kv in all_on.items():  # the built-in kr6 is the plain one with every switch on
         for key, val in kv.items():
             assert full.data[sec][key] == val, (sec, key)
     p = load_robot(PLAIN)
-    assert not any(k in p.section("joints") or k in p.section("controller") for k in KEYS)
+    assert not any(k in p.section("joints") or k in p.section("controller") for k in [*KEYS, "wrist_coupling"])
     assert p.data["controller"]["interpolation"] == "linear"
     assert p.updated(all_on).data == {**full.data, "name": p.data["name"]}
     assert p.type_id == full.type_id
@@ -374,13 +374,15 @@ def test_lookahead_mode_is_not_ignored_on_any_path(how):
 
 
 # --------------------------------------------------------------------------
-# off in kr6: the wrist motors' coupling (joints.wrist_coupling[_error]) and RV main axes (per-joint ratio)
+# the wrist motors' coupling (joints.wrist_coupling: on in kr6; its error off) and RV main axes (off)
 # --------------------------------------------------------------------------
 
 
 def test_the_off_switches_are_absent_in_kr6_and_physics_plain_takes_them_out():
     for spec in ("kr6", PLAIN):
         assert not any(key in load_robot(spec).data[sec] for sec, key in OFF_SWITCHES)
+    assert all(key in load_robot("kr6").data[sec] for sec, key in KUKA_SWITCHES)
+    assert not any(key in load_robot(PLAIN).data[sec] for sec, key in KUKA_SWITCHES)
     assert load_robot("kr6").data["joints"]["stiffness_ratio"] == 2.0  # one number: harmonic-drive-like on all six
     from flexpath.robot.params import plain_physics
     on = load_robot("kr6").updated(COUPLING_ERR)
@@ -394,7 +396,8 @@ def test_the_commented_examples_in_kr6_toml_are_the_rules():
 
     text = (files("flexpath.robot") / "data" / "kr6.toml").read_text(encoding="utf-8")
     example = {m.group(1): eval(m.group(2)) for m in re.finditer(  # noqa: S307 - our own file's numbers
-        r"^# (stiffness_ratio|stiffness_knee_torque|wrist_coupling|wrist_coupling_error) = (.+)$", text, re.M)}
+        r"^# (stiffness_ratio|stiffness_knee_torque|wrist_coupling_error) = (.+)$", text, re.M)}
+    example["wrist_coupling"] = eval(re.search(r"^wrist_coupling = (.+)$", text, re.M).group(1))
     assert example["wrist_coupling"] == CW == derive.kuka_wrist_coupling(_builtin_data("kr6")["joints"]["gear_ratio"])
     rv = derive.rv_main_axes_example(_builtin_data("kr6"))
     assert rv == {("joints", "stiffness_ratio"): example["stiffness_ratio"],
@@ -539,7 +542,9 @@ def test_robot_check_names_the_switches_physics_plain_takes_out(capsys):
 
     assert main(["robot", "check", PLAIN]) == 0
     out = capsys.readouterr().out
-    assert out.count("OFF (the built-in kr6 has it on)") == len(KEYS) - 1  # all but the delay (off in kr6 too)
+    # all but the delay (off in kr6 too), and the wrist coupling
+    assert out.count("OFF (the built-in kr6 has it on)") == len(KEYS) - 1 + 1
+    assert "joints.wrist_coupling          OFF (the built-in kr6 has it on)" in out
     assert "controller.interpolation       given" in out
     assert main(["robot", "check", "kr6"]) == 0
     assert "OFF" not in capsys.readouterr().out

@@ -38,12 +38,11 @@ KR6's value of the same quantity::
                       τ_max, Stribeck F_s = 1.5 F_c at 0.02 rad/s, gear hysteresis
                       1 % of τ_max, the servo's velocity and acceleration
                       feedforward 0.5, its velocity filter at f_servo/4
-                      not written (off, as in ``kr6``): the wrist motors' coupling
-                      ``joints.wrist_coupling`` (:func:`kuka_wrist_coupling`: only for
-                      robots whose A5/A6 motors sit in the forearm, driving through
-                      the A4 (and A5) axes — not knowable from a URDF) and RV-gear lost
-                      motion on the main axes (:func:`rv_lost_motion`, per-joint
-                      ``joints.stiffness_ratio``)
+                      for a KUKA robot (its URDF's name or packages say so), the wrist
+                      motors' coupling ``joints.wrist_coupling``, on in ``kr6``
+                      (:func:`wrist_coupling_rule`); not written (off, as in ``kr6``):
+                      RV-gear lost motion on the main axes (:func:`rv_lost_motion`,
+                      per-joint ``joints.stiffness_ratio``)
 
 The gear ratio sets only the encoder quantum at the joint,
 ``2π / (counts · ratio)`` (≈ 6·10⁻⁷ rad), and through it the excitation
@@ -66,6 +65,7 @@ import copy
 import json
 import logging
 import os
+import re
 import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -214,13 +214,49 @@ def kuka_wrist_coupling(gear_ratio) -> list[float]:
     A6's motor shaft passes through A4 ahead of A6's reduction, so ``c46 − c45 c56 =
     1/r6`` (that identity holds on the four robots whose machine data we read).  The
     rule: ``c45 = −1.11/r5``, ``c56 = 0.886/r6``, ``c46 = 1/r6 + c45 c56``.  For the KR6's
-    100/100/80: ``[−0.0111, 0.0124, 0.0111]``.  Not a :data:`SWITCH_RULES` rule (``robot
-    init`` does not write it): whether the A5/A6 motors drive through the wrist is not
-    in a URDF.
+    100/100/80: ``[−0.0111, 0.0124, 0.0111]`` (``kr6.toml``'s).  ``robot init`` writes it
+    for a KUKA robot other than a KR AGILUS (:func:`wrist_coupling_rule`).
     """
     r = np.asarray(gear_ratio, float)
     c45, c56 = -1.11 / r[4], 0.886 / r[5]
     return _r([c45, 1.0 / r[5] + c45 * c56, c56], 3)
+
+
+#: A KR AGILUS wrist's coupling ``[c45, c46, c56]``: the KR6 R900 C4SR's published ``$machine.dat``
+#: (``$COUP_COMP[5,6]`` = −43/1760, the others 0; source in ``kr6.toml``).
+AGILUS_WRIST_COUPLING: tuple[float, float, float] = (0.0, 0.0, -0.02443)
+
+
+def urdf_robot_name(urdf: str | os.PathLike[str]) -> str:
+    """The URDF's ``<robot name>`` (its file name without one)."""
+    return ET.parse(urdf).getroot().get("name") or FsPath(urdf).stem
+
+
+def wrist_coupling_rule(urdf: str | os.PathLike[str], robot_name: str,
+                        gear_ratio) -> tuple[list[float] | None, str]:
+    """``(joints.wrist_coupling or None, why)`` that ``robot init`` writes for a URDF robot.
+
+    A URDF does not say where the wrist motors sit, so the make decides: KUKA
+    puts the A5/A6 motors in the forearm, driving through the wrist axes (its
+    machine data's ``$COUP_COMP``; the other makes' URDFs at hand — UR, ABB,
+    FANUC, Franka — carry no such table, and a coupled wrist of another make is
+    written by hand).  A robot is taken for a KUKA when its ``<robot name>``
+    starts with ``kr`` and a number or names ``kuka``, or its mesh packages
+    (``package://…``) do.  A KR AGILUS (``agilus`` in them, or a KR 6 / KR 10
+    R700…R1100 name, or ``sixx``) gets :data:`AGILUS_WRIST_COUPLING`; another
+    KUKA :func:`kuka_wrist_coupling` of its gear ratios.
+    """
+    text = FsPath(urdf).read_text(encoding="utf-8", errors="replace").lower()
+    packages = " ".join(sorted(set(re.findall(r"package://([^/\"']+)", text))))
+    name = robot_name.lower()
+    kuka = "kuka" in name or "kuka" in packages or re.match(r"kr_?\d", name) is not None
+    if not kuka:
+        return None, "not a KUKA robot by its URDF's name and packages; write a coupled wrist by hand"
+    agilus = ("agilus" in packages or "agilus" in name or "sixx" in name
+              or re.search(r"kr_?(6|10)_?r(700|900|1100)", name) is not None)
+    if agilus:
+        return list(AGILUS_WRIST_COUPLING), "a KR AGILUS wrist, the KR6 R900 C4SR's machine data"
+    return kuka_wrist_coupling(gear_ratio), "a KUKA wrist, the KR16's couplings per gear ratio"
 
 
 @dataclass(frozen=True)
@@ -450,6 +486,11 @@ def derive_from_urdf(urdf: str | os.PathLike[str], *, tcp: str | None = None,
     data["variant"]["link_length_abs"] = _r(kr6_tol * reach / ref.reach)[0]
     for (sec, key), v in physics_switches(data).items():  # the optional physics, sized for this robot
         data[sec][key] = v
+    coupling, why = wrist_coupling_rule(urdf, urdf_robot_name(urdf), jt["gear_ratio"])
+    jt.pop("wrist_coupling", None)  # the KR6's, from the base
+    if coupling is not None:
+        jt["wrist_coupling"] = coupling
+    notes.append(f"wrist motors {'coupled' if coupling else 'not coupled'}: {why}")
     _validate(data, urdf)
     return UrdfRobot(data=data, joints=joints, locked=dict(data["locked_joints"]),
                      tcp_frame=tcp or None, notes=notes)
@@ -669,6 +710,10 @@ def robot_file_text(robot: UrdfRobot, *, urdf_ref: str) -> str:
                          "kr6.toml) ---")
             for key, v in on:
                 lines += [f"# {key}: {SWITCH_RULES[(sec, key)]}", f"{key} = {_toml_value(v)}"]
+        if sec == "joints" and "wrist_coupling" in d["joints"]:
+            lines += ["# wrist_coupling: the wrist motors' coupling [c45, c46, c56] of a KUKA wrist (KUKA's $COUP_COMP,",
+                      "# flexpath.robot.derive.wrist_coupling_rule; the controller compensates it exactly)",
+                      f"wrist_coupling = {_toml_value(d['joints']['wrist_coupling'])}"]
     return "\n".join(lines) + "\n"
 
 

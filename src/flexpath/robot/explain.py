@@ -20,7 +20,15 @@ from flexpath.conventions import DEG_TO_RAD, N_JOINTS, RAD_TO_DEG
 from flexpath.paths import load_path
 from flexpath.paths.path import PathError
 from flexpath.paths.workspace import on_the_floor
-from flexpath.robot.derive import RULES, SWITCH_RULES, correction_limits_deg, derive_from_urdf, physics_switches
+from flexpath.robot.derive import (
+    RULES,
+    SWITCH_RULES,
+    correction_limits_deg,
+    derive_from_urdf,
+    physics_switches,
+    urdf_robot_name,
+    wrist_coupling_rule,
+)
 from flexpath.robot.model import RobotModel
 from flexpath.robot.params import RobotParams, _builtin_data, load_robot
 from flexpath.robot.stability import check_dynamics
@@ -180,6 +188,15 @@ def _provenance(params: RobotParams) -> dict[str, str]:
             else:
                 out[f"{sec}.{key}"] = ("OFF (not in the file; `flexpath robot init` writes it on: "
                                        f"{key} = {rule_values[(sec, key)]})")
+        coupling, why = wrist_coupling_rule(nominal.urdf_path, urdf_robot_name(nominal.urdf_path),
+                                            nominal.data["joints"]["gear_ratio"])
+        if "wrist_coupling" in nominal.data["joints"]:
+            same = coupling is not None and follows("joints", "wrist_coupling", coupling)
+            out["joints.wrist_coupling"] = f"switched on, derived ({why})" if same else "switched on, given"
+        else:
+            out["joints.wrist_coupling"] = (f"OFF ({why})" if coupling is None else
+                                            f"OFF (not in the file; `flexpath robot init` writes it on: {why}, "
+                                            f"wrist_coupling = {coupling})")
         return out
     kr6 = _builtin_data("kr6")
     for sec, keys in kr6.items():

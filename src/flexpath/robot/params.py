@@ -18,9 +18,10 @@ A robot *spec* is what the CLI's ``--robot`` takes:
 * ``SPEC:physics=plain`` (``kr6:physics=plain``, also with the options above) —
   the robot without the optional physics the learner must not assume
   (:data:`PHYSICS_SWITCHES`, on in ``kr6`` and in the files ``flexpath robot
-  init`` writes): linear gears, no hysteresis, Coulomb and viscous friction
-  only, the plain P → PI cascade with linear fine interpolation
-  (:func:`plain_physics`).  For ablation, and for the figures of the twin as it
+  init`` writes; :data:`KUKA_SWITCHES`, on in ``kr6`` and in those of KUKA
+  robots): linear gears, no hysteresis, Coulomb and viscous friction only,
+  the plain P → PI cascade with linear fine interpolation, uncoupled wrist
+  motors (:func:`plain_physics`).  For ablation, and for the figures of the twin as it
   was before the switches; ``physics=full`` is the file as it is.
 """
 
@@ -57,11 +58,14 @@ PHYSICS_SWITCHES: tuple[tuple[str, str], ...] = (
     ("controller", "velocity_feedforward"), ("controller", "acceleration_feedforward"),
     ("controller", "velocity_filter_hz"),
 )
+#: Optional physics of a KUKA robot: the coupling of its wrist motors (A4–A6; the A5/A6 motors sit in the
+#: forearm and drive through the wrist axes).  On in ``kr6``; ``robot init`` writes it for a URDF it takes
+#: for a KUKA robot (:func:`flexpath.robot.derive.wrist_coupling_rule`), not for other makes.
+KUKA_SWITCHES: tuple[tuple[str, str], ...] = (("joints", "wrist_coupling"),)
 #: Optional physics that is OFF in ``kr6`` (its keys commented out there, with values and sources) and that
-#: ``robot init`` does not write (:data:`flexpath.robot.derive.SWITCH_RULES` has no rule for it): the coupling
-#: of a KUKA wrist's motors (A4–A6), whose A5/A6 motors sit in the forearm — not knowable from a URDF.
+#: ``robot init`` does not write: the true robot's coupling off the controller's by a fraction.
 #: ``SPEC:physics=plain`` takes these out too.
-OFF_SWITCHES: tuple[tuple[str, str], ...] = (("joints", "wrist_coupling"), ("joints", "wrist_coupling_error"))
+OFF_SWITCHES: tuple[tuple[str, str], ...] = (("joints", "wrist_coupling_error"),)
 #: The fine interpolation of the plain physics (:func:`plain_physics`).
 PLAIN_INTERPOLATION = "linear"
 #: ``SPEC:physics=…`` values.
@@ -95,7 +99,7 @@ _SCHEMA: dict[str, dict[str, tuple[int | None, str]]] = {
         "stiffness_ratio": ((None, 6), "float"), "stiffness_knee_torque": (6, "float"),
         "static_friction": (6, "float"), "stribeck_velocity": (6, "float"),
         "gear_hysteresis_torque": (6, "float"),
-        # off in kr6 (OFF_SWITCHES): the wrist motors' coupling [c45, c46, c56] and the true robot's error on it
+        # the wrist motors' coupling [c45, c46, c56] (KUKA_SWITCHES) and the true robot's error on it (OFF_SWITCHES)
         "wrist_coupling": (3, "float"), "wrist_coupling_error": ((None, 3), "float"),
     },
     "controller": {
@@ -476,13 +480,13 @@ def without_payload(params: RobotParams) -> RobotParams:
 
 
 def _drop_switches(data: dict) -> None:
-    """Remove the keys of :data:`PHYSICS_SWITCHES` and :data:`OFF_SWITCHES` from ``data`` (in place)."""
-    for sec, key in PHYSICS_SWITCHES + OFF_SWITCHES:
+    """Remove the keys of :data:`PHYSICS_SWITCHES`, :data:`KUKA_SWITCHES` and :data:`OFF_SWITCHES` from ``data`` (in place)."""
+    for sec, key in PHYSICS_SWITCHES + KUKA_SWITCHES + OFF_SWITCHES:
         data[sec].pop(key, None)
 
 
 def plain_physics(params: RobotParams) -> RobotParams:
-    """``params`` without the optional physics of :data:`PHYSICS_SWITCHES` and :data:`OFF_SWITCHES` (``SPEC:physics=plain``).
+    """``params`` without the optional physics (:data:`PHYSICS_SWITCHES`, :data:`KUKA_SWITCHES`, :data:`OFF_SWITCHES`; ``SPEC:physics=plain``).
 
     The keys are removed and a ``cubic_lookahead`` fine interpolation becomes
     ``linear``; every other value (gears, friction, servo gains, a variant's

@@ -90,7 +90,7 @@ Optional physics (issue 25)
 ---------------------------
 Physics real elastic-joint robots show and the learner must not assume; each
 a key of the robot file, absent = off — on in the built-in ``kr6`` but for the
-wrist coupling and the RV main axes (``kr6:physics=plain`` has none) — see the
+wrist coupling's error and the RV main axes (``kr6:physics=plain`` has none) — see the
 comments and sources in ``robot/data/kr6.toml``:
 
 * *Stiffening gear* (``joints.stiffness_ratio`` r, ``joints.stiffness_knee_torque`` T_c),
@@ -163,7 +163,7 @@ comments and sources in ``robot/data/kr6.toml``:
   serves both; τ/τ_max and v_f move to z[54:60], z[60:66].
 
 * *Wrist motor coupling* (``joints.wrist_coupling = [c45, c46, c56]``, KUKA's ``$COUP_COMP``,
-  and ``joints.wrist_coupling_error`` e; off in ``kr6``, :func:`wrist_coupling`): the A5/A6
+  on in ``kr6``, and ``joints.wrist_coupling_error`` e, off there; :func:`wrist_coupling`): the A5/A6
   motors drive through the A4 (A5) axes, ``q = C θ`` for rigid gears, ``C`` unit
   lower-triangular (``C[5,4] = c45``, ``C[6,4] = c46``, ``C[6,5] = c56``, axes A1..A6),
   ``G = C⁻¹``; the true robot's ``c (1 + e)``, the controller's ``Ĉ`` (``c``)::
@@ -182,11 +182,12 @@ comments and sources in ``robot/data/kr6.toml``:
 
   (``G_s`` the step constant ``G`` above).  ABA takes the armature's diagonal ``A_d``;
   its off-diagonal ``A_o`` (≤ 4·10⁻⁵ kg·m² on the KR6, against 2–4·10⁻³ on A4–A6) by ``(M + A_d + A_o)⁻¹ = N (M + A_d)⁻¹``,
-  ``N = (I + (M + A_d)⁻¹ A_o)⁻¹`` (:meth:`ElasticTwin._coupled_solve`; exact path: with
-  ``computeMinverse`` per step; fast path: on the window's ``Minv``, ``ã*`` and
-  derivatives, the latter to ``O(A_o)``).  Fast path: the rows of :meth:`_step_rows`
-  on ``[θ, p, θ̇, ṗ, …]`` mapped to ``[θ, q, θ̇, q̇, …]`` (:meth:`ElasticTwin._couple_rows`,
-  once, or per window with the stiffening gear); the hysteresis argument
+  ``N = (I + (M + A_d)⁻¹ A_o)⁻¹`` (:meth:`ElasticTwin._coupled_solve`: ``A_o`` is on the wrist
+  block only, so a 3 × 3 inverse by Woodbury; exact path: with ``computeMinverse`` per step;
+  fast path: on the window's ``Minv``, ``ã*`` and derivatives, the latter to ``O(A_o)``).
+  Fast path: the rows of :meth:`_step_rows` on ``[θ, p, θ̇, ṗ, …]`` mapped to
+  ``[θ, q, θ̇, q̇, …]`` (:meth:`ElasticTwin._couple_rows`, once, or with each new tangent of
+  the stiffening gear: ``G`` fills a few entries beside the per-gear ones); the hysteresis argument
   ``(θ̇ − G q̇)/ε_h``.  Not in :func:`~flexpath.robot.stability.check_dynamics` (its
   modes are per joint; a coupling of ~1 % moves them by ~10⁻⁴).
 * *Fine interpolation with look-ahead* (``controller.interpolation = "cubic_lookahead"``;
@@ -221,7 +222,9 @@ were made once (:meth:`ElasticTwin._linearise_buffers`): ~88× real time with th
 switches off, ~58× with all of them on (``benchmarks/robustness.py``
 ``changes("all")``, 4 substeps), 1.15× and 1.19× the ~77× and ~49× before, the same
 runs bit for bit; ``benchmarks/simulator.py`` (best of 10): 90× and 55× (76× and 47×
-before).  The rest, with all on: the ticks ~45 % (four calls each — the product, the
+before).  The wrist coupling, on in ``kr6`` since, costs ~8 % (best of 6, alternating: ~54×
+against ~59× without it; 40× before its rows were filled in place and its armature solve
+reduced to the wrist's 3 × 3 block).  The rest, with all on: the ticks ~45 % (four calls each — the product, the
 ``rint``, the ``interp`` and its copy — a numpy call's own overhead, not its flops, is
 most of it), the windows ~40 % (~50 small operations and the three Pinocchio calls),
 the run's setup ~10 %.
@@ -771,8 +774,17 @@ class ElasticTwin:
             E.append(np.zeros((6, nb)))
             E[-1][:, c0:c0 + 6] = np.eye(6)
         self._E, self._E_h = E[0:5], (E[5] if self.H is not None else None)
-        self._tau_rows, self._S_c, self._W_c = self._step_rows(self.K, self._C, self._P, self._G)
+        tau_rows, S_c, W_c = self._step_rows(self.K, self._C, self._P, self._G)
+        # S_c (nb rows), the link-torque rows (6) and W_c in one buffer: the stiffening gear's window rows
+        # and the wrist coupling's entries are one scatter each
+        n_s = (nb + 6) * nb
+        flat = self._rows_flat = np.zeros(n_s + nb * 6)
+        buf, W_c_buf = flat[0:n_s].reshape(nb + 6, nb), flat[n_s:].reshape(nb, 6)
+        buf[0:nb], buf[nb:nb + 6], W_c_buf[:] = S_c, tau_rows, W_c
+        self._rows_buf, self._S_c, self._tau_rows, self._W_c = buf, buf[0:nb], buf[nb:nb + 6], W_c_buf
         self._armature0 = np.asarray(self.model.model.armature, float)
+        if self.coupling:
+            self._build_coupling()
         # controller: e_v = K_p ref + c_n n + c_np n_prev [+ c_vf v_f] ; τ = g_e e_v + B ω_v ω_i ∫e_v
         dt, f_s, Kp, wi, Bwv, res, tmax = self.dt, self.f_s, self.Kp, self.wi, self.Bwv, self.res, self.tau_max
         nz, a = self.nz, self.a_vf
@@ -937,13 +949,9 @@ class ElasticTwin:
         self._F[_1] = 1.0
         self._V = np.zeros((24, N_JOINTS))
         self._ch_coef, self._a_h = (d, e), (self.B + h * self.Fv / 2) / h
-        # S_c (nb rows), the link-torque rows (6) and W_c in one buffer: one scatter per window
+        # their entries in the one buffer of S_c, the link-torque rows and W_c (_build_constant_rows)
         nb = self.nb
         n_s = (nb + 6) * nb
-        flat = self._rows_flat = np.zeros(n_s + nb * 6)
-        buf, W = flat[0:n_s].reshape(nb + 6, nb), flat[n_s:].reshape(nb, 6)
-        buf[0:nb], buf[nb:nb + 6], W[:] = self._S_c, self._tau_rows, self._W_c
-        self._rows_buf, self._S_c, self._tau_rows, self._W_c = buf, buf[0:nb], buf[nb:nb + 6], W
         j, kind = np.arange(N_JOINTS), np.arange(6)[:, None]
         col = np.where(kind < 5, 6 * kind + j, 30)  # (kind, joint) → column of b
         at = [(r0 + j) * nb + col for r0 in (0, 12, nb)] + [n_s + (r0 + j) * 6 + j for r0 in (0, 12)]
@@ -982,47 +990,88 @@ class ElasticTwin:
         self._rows_flat[self._scatter] = V[0:20]
         if self._h_scatter is not None:
             self._rows_flat[self._h_scatter] = self._c_coef.ravel()
-        self._arm_model.armature = V[20]
+        if self.coupling:  # the rows in link angles and the armature Gᵀ hG G follow
+            self._couple_rows()
+            self._set_coupled_armature(V[20] - self._armature0)
+        else:
+            self._arm_model.armature = V[20]
         self._k_held = K.copy()
         self._k_tol = TANGENT_TOL * K
         self._k_gap = self.spring[1] - K  # K_hi − k, for the windows that keep it
 
-    def _couple_rows(self, hG: np.ndarray | None = None) -> None:
-        """The step rows in link angles with a wrist coupling: from those in the gears' link-side angles ``G q``.
+    def _build_coupling(self) -> None:
+        """Tables of the wrist coupling's step rows, armature and solve; the rows and armature of the linear gear.
+
+        ``G = C⁻¹`` is unit lower-triangular like ``C``: the identity but for its wrist entries
+        ``G[4,3], G[5,3], G[5,4]`` (0-based), so each coupled quantity differs from the per-gear one in a
+        few entries only (:meth:`_couple_rows`, :meth:`_set_coupled_armature`, :meth:`_coupled_solve`).
+        """
+        G, nb = self._Gw, self.nb
+        n_s = (nb + 6) * nb  # the start of W_c in the rows' flat buffer (_build_constant_rows)
+        src, dst, g = [], [], []
+        for i, j in ((4, 3), (5, 3), (5, 4)):
+            # gear i's entries in the columns p_i, ṗ_i of its θ', θ̇' and gear torque rows, times G[i, j],
+            # on q_j, q̇_j
+            for r in (i, 12 + i, nb + i):
+                for c0 in (6, 18):
+                    src.append(r * nb + c0 + i)
+                    dst.append(r * nb + c0 + j)
+                    g.append(G[i, j])
+            for r in (i, 12 + i):  # and in its θ', θ̇' rows of W_c on ã_i
+                src.append(n_s + 6 * r + i)
+                dst.append(n_s + 6 * r + j)
+                g.append(G[i, j])
+        self._cpl_src, self._cpl_dst, self._cpl_g = np.array(src), np.array(dst), np.array(g)
+        self._GwT = np.ascontiguousarray(G.T)
+        # the armature Σ_k hG_k g_kᵀ g_k (g_k the rows of G): diagonal hG · G², off-diagonal hG · O on the
+        # wrist block, O_k the wrist part of g_kᵀ g_k with its diagonal zeroed
+        self._G2 = G * G
+        O = G[:, 3:6, None] * G[:, None, 3:6]
+        O[:, [0, 1, 2], [0, 1, 2]] = 0.0
+        self._G_off = O.reshape(N_JOINTS, 9)
+        self._arm_off_flat = np.empty(9)
+        self._arm_off = self._arm_off_flat.reshape(3, 3)  # A_o on the wrist block (a view)
+        if self.H is not None:  # the hysteresis argument (θ̇' − G q̇')/ε_h: one product over [θ̇', q̇']
+            self._hys_rows = self.inv_eps_h[:, None] * np.hstack([np.eye(N_JOINTS), -G])
+        self._couple_rows()
+        self._set_coupled_armature(self.h * self._G)
+
+    def _couple_rows(self) -> None:
+        """The step rows in link angles with a wrist coupling, in place, from those in the gears' link-side angles.
 
         :meth:`_step_rows` (and the spring's window rows) are per gear, on
         ``b_p = [θ, p, θ̇, ṗ, u, 1 (, u_h)]`` with ``p = G q``.  On ``b``: the motor
         rows' (θ', θ̇') ``p`` and ``ṗ`` columns times ``G`` (the link rows q', q̇' stay
-        ``q + h q̇ (+ h²/2 ã)``), their ``ã`` columns (``W_c``) times ``G``, the link torque
-        ``Gᵀ`` (gear torque rows, their ``p``, ``ṗ`` columns times ``G``), the armature
-        ``Gᵀ hG G``: its diagonal on the model (ABA), the rest kept for :meth:`_coupled_solve`
-        (``hG`` the gears' per-joint armature; default that of the linear gear).
+        ``q + h q̇ (+ h²/2 ã)``), their ``ã`` columns (``W_c``) times ``G``, the gear torque
+        rows' ``p``, ``ṗ`` columns times ``G`` (the link torque is ``Gᵀ`` of them,
+        :meth:`_linearise`).  Those columns are diagonal per gear and ``G`` the identity
+        but for ``G[4,3], G[5,3], G[5,4]``: gear ``i``'s entry stays and, times ``G[i, j]``,
+        fills column ``j`` of its row (24 entries, tabulated in :meth:`_build_coupling`; none
+        that the spring's window rows write).
         """
-        Gw, S, W, Tr = self._Gw, self._S_c, self._W_c, self._tau_rows
-        if not hasattr(self, "_S24q"):
-            self._S24q, self._W24q, self._tauq = np.empty((24, self.nb)), np.empty((24, 6)), np.empty((6, self.nb))
-        S24, W24, tq = self._S24q, self._W24q, self._tauq
-        S24[...] = S[0:24]
-        W24[...] = W[0:24]
-        for r in (slice(0, 6), slice(12, 18)):
-            S24[r, 6:12] = S[r, 6:12] @ Gw
-            S24[r, 18:24] = S[r, 18:24] @ Gw
-            W24[r] = W[r] @ Gw
-        tq[...] = Tr
-        tq[:, 6:12] = Tr[:, 6:12] @ Gw
-        tq[:, 18:24] = Tr[:, 18:24] @ Gw
-        tq[...] = Gw.T @ tq
-        self._set_coupled_armature(self.h * self._G if hG is None else hG)
+        f = self._rows_flat
+        f[self._cpl_dst] = f[self._cpl_src] * self._cpl_g
 
     def _set_coupled_armature(self, hG) -> None:
-        """The armature ``Gᵀ diag(hG) G``: its diagonal on the ABA model, the off-diagonal rest kept (``_arm_off``)."""
-        A = self._Gw.T @ (hG[:, None] * self._Gw)
-        self._arm_model.armature = self._armature0 + np.diag(A)
-        self._arm_off = A - np.diag(np.diag(A))
+        """The armature ``Gᵀ diag(hG) G``: its diagonal on the ABA model, the off-diagonal rest kept (``_arm_off``).
 
-    def _coupled_solve(self, Minv: np.ndarray) -> np.ndarray:
-        """``N = (I + (M + A_d)⁻¹ A_o)⁻¹``: ``(M + A_d + A_o)⁻¹ = N (M + A_d)⁻¹`` (``A_o`` the armature's off-diagonal)."""
-        return np.linalg.inv(np.eye(N_JOINTS) + Minv @ self._arm_off)
+        ``Gᵀ diag(hG) G = Σ_k hG_k g_kᵀ g_k`` (``g_k`` the rows of ``G``): the diagonal
+        ``hG · G²``; off the diagonal it is non-zero on the wrist block only (``_arm_off``, 3 × 3).
+        """
+        self._arm_model.armature = self._armature0 + np.dot(hG, self._G2)
+        np.dot(hG, self._G_off, out=self._arm_off_flat)
+
+    def _coupled_solve(self, Minv: np.ndarray, acc: np.ndarray) -> None:
+        """``ã ← N ã`` in place, ``N = (I + (M + A_d)⁻¹ A_o)⁻¹``: ``(M + A_d + A_o)⁻¹ = N (M + A_d)⁻¹``.
+
+        ``A_o`` the armature's off-diagonal, ``Minv = (M + A_d)⁻¹``.  ``A_o`` lives on the wrist
+        block ``w`` (A4..A6): ``I + Minv A_o = I + Y E`` with ``Y = Minv[:, w] A_o[w, w]`` (6 × 3)
+        and ``E`` the rows ``w`` of ``I``, so (Woodbury) ``N = I − Y (I + Y_w)⁻¹ E``, ``Y_w = Y[w]``:
+        ``N ã = ã − Y (I + Y_w)⁻¹ ã_w``, one 3 × 3 inverse (:func:`_inv_unit3`) for the 6 × 6 one.
+        ``ã`` (6,) or (6, m).
+        """
+        Y = np.dot(Minv[:, 3:6], self._arm_off)
+        acc -= np.dot(Y, np.dot(_inv_unit3(Y[3:6]), acc[3:6]))
 
     def _spring_consts(self, K):
         """Step constants ``Ĉ = D/2 + hK/4``, ``P``, ``G`` for the (tangent) stiffness ``K``."""
@@ -1067,9 +1116,8 @@ class ElasticTwin:
             big_off=big[42:42 + nl, m - 1])
         if self.spring is not None:  # [Δ, Δ*, Δ*/δ_c → tanh] and the tangent
             v.dlt, v.d_s, v.t, v.k = self._dd[0:6], self._dd[6:12], self._dd[12:18], np.empty(6)
-        if self.coupling:  # the rows in link angles (_couple_rows)
-            self._couple_rows()
-            v.S_c24, v.W_c24, v.tau_rows = self._S24q, self._W24q, self._tauq
+        if self.H is not None and self.coupling:  # the rows [θ̇', q̇'] of the hysteresis argument
+            v.Y_dv = Y[12:24]
 
     def _linearise(self) -> None:
         """Affine step map about the state predicted for the middle of the next window; the tick matrix.
@@ -1099,30 +1147,25 @@ class ElasticTwin:
                 k = k_held
                 c = self._k_gap * d_s - dKd_c * t  # K_hi − k held with the tangent
                 self._rows_flat[self._c_flat] = np.multiply(self._c_coef, c, out=self._c_tmp).ravel()
-                if self.coupling:
-                    self._couple_rows(self._hG_held)
-            else:
+            else:  # (with a wrist coupling _window_rows also maps the rows and the armature)
                 c = (K_hi - k) * d_s - dKd_c * t
                 self._window_rows(k, c)
-                if self.coupling:
-                    self._hG_held = self._V[20] - self._armature0
-                    self._couple_rows(self._hG_held)
             tau_s = k * dlt + c
+            if self.coupling:  # the link sees Gᵀ τ_s
+                tau_s = self._GwT @ tau_s
         elif self.coupling:
-            tau_s = self.K * (v.theta - self._Gw @ q)
+            tau_s = self._GwT @ (self.K * (v.theta - self._Gw @ q))
         else:
             tau_s = self.K * (v.theta - q)
-        if self.coupling:  # the link sees Gᵀ τ_s
-            tau_s = self._Gw.T @ tau_s
         tau_s[1] += self.beta * g
         dadq, dadv, Minv = pin.computeABADerivatives(self._arm_model, self._arm_data, q_s, dq, tau_s)
         ddq = v.ddq
-        if self.coupling:  # the armature's off-diagonal Gᵀ hG G: (M + A)⁻¹ = N (M + A_d)⁻¹ (derivatives: to O(A_o))
-            N = self._coupled_solve(Minv)
-            dadq, dadv, Minv, ddq = N @ dadq, N @ dadv, N @ Minv, N @ ddq
         # ã = ã* + ∂ã/∂q (q − q*) + ∂ã/∂q̇ (q̇ − q̇*) + (M + hG)⁻¹ (τ_link − τ*),  τ_b = β (g_2* + ∇g_2 (q − q*))
         T = v.T
-        np.copyto(T, v.tau_rows)
+        if self.coupling:  # the link torque rows: Gᵀ of the gear torque rows (_couple_rows)
+            np.dot(self._GwT, v.tau_rows, out=T)
+        else:
+            np.copyto(T, v.tau_rows)
         v.T_q += self.beta * dg
         T[1, 30] += self.beta * (g - dg @ q_s)
         v.T_1 -= tau_s
@@ -1130,6 +1173,8 @@ class ElasticTwin:
         v.acc_q += dadq
         v.acc_v += dadv
         v.acc_1 += ddq - dadq @ q_s - dadv @ dq
+        if self.coupling:  # the armature's off-diagonal Gᵀ hG G: (M + A)⁻¹ = N (M + A_d)⁻¹ on all of ã's rows,
+            self._coupled_solve(Minv, acc)  # ã*, its derivatives (to O(A_o)) and (M + A_d)⁻¹
         # the step map's state rows, then the tick's by repeated squaring (rows 24: of the buffers: [0 | I])
         Tk, rows = v.Tk, v.Tk_rows
         np.dot(v.W_c24, acc, out=rows[0])
@@ -1151,8 +1196,10 @@ class ElasticTwin:
         v.big_x[...] = Y
         np.multiply(v.Y_th, self._inv_res_c, out=v.big_n)
         np.multiply(v.Y_dth, self._inv_eps_c, out=v.big_f)
-        if self.H is not None:  # gear hysteresis argument δ̇'/ε_h = (x'_θ̇ − x'_q̇) / ε_h  (x'_θ̇ − G x'_q̇ coupled)
-            arg = np.subtract(v.Y_dth, v.Y_dq if not self.coupling else self._Gw @ v.Y_dq, out=v.big_h)
+        if self.H is not None and self.coupling:  # gear hysteresis argument δ̇'/ε_h = (x'_θ̇ − G x'_q̇) / ε_h
+            np.matmul(self._hys_rows, v.Y_dv, out=v.big_h)
+        elif self.H is not None:  # δ̇'/ε_h = (x'_θ̇ − x'_q̇) / ε_h
+            arg = np.subtract(v.Y_dth, v.Y_dq, out=v.big_h)
             arg *= self._inv_eps_h_c
         if self._strib is not None:  # the joints' offsets into the friction [and hysteresis] table
             v.big_off += self._strib[2]
@@ -1524,7 +1571,7 @@ class ElasticTwin:
                 tau_l[1] += self.beta * pin.computeGeneralizedGravity(pm, pd, q)[1]
                 acc = pin.aba(am, ad, q, dq, tau_l)
                 if Gw is not None:  # (M + A_d + A_o) ã = …: ã = N ABA_d (exact)
-                    acc = self._coupled_solve(pin.computeMinverse(am, ad, q)) @ acc
+                    self._coupled_solve(pin.computeMinverse(am, ad, q), acc)
                 dq_new = dq + h * acc
                 dth_new = th_hat + P * h * Ch * (dq_new if Gw is None else Gw @ dq_new)
                 q += 0.5 * h * (dq + dq_new)
@@ -1536,6 +1583,20 @@ class ElasticTwin:
             stribeck_shape(self.params, self.eps, dtheta)
         if self.H is not None:
             z[48:54] = np.tanh((dtheta - (dq if Gw is None else Gw @ dq)) * self.inv_eps_h)
+
+
+def _inv_unit3(y: np.ndarray) -> np.ndarray:
+    """``(I + y)⁻¹`` of a 3 × 3 ``y``: the adjugate over the determinant, in Python floats.
+
+    (``np.linalg.inv``'s call costs some ten times more at this size.)
+    """
+    (a, b, c), (d, e, f), (g, h, i) = y.tolist()
+    a, e, i = a + 1.0, e + 1.0, i + 1.0
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    r = 1.0 / (a * A + b * B + c * C)
+    return np.array([[A * r, (c * h - b * i) * r, (b * f - c * e) * r],
+                     [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
+                     [C * r, (b * g - a * h) * r, (a * e - b * d) * r]])
 
 
 def _hermite(s, x0, m0, x1, m1):
