@@ -263,3 +263,23 @@ def test_robot_init_couples_the_wrist_of_a_kuka_and_of_no_other_make(tmp_path, c
     for other in ("abb_irb120_3_58", "fanuc_lrmate200id"):
         assert "wrist_coupling" not in wrote[other].data["joints"]  # the base kr6's is not inherited
         assert "joints.wrist_coupling          OFF (not a KUKA robot" in wrote[other + ".check"]
+
+
+@pytest.mark.parametrize("name, package, expect", [
+    ("kr6_r900_2", "kuka_agilus_support", "agilus"),
+    ("kuka_kr6r900sixx", "kuka_kr6_support", "agilus"),   # first-generation AGILUS: sixx
+    ("kr10_r1100_2", "kuka_kr10_support", "agilus"),      # a KR 10 R1100 by its name alone
+    ("kr210_r2700_2", "kuka_kr210_support", "kuka"),
+    ("my_cell", "kuka_kr16_support", "kuka"),             # the packages say KUKA
+    ("kr16_2", "cell_meshes", "kuka"),                    # the name says KUKA
+    ("ur5", "ur_description", None),
+    ("krypton_arm", "krypton_description", None),         # "kr" without a number is no KUKA
+])
+def test_the_wrist_coupling_rule_reads_the_make_from_the_urdfs_name_and_packages(tmp_path, name, package, expect):
+    urdf = tmp_path / "a.urdf"
+    urdf.write_text(f'<robot name="{name}"><link name="base"><visual><geometry>'
+                    f'<mesh filename="package://{package}/meshes/base.stl"/></geometry></visual></link></robot>')
+    ratios = [160.0, 160.0, 150.0, 100.0, 100.0, 80.0]
+    coupling, why = derive.wrist_coupling_rule(urdf, ratios)
+    want = {"agilus": list(derive.AGILUS_WRIST_COUPLING), "kuka": derive.kuka_wrist_coupling(ratios), None: None}
+    assert coupling == want[expect], why

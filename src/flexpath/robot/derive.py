@@ -232,8 +232,7 @@ def urdf_robot_name(urdf: str | os.PathLike[str]) -> str:
     return ET.parse(urdf).getroot().get("name") or FsPath(urdf).stem
 
 
-def wrist_coupling_rule(urdf: str | os.PathLike[str], robot_name: str,
-                        gear_ratio) -> tuple[list[float] | None, str]:
+def wrist_coupling_rule(urdf: str | os.PathLike[str], gear_ratio) -> tuple[list[float] | None, str]:
     """``(joints.wrist_coupling or None, why)`` that ``robot init`` writes for a URDF robot.
 
     A URDF does not say where the wrist motors sit, so the make decides: KUKA
@@ -248,7 +247,7 @@ def wrist_coupling_rule(urdf: str | os.PathLike[str], robot_name: str,
     """
     text = FsPath(urdf).read_text(encoding="utf-8", errors="replace").lower()
     packages = " ".join(sorted(set(re.findall(r"package://([^/\"']+)", text))))
-    name = robot_name.lower()
+    name = urdf_robot_name(urdf).lower()
     kuka = "kuka" in name or "kuka" in packages or re.match(r"kr_?\d", name) is not None
     if not kuka:
         return None, "not a KUKA robot by its URDF's name and packages; write a coupled wrist by hand"
@@ -486,7 +485,7 @@ def derive_from_urdf(urdf: str | os.PathLike[str], *, tcp: str | None = None,
     data["variant"]["link_length_abs"] = _r(kr6_tol * reach / ref.reach)[0]
     for (sec, key), v in physics_switches(data).items():  # the optional physics, sized for this robot
         data[sec][key] = v
-    coupling, why = wrist_coupling_rule(urdf, urdf_robot_name(urdf), jt["gear_ratio"])
+    coupling, why = wrist_coupling_rule(urdf, jt["gear_ratio"])
     jt.pop("wrist_coupling", None)  # the KR6's, from the base
     if coupling is not None:
         jt["wrist_coupling"] = coupling

@@ -26,7 +26,6 @@ from flexpath.robot.derive import (
     correction_limits_deg,
     derive_from_urdf,
     physics_switches,
-    urdf_robot_name,
     wrist_coupling_rule,
 )
 from flexpath.robot.model import RobotModel
@@ -188,8 +187,7 @@ def _provenance(params: RobotParams) -> dict[str, str]:
             else:
                 out[f"{sec}.{key}"] = ("OFF (not in the file; `flexpath robot init` writes it on: "
                                        f"{key} = {rule_values[(sec, key)]})")
-        coupling, why = wrist_coupling_rule(nominal.urdf_path, urdf_robot_name(nominal.urdf_path),
-                                            nominal.data["joints"]["gear_ratio"])
+        coupling, why = wrist_coupling_rule(nominal.urdf_path, nominal.data["joints"]["gear_ratio"])
         if "wrist_coupling" in nominal.data["joints"]:
             same = coupling is not None and follows("joints", "wrist_coupling", coupling)
             out["joints.wrist_coupling"] = f"switched on, derived ({why})" if same else "switched on, given"
