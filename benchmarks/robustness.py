@@ -291,7 +291,7 @@ def run(args: argparse.Namespace) -> dict:
     every = [*SWITCHES, "all", *MUJOCO_ROWS]
     names = every if not args.robustness_rows else \
         [n.strip() for n in args.robustness_rows.split(",") if n.strip()]
-    unknown = [n for n in names if n not in every and not ("+" in n and all(p in [*SWITCHES, "all"] for p in n.split("+")))]
+    unknown = [n for n in names if n not in MUJOCO_ROWS and not all(p in SWITCHES or p == "all" for p in n.split("+"))]
     if unknown:
         raise ValueError(f"robustness rows {', '.join(unknown)} unknown; use {', '.join(every)}")
     if args.quick:

@@ -121,13 +121,8 @@ _SCHEMA: dict[str, dict[str, tuple[int | None, str]]] = {
     },
 }
 #: keys a robot file may leave out (the code derives them); see robot/data/kr6.toml
-_OPTIONAL = {("controller", "substeps"), ("kinematics", "tool_rpy_deg"),
-             ("joints", "stiffness_ratio"), ("joints", "stiffness_knee_torque"),
-             ("joints", "static_friction"), ("joints", "stribeck_velocity"),
-             ("controller", "velocity_feedforward"), ("controller", "velocity_filter_hz"),
-             ("controller", "measurement_delay_ticks"), ("joints", "gear_hysteresis_torque"),
-             ("controller", "acceleration_feedforward"), ("joints", "wrist_coupling"),
-             ("joints", "wrist_coupling_error")}
+_OPTIONAL = {("controller", "substeps"), ("kinematics", "tool_rpy_deg"), ("controller", "measurement_delay_ticks"),
+             *PHYSICS_SWITCHES, *KUKA_SWITCHES, *OFF_SWITCHES}
 #: what the values of a key are, in its shape error (default: A1..A6)
 _SHAPE_HINT = {("joints", "wrist_coupling"): "[c45, c46, c56], KUKA's $COUP_COMP[4,5], [4,6], [5,6]",
                ("joints", "wrist_coupling_error"): "the relative error of c45, c46, c56 on the true robot"}
@@ -386,7 +381,6 @@ def _load_file(path: FsPath) -> tuple[dict, str | None]:
         # the base's optional physics are sized for the base's gears and torques: a URDF robot has
         # them only where its own file sets them (``robot init`` writes them, derived for it)
         _drop_switches(inherited)
-        inherited["controller"]["interpolation"] = PLAIN_INTERPOLATION
     data = _merge(inherited, user, str(path))
     data["name"] = user.get("name", path.stem)
     urdf = user.get("urdf")
@@ -480,9 +474,15 @@ def without_payload(params: RobotParams) -> RobotParams:
 
 
 def _drop_switches(data: dict) -> None:
-    """Remove the keys of :data:`PHYSICS_SWITCHES`, :data:`KUKA_SWITCHES` and :data:`OFF_SWITCHES` from ``data`` (in place)."""
+    """Switch the optional physics off in ``data`` (in place).
+
+    The keys of :data:`PHYSICS_SWITCHES`, :data:`KUKA_SWITCHES` and :data:`OFF_SWITCHES` are
+    removed, and a ``cubic_lookahead`` fine interpolation becomes :data:`PLAIN_INTERPOLATION`.
+    """
     for sec, key in PHYSICS_SWITCHES + KUKA_SWITCHES + OFF_SWITCHES:
         data[sec].pop(key, None)
+    if data["controller"].get("interpolation") == "cubic_lookahead":
+        data["controller"]["interpolation"] = PLAIN_INTERPOLATION
 
 
 def plain_physics(params: RobotParams) -> RobotParams:
@@ -495,8 +495,6 @@ def plain_physics(params: RobotParams) -> RobotParams:
     def strip(data: dict) -> dict:
         data = copy.deepcopy(data)
         _drop_switches(data)
-        if data["controller"]["interpolation"] == "cubic_lookahead":
-            data["controller"]["interpolation"] = PLAIN_INTERPOLATION
         data["name"] = f"{params.name}:physics=plain"
         return data
 
